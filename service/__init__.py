@@ -1,0 +1,1 @@
+"""The lo-bench service: API, database and the ablation runner."""
