@@ -1,0 +1,73 @@
+"""The synthetic catalogue: one twin for each dataset of the paper's Table I.
+
+Each twin has the dataset's sensor, its kind of motion and environment. Full
+sequences run ``FULL_SECONDS``; ``synthetic_short/<name>`` is the first
+``SHORT_SECONDS`` of the same data, for tests and quick looks.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+from lo_core.simulator.motion import MotionStyle
+from lo_core.simulator.source import SimulatedSequence, SimulationSpec
+from lo_core.simulator.world import WorldStyle
+
+FULL_SECONDS = 180.0
+SHORT_SECONDS = 15.0
+
+CAMPUS = WorldStyle("campus", buildings=14, cars=12, poles=18, trees=16, bushes=12, corridor=4.0, band=45.0)
+INDOOR = WorldStyle(
+    "indoor", slope=0.0, hill_amplitude=0.01, rough_amplitude=0.005, rough_wavelength=(0.5, 1.5),
+    corridor=1.6, band=8.0,
+)
+URBAN_ROAD = WorldStyle(
+    "urban_road", slope=0.01, hill_amplitude=0.8, buildings=1.2, cars=4, poles=6, trees=18, bushes=6,
+    corridor=6.0, band=60.0,
+)
+FOREST = WorldStyle(
+    "forest", slope=0.02, hill_amplitude=1.5, hill_wavelength=(25.0, 60.0), rough_amplitude=0.08,
+    trees=90, bushes=50, rocks=10, corridor=2.2, band=30.0,
+)
+
+HANDHELD = MotionStyle("handheld", speed=1.4, loop_radius=28.0, height=1.5, yaw_sway=0.12, yaw_sway_hz=0.45,
+                       tilt=0.05, tilt_hz=0.9, bob=0.025, bob_hz=1.8)
+AGGRESSIVE = MotionStyle("handheld", speed=1.8, loop_radius=28.0, height=1.5, yaw_sway=0.3, yaw_sway_hz=0.55,
+                         tilt=0.12, tilt_hz=0.8, bob=0.04, bob_hz=1.9)
+INDOOR_WALK = MotionStyle("handheld", speed=1.2, loop_radius=16.0, height=1.4, yaw_sway=0.12, yaw_sway_hz=0.5,
+                          tilt=0.08, tilt_hz=0.9, bob=0.025, bob_hz=1.8)
+BACKPACK = MotionStyle("handheld", speed=1.3, loop_radius=30.0, height=1.7, yaw_sway=0.06, yaw_sway_hz=0.4,
+                       tilt=0.03, tilt_hz=0.9, bob=0.03, bob_hz=1.8)
+ATV = MotionStyle("vehicle", speed=4.0, loop_radius=45.0, height=1.2, tilt=0.02, tilt_hz=0.7)
+CAR = MotionStyle("vehicle", speed=10.0, loop_radius=150.0, height=1.9, tilt=0.008, tilt_hz=0.5)
+TRAIL_ATV = MotionStyle("vehicle", speed=3.0, loop_radius=40.0, height=1.1, tilt=0.04, tilt_hz=0.9)
+
+SPECS: list[SimulationSpec] = [
+    SimulationSpec("campus_handheld_os1_64", "os1_64", "consumer", CAMPUS, HANDHELD, FULL_SECONDS, 101,
+                   twin_of="newer_college_2020", description="handheld walk around a campus, OS1-64"),
+    SimulationSpec("campus_aggressive_os0_128", "os0_128", "consumer", CAMPUS, AGGRESSIVE, FULL_SECONDS, 102,
+                   twin_of="newer_college_2021", description="aggressive handheld motion on a campus, OS0-128"),
+    SimulationSpec("indoor_handheld_xt32", "pandar_xt32", "consumer", INDOOR, INDOOR_WALK, FULL_SECONDS, 103,
+                   twin_of="hilti_2022", description="handheld through corridors and rooms, PandarXT-32"),
+    SimulationSpec("campus_backpack_qt64", "pandar_qt64", "consumer", CAMPUS, BACKPACK, FULL_SECONDS, 104,
+                   twin_of="oxford_spires", description="backpack walk around a campus, Hesai QT64"),
+    SimulationSpec("campus_atv_os1_128", "os1_128", "tactical", CAMPUS, ATV, FULL_SECONDS, 105,
+                   twin_of="multi_campus", description="ATV on a campus, OS1-128, VN-200-grade IMU"),
+    SimulationSpec("urban_road_car_os2_128", "os2_128", "tactical", URBAN_ROAD, CAR, FULL_SECONDS, 106,
+                   twin_of="helipr", description="car on tree-lined urban roads, OS2-128, Xsens-grade IMU"),
+    SimulationSpec("forest_trail_atv_vlp16", "vlp16", "tactical", FOREST, TRAIL_ATV, FULL_SECONDS, 107,
+                   twin_of="botanic_garden", description="ATV on an uneven forest trail, VLP-16"),
+]
+
+STRUCTURED = {"campus", "indoor"}
+
+
+def synthetic_sequences() -> dict[str, partial]:
+    """Catalogue provider: full sequences and their short slices."""
+    entries = {}
+    for spec in SPECS:
+        entries[f"synthetic/{spec.name}"] = partial(SimulatedSequence, spec, "synthetic")
+        entries[f"synthetic_short/{spec.name}"] = partial(
+            SimulatedSequence, spec.with_duration(SHORT_SECONDS), "synthetic_short"
+        )
+    return entries

@@ -1,0 +1,186 @@
+"""The simulator as a :class:`~lo_core.sequence.Sequence` source.
+
+Scans are rendered on demand and deterministically: scan ``k`` depends only
+on (spec, k), so any scan can be produced alone and two runs with the same
+seed give identical bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
+
+import numpy as np
+
+from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
+from lo_core.sequence import Sequence
+from lo_core.simulator.motion import body_poses, imu_ideal, motion_state, path_samples
+from lo_core.simulator.raycast import cast_rays
+from lo_core.simulator.scan_kernels import column_rays, ranges_to_points
+from lo_core.simulator.sensors import IMU_GRADES, LIDARS, LidarModel
+from lo_core.simulator.world import World, WorldStyle, build_world
+from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory, seconds_to_ns
+
+#: Bumped whenever the simulator's output for a given spec changes.
+SIMULATOR_VERSION = 1
+START_NS = 1_600_000_000 * 1_000_000_000
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """Everything that determines a simulated sequence."""
+
+    name: str
+    lidar: str  # key of LIDARS
+    imu_grade: str  # key of IMU_GRADES
+    world: WorldStyle
+    motion: MotionStyle
+    duration_s: float
+    seed: int
+    twin_of: str = ""
+    #: imu_T_lidar as (x, y, z, yaw, pitch, roll)
+    extrinsic: tuple[float, float, float, float, float, float] = (0.02, -0.01, 0.08, np.pi / 2, 0.0, 0.0)
+    noise: bool = True
+    description: str = ""
+    tags: tuple[str, ...] = field(default=())
+
+    def with_duration(self, seconds: float) -> SimulationSpec:
+        return replace(self, duration_s=seconds)
+
+    def canonical_json(self) -> str:
+        return json.dumps({"simulator_version": SIMULATOR_VERSION, **asdict(self)}, sort_keys=True, default=float)
+
+
+class SimulatedSequence(Sequence):
+    """A deterministic synthetic recording: LiDAR sweeps, IMU and exact ground truth."""
+
+    def __init__(self, spec: SimulationSpec, dataset: str = "synthetic"):
+        self.spec = spec
+        self.name = f"{dataset}/{spec.name}"
+        self.dataset = dataset
+        self.model: LidarModel = LIDARS[spec.lidar]
+        self.lidar: LidarParams = self.model.params
+        self.imu_noise: ImuNoise = IMU_GRADES[spec.imu_grade]
+        x, y, z, yaw, pitch, roll = spec.extrinsic
+        self.imu_T_lidar = se3_from_rt(rotation_from_euler_zyx(yaw, pitch, roll), np.array([x, y, z]))
+
+    # --------------------------------------------------------------- geometry
+
+    @cached_property
+    def channels(self) -> np.ndarray:
+        return self.spec.motion.channels(np.random.default_rng([self.spec.seed, 1]))
+
+    @cached_property
+    def world(self) -> World:
+        # Built around one whole loop, whatever the duration, so a short slice
+        # sees exactly the world of the full sequence.
+        period = 2 * np.pi * self.spec.motion.loop_radius / self.spec.motion.speed
+        path = path_samples(self.channels, period)
+        return build_world(self.spec.world, path, self.spec.seed, self.lidar.max_range)
+
+    def _motion_args(self):
+        # The body rides the smooth terrain: wheels and legs filter out roughness.
+        w = self.world
+        return self.channels, self.spec.motion.height, w.plane, w.hills, np.zeros((0, 4))
+
+    def body_poses_at(self, seconds: np.ndarray) -> np.ndarray:
+        """Exact world_T_imu at times in seconds from the sequence start."""
+        return body_poses(np.asarray(seconds, dtype=np.float64), *self._motion_args())
+
+    def motion_state(self, seconds: float):
+        """(position, velocity, acceleration, rotation, body angular rate) at a time."""
+        return motion_state(float(seconds), *self._motion_args())
+
+    # --------------------------------------------------------------- sequence
+
+    def scan_count(self) -> int:
+        return int(np.floor(self.spec.duration_s * self.lidar.rate_hz + 1e-9))
+
+    def scan_stamp_ns(self, k: int) -> int:
+        return START_NS + seconds_to_ns(k / self.lidar.rate_hz)
+
+    def ground_truth(self) -> Trajectory:
+        k = np.arange(self.scan_count())
+        poses = self.body_poses_at(k / self.lidar.rate_hz)
+        stamps = np.array([self.scan_stamp_ns(i) for i in k], dtype=np.int64)
+        return Trajectory(stamps, poses, {"type": "ground_truth", "sequence": self.name})
+
+    @cached_property
+    def _imu(self) -> ImuMeasurements:
+        rate = self.imu_noise.rate_hz
+        n = int(np.floor(self.spec.duration_s * rate)) + 1
+        seconds = np.arange(n) / rate
+        gyro, accel = imu_ideal(seconds, *self._motion_args())
+        if self.spec.noise:
+            gyro, accel = self._corrupt_imu(gyro, accel, rate)
+        stamps = START_NS + np.round(seconds * 1e9).astype(np.int64)
+        return ImuMeasurements(stamps, gyro, accel)
+
+    def _corrupt_imu(self, gyro, accel, rate):
+        """White noise plus a bias random walk from a random initial bias."""
+        rng = np.random.default_rng([self.spec.seed, 2])
+        q = self.imu_noise
+        n = gyro.shape[0]
+        dt = 1.0 / rate
+        gyro_bias = rng.normal(0, 20 * q.gyro_noise, 3) + np.cumsum(rng.normal(0, q.gyro_bias_walk * np.sqrt(dt), (n, 3)), axis=0)
+        accel_bias = rng.normal(0, 20 * q.accel_noise, 3) + np.cumsum(rng.normal(0, q.accel_bias_walk * np.sqrt(dt), (n, 3)), axis=0)
+        gyro = gyro + gyro_bias + rng.normal(0, q.gyro_noise * np.sqrt(rate), (n, 3))
+        accel = accel + accel_bias + rng.normal(0, q.accel_noise * np.sqrt(rate), (n, 3))
+        return gyro, accel
+
+    def imu(self) -> ImuMeasurements:
+        return self._imu
+
+    def scans(self, limit: int | None = None) -> Iterator[Scan]:
+        count = self.scan_count() if limit is None else min(limit, self.scan_count())
+        for k in range(count):
+            yield self.render(k)
+
+    def digest(self) -> str:
+        return hashlib.sha256(self.spec.canonical_json().encode()).hexdigest()
+
+    # --------------------------------------------------------------- rendering
+
+    def render(self, k: int, static: bool = False, with_hits: bool = False):
+        """Scan ``k``. ``static`` fires every beam from the pose at the scan stamp
+        (an undistorted reference scan); ``with_hits`` also returns, per point,
+        the world-frame ray origin and direction and the primitive kind/index hit.
+        """
+        m = self.model
+        t0 = k / m.rate_hz
+        col_times = t0 + np.arange(m.columns) * m.column_period_s()
+        delays = m.row_delays()
+        origins, dirs, local_dirs = column_rays(
+            col_times, static, *self._motion_args(), self.imu_T_lidar,
+            np.deg2rad(np.asarray(m.elevations_deg)), _azimuths(m), delays,
+        )
+        ranges, cos_inc, refl, kinds, index = cast_rays(origins, dirs, m.max_range, *self.world.kernel_args())
+
+        rng = np.random.default_rng([self.spec.seed, 3, k])
+        noise = rng.standard_normal(ranges.shape[0]) * m.range_noise_m if self.spec.noise else np.zeros(ranges.shape[0])
+        keep = np.isfinite(ranges) & (ranges >= m.min_range)
+        if self.spec.noise:
+            keep &= rng.uniform(size=ranges.shape[0]) >= m.dropout
+        points, intensity = ranges_to_points(local_dirs, ranges + noise, cos_inc, refl)
+        rows = np.repeat(np.arange(m.rows, dtype=np.int32), m.columns)
+        cols = np.tile(np.arange(m.columns, dtype=np.int32), m.rows)
+        t = (np.tile(col_times - t0, m.rows) + np.repeat(delays, m.columns))
+        scan = Scan(
+            stamp_ns=self.scan_stamp_ns(k),
+            points=points[keep],
+            t=t[keep],
+            row=rows[keep],
+            col=cols[keep],
+            intensity=intensity[keep].astype(np.float32),
+        )
+        if with_hits:
+            return scan, {"origins": origins[keep], "directions": dirs[keep], "kind": kinds[keep], "index": index[keep], "range": ranges[keep]}
+        return scan
+
+
+def _azimuths(m: LidarModel) -> np.ndarray:
+    """Column azimuths: the head spins clockwise seen from above, as Ouster's does."""
+    return -2.0 * np.pi * np.arange(m.columns) / m.columns

@@ -1,0 +1,1 @@
+"""Sequence sources other than the simulator: files on disk."""

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Installs everything lo-bench needs on a Debian machine: system packages, then the Python package.
+#   scripts/install.sh          runtime only
+#   scripts/install.sh test     plus the test dependencies
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# Debian packages the project needs (none yet beyond a C toolchain for any source builds).
+APT_PACKAGES=()
+if [ "${#APT_PACKAGES[@]}" -gt 0 ]; then
+  missing=()
+  for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+  if [ "${#missing[@]}" -gt 0 ]; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    $SUDO apt-get update
+    $SUDO apt-get install -y --no-install-recommends "${missing[@]}"
+  fi
+fi
+
+extra=""
+[ "${1:-}" = "test" ] && extra="[test]"
+python3 -m pip install --quiet --disable-pip-version-check -e ".${extra}"
