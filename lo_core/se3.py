@@ -45,30 +45,33 @@ def so3_exp(phi):
 @njit(cache=True)
 def so3_log(R):
     """Rotation vector of a rotation matrix, stable near 0 and near pi."""
-    cos_theta = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    cos_theta = min(1.0, max(-1.0, cos_theta))
-    theta = np.arccos(cos_theta)
     w = np.empty(3)
     w[0] = R[2, 1] - R[1, 2]
     w[1] = R[0, 2] - R[2, 0]
     w[2] = R[1, 0] - R[0, 1]
+    cos_theta = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    sin_theta = 0.5 * np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    # atan2 keeps full precision at both ends, where arccos(cos) loses digits.
+    theta = np.arctan2(sin_theta, cos_theta)
     if theta < 1e-6:
         return 0.5 * w
-    if np.pi - theta < 1e-4:
-        # Near pi the antisymmetric part vanishes; read the axis off R + I.
-        B = 0.5 * (R + np.eye(3))
+    if np.pi - theta < 1e-2:
+        # Near pi the antisymmetric part vanishes; read the axis off the
+        # symmetric part, (R + R^T) / 2 = cos I + (1 - cos) a a^T, which holds
+        # no sin term that would tilt the axis.
+        B = (0.5 * (R + R.T) - cos_theta * np.eye(3)) / (1.0 - cos_theta)
         k = 0
         if B[1, 1] > B[k, k]:
             k = 1
         if B[2, 2] > B[k, k]:
             k = 2
-        axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
+        axis = B[:, k] / np.sqrt(B[k, k])
         # Choose the sign consistent with the (tiny) antisymmetric part.
         if axis[0] * w[0] + axis[1] * w[1] + axis[2] * w[2] < 0.0:
             axis = -axis
         n = np.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
         return theta * axis / n
-    return (0.5 * theta / np.sin(theta)) * w
+    return (0.5 * theta / sin_theta) * w
 
 
 @njit(cache=True)
@@ -79,9 +82,11 @@ def so3_left_jacobian(phi):
     if theta < 1e-6:
         return np.eye(3) + 0.5 * K + (K @ K) / 6.0
     t2 = theta * theta
+    half_sin = np.sin(0.5 * theta)
+    # 2 sin^2(theta/2) equals 1 - cos(theta) without its cancellation for small theta.
     return (
         np.eye(3)
-        + ((1.0 - np.cos(theta)) / t2) * K
+        + (2.0 * half_sin * half_sin / t2) * K
         + ((theta - np.sin(theta)) / (t2 * theta)) * (K @ K)
     )
 
@@ -161,9 +166,13 @@ def transform_points(T, points):
 
 @njit(cache=True)
 def rotation_angle(R):
-    """Angle in radians of a rotation matrix."""
+    """Angle in radians of a rotation matrix, in [0, pi]."""
     cos_theta = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    return np.arccos(min(1.0, max(-1.0, cos_theta)))
+    wx = R[2, 1] - R[1, 2]
+    wy = R[0, 2] - R[2, 0]
+    wz = R[1, 0] - R[0, 1]
+    # atan2 rather than arccos: arccos(1 - eps) cannot resolve small angles.
+    return np.arctan2(0.5 * np.sqrt(wx * wx + wy * wy + wz * wz), cos_theta)
 
 
 @njit(cache=True)
