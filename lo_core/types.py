@@ -134,5 +134,21 @@ class Trajectory:
         """Same trajectory for another body frame: ``world_T_body @ T``."""
         return Trajectory(self.stamps_ns.copy(), self.poses @ T, dict(self.metadata))
 
+    def interpolate(self, stamps_ns: np.ndarray) -> np.ndarray:
+        """Poses at ``stamps_ns`` on the SE(3) geodesic between neighbours; clamped at the ends."""
+        from lo_core.se3 import se3_interpolate
+
+        stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+        out = np.empty((len(stamps_ns), 4, 4))
+        upper = np.clip(np.searchsorted(self.stamps_ns, stamps_ns, side="left"), 0, len(self) - 1)
+        for i, (stamp, hi) in enumerate(zip(stamps_ns, upper)):
+            if self.stamps_ns[hi] == stamp or hi == 0:
+                out[i] = self.poses[hi]
+                continue
+            lo = hi - 1
+            alpha = (stamp - self.stamps_ns[lo]) / (self.stamps_ns[hi] - self.stamps_ns[lo])
+            out[i] = se3_interpolate(self.poses[lo], self.poses[hi], min(float(alpha), 1.0))
+        return out
+
     def slice(self, start: int, stop: int | None = None) -> Trajectory:
         return Trajectory(self.stamps_ns[start:stop], self.poses[start:stop], dict(self.metadata))

@@ -109,30 +109,30 @@ class SimulatedSequence(Sequence):
         return Trajectory(stamps, poses, {"type": "ground_truth", "sequence": self.name})
 
     @cached_property
-    def _imu(self) -> ImuMeasurements:
+    def _imu_and_biases(self) -> tuple[ImuMeasurements, np.ndarray, np.ndarray]:
         rate = self.imu_noise.rate_hz
         n = int(np.floor(self.spec.duration_s * rate)) + 1
         seconds = np.arange(n) / rate
         gyro, accel = imu_ideal(seconds, *self._motion_args())
+        gyro_bias, accel_bias = np.zeros((n, 3)), np.zeros((n, 3))
         if self.spec.noise:
-            gyro, accel = self._corrupt_imu(gyro, accel, rate)
+            # white noise plus a bias random walk from a random initial bias
+            rng = np.random.default_rng([self.spec.seed, 2])
+            q = self.imu_noise
+            step = np.sqrt(1.0 / rate)
+            gyro_bias = rng.normal(0, 20 * q.gyro_noise, 3) + np.cumsum(rng.normal(0, q.gyro_bias_walk * step, (n, 3)), axis=0)
+            accel_bias = rng.normal(0, 20 * q.accel_noise, 3) + np.cumsum(rng.normal(0, q.accel_bias_walk * step, (n, 3)), axis=0)
+            gyro = gyro + gyro_bias + rng.normal(0, q.gyro_noise * np.sqrt(rate), (n, 3))
+            accel = accel + accel_bias + rng.normal(0, q.accel_noise * np.sqrt(rate), (n, 3))
         stamps = START_NS + np.round(seconds * 1e9).astype(np.int64)
-        return ImuMeasurements(stamps, gyro, accel)
-
-    def _corrupt_imu(self, gyro, accel, rate):
-        """White noise plus a bias random walk from a random initial bias."""
-        rng = np.random.default_rng([self.spec.seed, 2])
-        q = self.imu_noise
-        n = gyro.shape[0]
-        dt = 1.0 / rate
-        gyro_bias = rng.normal(0, 20 * q.gyro_noise, 3) + np.cumsum(rng.normal(0, q.gyro_bias_walk * np.sqrt(dt), (n, 3)), axis=0)
-        accel_bias = rng.normal(0, 20 * q.accel_noise, 3) + np.cumsum(rng.normal(0, q.accel_bias_walk * np.sqrt(dt), (n, 3)), axis=0)
-        gyro = gyro + gyro_bias + rng.normal(0, q.gyro_noise * np.sqrt(rate), (n, 3))
-        accel = accel + accel_bias + rng.normal(0, q.accel_noise * np.sqrt(rate), (n, 3))
-        return gyro, accel
+        return ImuMeasurements(stamps, gyro, accel), gyro_bias, accel_bias
 
     def imu(self) -> ImuMeasurements:
-        return self._imu
+        return self._imu_and_biases[0]
+
+    def true_biases(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gyro and accel bias at every IMU sample (what the IMU graph estimates)."""
+        return self._imu_and_biases[1], self._imu_and_biases[2]
 
     def scans(self, limit: int | None = None) -> Iterator[Scan]:
         count = self.scan_count() if limit is None else min(limit, self.scan_count())

@@ -122,8 +122,8 @@ class WorldStyle:
     slope: float = 0.01
     hill_amplitude: float = 0.3
     hill_wavelength: tuple[float, float] = (40.0, 90.0)
-    rough_amplitude: float = 0.04
-    rough_wavelength: tuple[float, float] = (0.8, 2.5)
+    rough_amplitude: float = 0.08
+    rough_wavelength: tuple[float, float] = (0.8, 6.0)
     buildings: float = 0.0
     cars: float = 0.0
     poles: float = 0.0
@@ -144,6 +144,40 @@ class _Placer:
         self.hi = path_xy.max(axis=0) + style.band
         self.style = style
         self.taken: list[tuple[float, float, float]] = []  # x, y, radius
+        self.path_xy = path_xy
+        tangent = np.gradient(path_xy, axis=0)
+        self.tangent = tangent / np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+
+    def _overlaps(self, xy, radius: float) -> bool:
+        return any((xy[0] - x) ** 2 + (xy[1] - y) ** 2 < (radius + r) ** 2 for x, y, r in self.taken)
+
+    def sample_facing(self, hx: float, hy: float, setback: tuple[float, float], tries: int = 40):
+        """A box beside the path, its long side facing it, like a building on a street.
+
+        Returns (x, y, yaw) or None; the box keeps ``setback[0]`` from every path point.
+        """
+        for _ in range(tries):
+            k = self.rng.integers(len(self.path_xy))
+            side = self.rng.choice([-1.0, 1.0])
+            t = self.tangent[k]
+            n = side * np.array([-t[1], t[0]])
+            gap = self.rng.uniform(*setback)
+            xy = self.path_xy[k] + n * (gap + hy)
+            yaw = np.arctan2(t[1], t[0]) + self.rng.normal(0.0, 0.05)
+            near = self.path.query_ball_point(xy, np.hypot(hx, hy) + setback[0])
+            if near:
+                d = self.path_xy[near] - xy
+                c, s = np.cos(yaw), np.sin(yaw)
+                lx, ly = np.abs(c * d[:, 0] + s * d[:, 1]), np.abs(-s * d[:, 0] + c * d[:, 1])
+                outside = np.hypot(np.maximum(lx - hx, 0.0), np.maximum(ly - hy, 0.0))
+                if outside.min() < setback[0]:
+                    continue
+            radius = max(hx, hy)
+            if self._overlaps(xy, radius):
+                continue
+            self.taken.append((xy[0], xy[1], radius))
+            return xy[0], xy[1], yaw
+        return None
 
     def sample(self, radius: float, min_dist: float, max_dist: float, tries: int = 60):
         for _ in range(tries):
@@ -151,7 +185,7 @@ class _Placer:
             d, _ = self.path.query(xy)
             if not (min_dist + radius <= d <= max_dist + radius):
                 continue
-            if any((xy[0] - x) ** 2 + (xy[1] - y) ** 2 < (radius + r) ** 2 for x, y, r in self.taken):
+            if self._overlaps(xy, radius):
                 continue
             self.taken.append((xy[0], xy[1], radius))
             return xy
@@ -180,15 +214,17 @@ def build_world(style: WorldStyle, path_xy: np.ndarray, seed: int, max_range: fl
         # the path is a closed loop: stop outdoor objects filling the courtyard
         placer.taken.append((*path_xy.mean(axis=0), float(np.ptp(path_xy, axis=0).max())))
     for _ in range(int(style.buildings * per100)):
-        hx, hy = rng.uniform(4, 15, size=2)
-        xy = placer.sample(np.hypot(hx, hy), c + 4.0, style.band)
-        if xy is not None:
+        hx, hy = rng.uniform(5, 15), rng.uniform(4, 10)
+        placed = placer.sample_facing(hx, hy, (c + 2.0, c + 14.0))
+        if placed is not None:
+            x, y, yaw = placed
             hz = rng.uniform(3, 10)
-            boxes.append([xy[0], xy[1], ground(*xy) + hz - 1.0, hx, hy, hz, rng.uniform(0, np.pi), rng.uniform(0.2, 0.6)])
+            boxes.append([x, y, ground(x, y) + hz - 1.0, hx, hy, hz, yaw, rng.uniform(0.2, 0.6)])
     for _ in range(int(style.cars * per100)):
-        xy = placer.sample(2.5, c + 0.5, c + 6.0)
-        if xy is not None:
-            boxes.append([xy[0], xy[1], ground(*xy) + 0.6, 2.3, 0.9, 0.75, rng.uniform(0, np.pi), rng.uniform(0.3, 0.9)])
+        placed = placer.sample_facing(2.3, 0.9, (c + 0.3, c + 3.0))
+        if placed is not None:
+            x, y, yaw = placed
+            boxes.append([x, y, ground(x, y) + 0.6, 2.3, 0.9, 0.75, yaw + rng.choice([0.0, np.pi]), rng.uniform(0.3, 0.9)])
     for _ in range(int(style.poles * per100)):
         xy = placer.sample(0.2, c + 0.5, c + 8.0)
         if xy is not None:
