@@ -1,0 +1,160 @@
+"""The one typed configuration of the LO pipeline: every field is an ablation axis.
+
+Defaults are the paper's base case (no dewarping, ground-truth initialization,
+planar + edge features, point-to-plane) with the reference implementation's
+parameters (``shared/reference/facts.md``). A configuration serialises to
+canonical JSON and has a stable content hash, used to deduplicate runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from enum import Enum
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=True)
+
+
+class Motion(str, Enum):
+    """Where a constant-velocity model takes its velocity from."""
+
+    estimate = "estimate"  # the previous estimated step: what a real pipeline does
+    ground_truth = "ground_truth"  # the paper's oracle: the previous ground-truth step
+
+
+class DewarpMethod(str, Enum):
+    none = "none"
+    constant_velocity = "constant_velocity"
+    imu = "imu"
+
+
+class InitMethod(str, Enum):
+    identity = "identity"
+    constant_velocity = "constant_velocity"
+    imu = "imu"
+    ground_truth = "ground_truth"
+    none = "none"  # report the initial guess of `guess` with no optimization
+
+
+class Curvature(str, Enum):
+    loam = "loam"
+    scanline_eigen = "scanline_eigen"
+    nn_eigen = "nn_eigen"
+
+
+class FeatureType(str, Enum):
+    planar = "planar"
+    edge = "edge"
+    point = "point"
+
+
+class PlanarResidual(str, Enum):
+    point_to_plane = "point_to_plane"
+    pseudo_point_to_plane = "pseudo_point_to_plane"
+    plane_to_plane = "plane_to_plane"
+    pseudo_plane_to_plane = "pseudo_plane_to_plane"
+
+
+class RobustKernel(str, Enum):
+    none = "none"
+    huber = "huber"
+    cauchy = "cauchy"
+    geman_mcclure = "geman_mcclure"
+
+
+class Solver(str, Enum):
+    gauss_newton = "gauss_newton"
+    levenberg_marquardt = "levenberg_marquardt"
+
+
+class PreprocessConfig(_Strict):
+    min_range: float | None = Field(None, ge=0.0, description="metres; None uses the sensor's")
+    max_range: float | None = Field(None, gt=0.0, description="metres; None uses the sensor's")
+    parallel_threshold: float = Field(0.01, ge=0.0, description="LOAM: reject beams nearly parallel to the surface")
+    occlusion_threshold: float = Field(0.9, ge=0.0, description="LOAM: reject points at occlusion boundaries")
+
+
+class FeatureConfig(_Strict):
+    types: tuple[FeatureType, ...] = (FeatureType.planar, FeatureType.edge)
+    all_points: bool = Field(False, description="point features from every valid point, not feature locations")
+    curvature: Curvature = Curvature.loam
+    neighbours: int = Field(4, ge=1, le=20, description="points each side on the scan line")
+    sectors: int = Field(6, ge=1, le=64)
+    max_edge: int = Field(10, ge=0)
+    max_planar: int = Field(50, ge=0)
+    max_point: int = Field(50, ge=0)
+    edge_threshold: float = Field(50.0, ge=0.0)
+    planar_threshold: float = Field(1.0, ge=0.0)
+
+    @field_validator("types")
+    @classmethod
+    def _non_empty_unique(cls, v):
+        if not v:
+            raise ValueError("at least one feature type is required")
+        if len(set(v)) != len(v):
+            raise ValueError("feature types must be unique")
+        return tuple(sorted(v, key=lambda t: [e.value for e in FeatureType].index(FeatureType(t).value)))
+
+
+class RegistrationConfig(_Strict):
+    planar_residual: PlanarResidual = PlanarResidual.point_to_plane
+    epsilon: float = Field(0.0, ge=0.0, le=1.0, description="weight of the pseudo residuals' extra directions")
+    robust: RobustKernel = RobustKernel.huber
+    robust_scale: float = Field(1.0, gt=0.0)
+    solver: Solver = Solver.gauss_newton
+    max_iterations: int = Field(20, ge=1, le=1000)
+    convergence_rotation: float = Field(1e-3, gt=0.0, description="rad")
+    convergence_translation: float = Field(1e-2, gt=0.0, description="m")
+    min_associations: int = Field(100, ge=6)
+    max_correspondence_distance: float = Field(2.0, gt=0.0, description="m, for point matches")
+
+
+class DewarpConfig(_Strict):
+    method: DewarpMethod = DewarpMethod.none
+    velocity_source: Motion = Motion.ground_truth
+
+
+class InitializationConfig(_Strict):
+    method: InitMethod = InitMethod.ground_truth
+    velocity_source: Motion = Motion.ground_truth
+    #: with method "none", the guess that is reported as the estimate
+    guess: InitMethod = InitMethod.constant_velocity
+
+
+class PipelineConfig(_Strict):
+    preprocess: PreprocessConfig = PreprocessConfig()
+    features: FeatureConfig = FeatureConfig()
+    registration: RegistrationConfig = RegistrationConfig()
+    dewarp: DewarpConfig = DewarpConfig()
+    initialization: InitializationConfig = InitializationConfig()
+
+    def canonical_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+
+    def content_hash(self) -> str:
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+
+    @classmethod
+    def from_overrides(cls, base: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None) -> PipelineConfig:
+        """A configuration from a (partial, nested) dict plus dotted-key overrides
+        such as ``{"registration.epsilon": 0.1}``."""
+        data = _nested_copy(base or {})
+        for dotted, value in (overrides or {}).items():
+            node = data
+            *parents, leaf = dotted.split(".")
+            for key in parents:
+                child = node.setdefault(key, {})
+                if not isinstance(child, dict):
+                    raise ValueError(f"{dotted}: {key!r} is not a section")
+                node = child
+            node[leaf] = value
+        return cls.model_validate(data)
+
+
+def _nested_copy(d: dict) -> dict:
+    return {k: _nested_copy(v) if isinstance(v, dict) else v for k, v in d.items()}
