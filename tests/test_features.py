@@ -1,0 +1,452 @@
+"""Feature extraction: every kernel against a slow numpy version, then on simulated scans."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from lo_core import features as F
+from lo_core.catalogue import open_sequence
+from lo_core.simulator.terrain import terrain_derivatives
+from lo_core.simulator.world import KIND_BOX, KIND_CYLINDER, KIND_TERRAIN
+from lo_core.types import Scan
+
+N = 4  # reference neighbour points each side
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def toy_scan(rng: np.random.Generator, rows: int = 6, columns: int = 120, dropout: float = 0.05):
+    """A small row-major scan: a wavy wall, an object in front of it, a grazing stretch, out-of-range returns."""
+    az = np.linspace(0.0, 2.0 * np.pi, columns, endpoint=False)
+    el = np.linspace(0.2, -0.2, rows)
+    ranges = 6.0 + 0.3 * np.sin(3.0 * az)[None, :] + rng.normal(0.0, 0.02, (rows, columns))
+    ranges[:, 30:45] -= 2.5  # an object in front: two occlusion jumps per line
+    ranges[:, 80:83] += np.linspace(0.0, 0.6, 3)  # a grazing stretch
+    ranges[rng.uniform(size=ranges.shape) < 0.01] = 80.0  # out-of-range returns
+    r = ranges.ravel()
+    e = np.repeat(el, columns)
+    a = np.tile(az, rows)
+    pts = np.column_stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e)])
+    row = np.repeat(np.arange(rows, dtype=np.int32), columns)
+    col = np.tile(np.arange(columns, dtype=np.int32), rows)
+    keep = rng.uniform(size=r.size) >= dropout
+    return pts[keep], row[keep], col[keep]
+
+
+def segments(row, col, max_col_gap=2):
+    return F.segment_of_each_point(*F.line_segments(row, col, max_col_gap))
+
+
+@lru_cache(maxsize=None)
+def simulated(name: str):
+    """(sequence, scan, hits, lidar pose in world) of an undistorted first scan."""
+    seq = open_sequence(f"synthetic_short/{name}")
+    scan, hits = seq.render(0, static=True, with_hits=True)
+    world_T_lidar = seq.ground_truth().poses[0] @ seq.imu_T_lidar
+    return seq, scan, hits, world_T_lidar
+
+
+@lru_cache(maxsize=None)
+def features_of(name: str, curvature: str = "loam"):
+    seq, scan, _, _ = simulated(name)
+    return F.extract_features(scan, curvature, min_range=seq.lidar.min_range, max_range=seq.lidar.max_range)
+
+
+# --------------------------------------------------------------------------- slow references
+
+
+def slow_line_segments(row, col, max_col_gap):
+    breaks = np.flatnonzero((np.diff(row) != 0) | (np.diff(col) > max_col_gap)) + 1
+    starts = np.concatenate([[0], breaks])
+    ends = np.concatenate([breaks, [len(row)]])
+    return starts, ends
+
+
+def slow_reject_unreliable(points, seg_lo, seg_hi, n, min_range, max_range, occlusion, parallel, near_side):
+    count = len(points)
+    idx = np.arange(count)
+    r = np.linalg.norm(points, axis=1)
+    valid = (idx - seg_lo >= n) & (seg_hi - 1 - idx >= n)
+
+    def spread(marks, offsets):
+        """Points at ``i + o`` (same segment) for every marked i and offset o."""
+        hit = np.zeros(count, dtype=bool)
+        for o in offsets:
+            src = idx[marks]
+            dst = src + o
+            ok = (dst >= seg_lo[src]) & (dst < seg_hi[src])
+            hit[dst[ok]] = True
+        return hit
+
+    valid &= ~spread((r < min_range) | (r > max_range), range(-n, n + 1))
+    same = np.zeros(count, dtype=bool)
+    same[:-1] = idx[:-1] + 1 < seg_hi[:-1]
+    jump = np.zeros(count)
+    jump[:-1] = r[1:] - r[:-1]
+    farther_next = same & (jump > occlusion)  # i+1 is the far side
+    farther_here = same & (-jump > occlusion)  # i is the far side
+    valid &= ~spread(farther_next, range(1, n + 1))
+    valid &= ~spread(farther_here, range(-n + 1, 1))
+    if near_side:
+        valid &= ~spread(farther_next, range(-n + 1, 1))
+        valid &= ~spread(farther_here, range(1, n + 1))
+    inner = (idx - seg_lo >= 1) & (seg_hi - 1 - idx >= 1)
+    prev_diff = np.abs(r - np.roll(r, 1))
+    next_diff = np.abs(r - np.roll(r, -1))
+    valid &= ~(inner & (prev_diff > parallel * r) & (next_diff > parallel * r))
+    return valid
+
+
+def windows(points, seg_lo, seg_hi, n):
+    """Indices of points with a full window and their (M, 2n+1) window indices."""
+    idx = np.arange(len(points))
+    full = idx[(idx - seg_lo >= n) & (seg_hi - 1 - idx >= n)]
+    return full, full[:, None] + np.arange(-n, n + 1)[None, :]
+
+
+def slow_loam_curvature(points, seg_lo, seg_hi, n):
+    out = np.full(len(points), np.nan)
+    full, win = windows(points, seg_lo, seg_hi, n)
+    diff = points[win].sum(axis=1) - (2 * n + 1) * points[full]
+    out[full] = np.sum(diff**2, axis=1)
+    return out
+
+
+def scatter_about_self(points, centre_idx, member_idx):
+    d = points[member_idx] - points[centre_idx][:, None, :]
+    return np.einsum("mki,mkj->mij", d, d) / (member_idx.shape[1] - 1)
+
+
+def slow_scanline_eigen(points, seg_lo, seg_hi, n):
+    out = np.full(len(points), np.nan)
+    full, win = windows(points, seg_lo, seg_hi, n)
+    out[full] = np.linalg.eigvalsh(scatter_about_self(points, full, win))[:, 1]
+    return out
+
+
+def slow_nn_eigen(points, row, idx, min_lines):
+    out = np.full(len(points), np.nan)
+    for i in range(len(points)):
+        if np.any(idx[i] >= len(points)) or len(set(row[idx[i]])) < min_lines:
+            continue
+        d = points[idx[i]] - points[i]
+        out[i] = np.linalg.eigvalsh(d.T @ d / (len(idx[i]) - 1))[0]
+    return out
+
+
+def slow_select(scores, valid, starts, ends, sectors, n, max_edge, max_planar, max_point, edge_thr, planar_thr):
+    available = valid & np.isfinite(scores)
+    edges, planars, points = set(), set(), set()
+    for s0, s1 in zip(starts, ends):
+        for s in range(sectors):
+            a, b = s0 + (s1 - s0) * s // sectors, s0 + (s1 - s0) * (s + 1) // sectors
+            members = [i for i in range(a, b) if np.isfinite(scores[i])]
+            for pool, ranked, accept, cap in (
+                (edges, sorted(members, key=lambda i: -scores[i]), lambda v: v > edge_thr, max_edge),
+                (planars, sorted(members, key=lambda i: scores[i]), lambda v: v < planar_thr, max_planar),
+            ):
+                picked = 0
+                for i in ranked:
+                    if picked == cap or not accept(scores[i]):
+                        break
+                    if available[i]:
+                        pool.add(i)
+                        picked += 1
+                        available[max(s0, i - n) : min(s1, i + n + 1)] = False
+            union = sorted(i for i in range(a, b) if i in edges or i in planars)
+            keep = min(len(union), max_point)
+            points.update(union[m * len(union) // keep] for m in range(keep))
+    return [np.array(sorted(x), dtype=np.int64) for x in (edges, planars, points)]
+
+
+def slow_plane_fit(cloud, cloud_row, idx, min_points, min_lines, max_mean):
+    normals, ok = np.zeros((len(idx), 3)), np.zeros(len(idx), dtype=bool)
+    for q, nb in enumerate(idx):
+        nb = nb[nb < len(cloud)]
+        if len(nb) < min_points or len(set(cloud_row[nb])) < min_lines:
+            continue
+        x = cloud[nb] - cloud[nb].mean(axis=0)
+        normal = np.linalg.svd(x)[2][-1]
+        if np.mean(np.abs(x @ normal)) > max_mean:
+            continue
+        normals[q] = -normal if normal @ cloud[nb].mean(axis=0) > 0 else normal
+        ok[q] = True
+    return normals, ok
+
+
+def slow_line_fit(cloud, idx, min_points, min_linearity):
+    directions, ok = np.zeros((len(idx), 3)), np.zeros(len(idx), dtype=bool)
+    for q, nb in enumerate(idx):
+        nb = nb[nb < len(cloud)]
+        if len(nb) < min_points:
+            continue
+        x = cloud[nb] - cloud[nb].mean(axis=0)
+        _, sv, vt = np.linalg.svd(x, full_matrices=False)
+        sv = np.concatenate([sv, np.zeros(3 - len(sv))])
+        if not sv[0] ** 2 > min_linearity * sv[1] ** 2:
+            continue
+        d = vt[0]
+        directions[q] = d if d[np.argmax(np.abs(d))] > 0 else -d
+        ok[q] = True
+    return directions, ok
+
+
+# --------------------------------------------------------------------------- kernels vs slow
+
+
+def test_closed_form_3x3_eigen_matches_lapack():
+    rng = np.random.default_rng(0)
+    mats = []
+    for spread in ([1, 1, 1], [1, 1e-2, 1e-4], [1, 1e-3, 0], [1, 0, 0], [2, 2, 1e-3], [1e-8, 1e-9, 1e-12]):
+        x = rng.normal(size=(9, 3)) * np.sqrt(spread) @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        mats.append(x.T @ x / 9)
+    mats += [np.eye(3) * 2.5, np.diag([3.0, 1.0, 2.0]), np.zeros((3, 3))]
+    for a in mats:
+        values, vectors = np.linalg.eigh(a)
+        got_values, got_vectors = F.symmetric_eigen_3x3(a)
+        scale = max(np.abs(values).max(), 1e-300)
+        np.testing.assert_allclose(got_values, values, rtol=0, atol=1e-14 * scale)
+        np.testing.assert_allclose(got_vectors.T @ got_vectors, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(got_vectors @ np.diag(got_values) @ got_vectors.T, a, atol=1e-14 * scale)
+        gaps = np.diff(values)
+        for k, gap in ((0, gaps[0]), (2, gaps[1])):  # the plane normal and the line direction
+            if gap > 1e-6 * scale:
+                assert abs(got_vectors[:, k] @ vectors[:, k]) > 1 - 1e-9
+
+
+@pytest.mark.parametrize("gap", [1, 2, F.NO_GAP_LIMIT])
+def test_line_segments_match_slow(gap):
+    _, row, col = toy_scan(np.random.default_rng(1), dropout=0.2)
+    for got, want in zip(F.line_segments(row, col, gap), slow_line_segments(row, col, gap)):
+        np.testing.assert_array_equal(got, want)
+    if gap == F.NO_GAP_LIMIT:
+        starts, ends = F.line_segments(row, col, gap)
+        assert len(starts) == len(np.unique(row))
+        assert all(np.all(row[s:e] == row[s]) for s, e in zip(starts, ends))
+
+
+@pytest.mark.parametrize("near_side", [False, True])
+def test_reject_unreliable_matches_slow(near_side):
+    pts, row, col = toy_scan(np.random.default_rng(2))
+    lo, hi = segments(row, col)
+    args = (pts, lo, hi, N, 1.0, 50.0, 0.9, 0.01, near_side)
+    got = F.reject_unreliable(*args)
+    np.testing.assert_array_equal(got, slow_reject_unreliable(*args))
+    assert 0.3 < got.mean() < 0.95  # every rule fires but most points survive
+
+
+def test_occlusion_masks_the_far_side_and_keeps_the_corner():
+    # one straight line at 10 m, a box at 5 m over columns 20..29
+    x = np.arange(50) * 0.05
+    depth = np.where((np.arange(50) >= 20) & (np.arange(50) < 30), 5.0, 10.0)
+    pts = np.column_stack([x, depth, np.zeros(50)])
+    row, col = np.zeros(50, np.int32), np.arange(50, dtype=np.int32)
+    lo, hi = segments(row, col)
+    loam = F.reject_unreliable(pts, lo, hi, N, 0.0, 100.0, 0.9, 0.01, False)
+    nn = F.reject_unreliable(pts, lo, hi, N, 0.0, 100.0, 0.9, 0.01, True)
+    assert not loam[16:20].any() and not loam[30:34].any()  # far side of both jumps
+    assert loam[20] and loam[29]  # the box's own corners stay edge candidates
+    assert not nn[20:24].any() and not nn[26:30].any()
+    assert loam[10] and nn[10]
+
+
+def test_loam_curvature_matches_slow():
+    pts, row, col = toy_scan(np.random.default_rng(3))
+    lo, hi = segments(row, col)
+    np.testing.assert_allclose(F.loam_curvature(pts, lo, hi, N), slow_loam_curvature(pts, lo, hi, N), rtol=1e-9)
+
+
+def test_scanline_eigen_matches_slow_and_is_zero_on_a_straight_line():
+    pts, row, col = toy_scan(np.random.default_rng(4))
+    lo, hi = segments(row, col)
+    got = F.scanline_eigen_score(pts, lo, hi, N)
+    np.testing.assert_allclose(got, slow_scanline_eigen(pts, lo, hi, N), rtol=1e-7, atol=1e-12)
+    line = np.column_stack([np.arange(20.0), np.full(20, 3.0), np.zeros(20)])
+    lo, hi = np.zeros(20, np.int64), np.full(20, 20, np.int64)
+    assert np.nanmax(F.scanline_eigen_score(line, lo, hi, N)) < 1e-12
+
+
+def test_nn_eigen_matches_slow_and_needs_two_lines():
+    pts, row, _ = toy_scan(np.random.default_rng(5))
+    _, idx = cKDTree(pts).query(pts, k=2 * N + 1, distance_upper_bound=1.0)
+    got = F.nn_eigen_score(pts, row, idx.astype(np.int64), 2)
+    np.testing.assert_allclose(got, slow_nn_eigen(pts, row, idx, 2), rtol=1e-7, atol=1e-12)
+    assert np.isfinite(got).mean() > 0.5
+    one_line = np.zeros_like(row)
+    assert np.isnan(F.nn_eigen_score(pts, one_line, idx.astype(np.int64), 2)).all()
+
+
+@pytest.mark.parametrize("caps", [(10, 50, 50), (2, 3, 4), (0, 5, 1)])
+def test_select_features_matches_slow(caps):
+    rng = np.random.default_rng(6)
+    count = 700
+    scores = rng.lognormal(0.0, 2.0, count)
+    scores[rng.uniform(size=count) < 0.05] = np.nan
+    valid = rng.uniform(size=count) > 0.1
+    starts, ends = np.array([0, 250, 251, 700]), np.array([250, 251, 700, 700])  # incl. tiny/empty lines
+    args = (scores, valid, starts, ends, 6, N, *caps, 5.0, 0.5)
+    for got, want in zip(F.select_features(*args), slow_select(*args)):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_fit_plane_normals_matches_slow_and_finds_the_plane():
+    rng = np.random.default_rng(7)
+    normal = np.array([0.3, -0.2, 0.93])
+    normal /= np.linalg.norm(normal)
+    basis = np.linalg.svd(normal[None, :])[2][1:]
+
+    def patch(count, offset):
+        flat = rng.uniform(-2, 2, (count, 2)) @ basis + rng.normal(0, 0.01, (count, 1)) * normal
+        return 5.0 * normal + offset + flat
+
+    plane = patch(200, 0.0)
+    single_line = patch(60, np.array([30.0, 0.0, 0.0]))  # flat, but seen by one scan line only
+    clutter = rng.uniform(-2, 2, (40, 3)) + np.array([-30.0, 0.0, 0.0])  # not flat
+    cloud = np.vstack([plane, single_line, clutter])
+    rows = np.concatenate([rng.integers(0, 4, 200), np.zeros(60), rng.integers(0, 4, 40)]).astype(np.int32)
+    _, idx = cKDTree(cloud).query(cloud, k=5, distance_upper_bound=2.0)
+    idx = idx.astype(np.int64)
+    normals, centroids, ok = F.fit_plane_normals(cloud, rows, idx, 5, 2, 0.1)
+    want_normals, want_ok = slow_plane_fit(cloud, rows, idx, 5, 2, 0.1)
+    np.testing.assert_array_equal(ok, want_ok)
+    np.testing.assert_allclose(normals[ok], want_normals[ok], atol=1e-8)
+    assert ok[:200].mean() > 0.9 and not ok[200:260].any() and ok[260:].mean() < 0.2
+    facing = normals[:200][ok[:200]] @ normal
+    assert np.all(facing < -0.9) and np.median(facing) < -0.995  # faces the origin
+    assert np.allclose(np.linalg.norm(normals[ok], axis=1), 1.0)
+    assert np.abs(centroids[:200][ok[:200]] @ normal - 5.0).max() < 0.05
+
+
+def test_fit_edge_directions_matches_slow_and_finds_the_line():
+    rng = np.random.default_rng(8)
+    direction = np.array([0.1, 0.2, 0.97])
+    direction /= np.linalg.norm(direction)
+    line = np.array([3.0, 1.0, 0.0]) + rng.uniform(0, 5, (60, 1)) * direction + rng.normal(0, 0.01, (60, 3))
+    blob = rng.normal(0, 0.3, (60, 3)) + np.array([-5.0, 0, 0])
+    cloud = np.vstack([line, blob])
+    _, idx = cKDTree(cloud).query(cloud, k=5, distance_upper_bound=1.0)
+    idx = idx.astype(np.int64)
+    directions, _, ok = F.fit_edge_directions(cloud, idx, 3, 3.0)
+    want_dirs, want_ok = slow_line_fit(cloud, idx, 3, 3.0)
+    np.testing.assert_array_equal(ok, want_ok)
+    np.testing.assert_allclose(directions[ok], want_dirs[ok], atol=1e-6)
+    assert ok[:60].mean() > 0.9 and ok[60:].mean() < 0.5
+    along = directions[:60][ok[:60]] @ direction
+    assert np.median(along) > 0.99 and np.mean(along > 0.95) > 0.9
+
+
+# --------------------------------------------------------------------------- simulated scans
+
+
+def test_planar_normals_on_campus_ground_follow_the_terrain():
+    seq, scan, hits, world_T_lidar = simulated("campus_handheld_os1_64")
+    f = features_of("campus_handheld_os1_64")
+    ground = f.planar_fit_ok & (hits["kind"][f.planar_idx] == KIND_TERRAIN)
+    assert ground.sum() > 500
+    hit_xy = (hits["origins"] + hits["range"][:, None] * hits["directions"])[f.planar_idx[ground], :2]
+    w = seq.world
+    grads = np.array([terrain_derivatives(w.plane, w.hills, w.rough, x, y)[1:3] for x, y in hit_xy])
+    true_normals = np.column_stack([-grads, np.ones(len(grads))])
+    true_normals /= np.linalg.norm(true_normals, axis=1, keepdims=True)
+    fitted = f.planar_normals[ground] @ world_T_lidar[:3, :3].T
+    cos = np.abs(np.sum(fitted * true_normals, axis=1))
+    assert np.median(cos) > np.cos(np.deg2rad(3.0))
+    assert np.mean(cos > np.cos(np.deg2rad(10.0))) > 0.9
+
+
+def test_planar_normals_on_indoor_walls_are_horizontal():
+    _, _, hits, world_T_lidar = simulated("indoor_handheld_xt32")
+    f = features_of("indoor_handheld_xt32")
+    walls = f.planar_fit_ok & (hits["kind"][f.planar_idx] == KIND_BOX)
+    assert walls.sum() > 1000
+    vertical = np.abs((f.planar_normals[walls] @ world_T_lidar[:3, :3].T)[:, 2])
+    assert np.mean(vertical < np.sin(np.deg2rad(10.0))) > 0.9
+
+
+def test_forest_edges_are_mostly_on_trunks():
+    _, _, hits, world_T_lidar = simulated("forest_trail_atv_vlp16")
+    f = features_of("forest_trail_atv_vlp16")
+    kinds = hits["kind"][f.edge_idx]
+    trunk_share_of_points = np.mean(hits["kind"] == KIND_CYLINDER)
+    assert len(f.edge_idx) > 100
+    assert np.mean(kinds == KIND_CYLINDER) > max(0.4, 3 * trunk_share_of_points)
+    trunk_lines = f.edge_fit_ok & (kinds == KIND_CYLINDER)
+    assert trunk_lines.sum() > 20
+    up = np.abs((f.edge_directions[trunk_lines] @ world_T_lidar[:3, :3].T)[:, 2])
+    assert np.median(up) > np.cos(np.deg2rad(15.0))
+
+
+def test_campus_edges_are_on_objects_not_on_the_ground():
+    _, _, hits, _ = simulated("campus_handheld_os1_64")
+    f = features_of("campus_handheld_os1_64")
+    kinds = hits["kind"][f.edge_idx]
+    assert len(f.edge_idx) > 200
+    assert np.mean(kinds == KIND_TERRAIN) < 0.05 < np.mean(hits["kind"] == KIND_TERRAIN)
+    assert np.mean(kinds == KIND_CYLINDER) > 0.15  # poles and trunks
+
+
+@pytest.mark.parametrize("curvature", F.CURVATURES)
+def test_sector_caps_and_suppression_hold_on_a_real_scan(curvature):
+    seq, scan, _, _ = simulated("campus_handheld_os1_64")
+    caps = dict(max_edge=2, max_planar=4, max_point=3, sectors=6)
+    f = F.extract_features(scan, curvature, fit_geometry=False, **caps)
+    starts, ends = F.line_segments(scan.row, scan.col, F.NO_GAP_LIMIT)
+    sector_of = np.empty(len(scan), dtype=np.int64)
+    for line, (s0, s1) in enumerate(zip(starts, ends)):
+        bounds = ((s1 - s0) * np.arange(7)) // 6  # as select_features cuts them
+        sector_of[s0:s1] = line * 6 + np.searchsorted(bounds, np.arange(s1 - s0), side="right") - 1
+    for idx, cap in ((f.edge_idx, 2), (f.planar_idx, 4), (f.point_idx, 3)):
+        assert np.bincount(sector_of[idx]).max() <= cap
+    assert len(f.planar_idx) > len(starts) * 6  # caps bind, sectors are filled
+    assert not np.intersect1d(f.edge_idx, f.planar_idx).size
+    assert np.isin(f.point_idx, np.union1d(f.edge_idx, f.planar_idx)).all()
+    chosen = np.union1d(f.edge_idx, f.planar_idx)
+    same_line = scan.row[chosen[1:]] == scan.row[chosen[:-1]]
+    assert np.all(np.diff(chosen)[same_line] > N)  # non-maximum suppression
+    assert f.valid[chosen].all()
+
+
+def test_the_three_curvatures_can_be_tuned_to_similar_planar_counts():
+    _, scan, _, _ = simulated("campus_handheld_os1_64")
+    row, col = scan.row, scan.col
+    lo, hi = segments(row, col)
+    starts, ends = F.line_segments(row, col, F.NO_GAP_LIMIT)
+    target = 2000
+    counts = {}
+    for curvature in F.CURVATURES:
+        score = F.curvature_scores(scan.points, row, lo, hi, curvature)
+        valid = F.reject_unreliable(scan.points, lo, hi, N, 0.0, np.inf, 0.9, 0.01, curvature == "nn_eigen")
+        finite = score[valid & np.isfinite(score)]
+
+        def planar_count(threshold):
+            return len(F.select_features(score, valid, starts, ends, 6, N, 10, 50, 50, np.inf, threshold)[1])
+
+        lo_q, hi_q = 0.0, 1.0  # bisect the threshold, as a quantile of the scores
+        for _ in range(30):
+            q = 0.5 * (lo_q + hi_q)
+            count = planar_count(np.quantile(finite, q))
+            lo_q, hi_q = (q, hi_q) if count < target else (lo_q, q)
+        counts[curvature] = count
+    assert all(abs(c - target) < 0.05 * target for c in counts.values()), counts
+    defaults = {c: len(features_of("campus_handheld_os1_64", c).planar_idx) for c in F.CURVATURES}
+    assert max(defaults.values()) < 2.0 * min(defaults.values()), defaults
+
+
+def test_extract_features_handles_edge_cases():
+    none = np.zeros(0, np.int32)
+    empty = Scan(0, np.zeros((0, 3)), np.zeros(0), none, none, np.zeros(0, np.float32))
+    for curvature in F.CURVATURES:
+        f = F.extract_features(empty, curvature)
+        assert len(f.edge_idx) == len(f.planar_idx) == len(f.point_idx) == 0
+    _, scan, _, _ = simulated("indoor_handheld_xt32")
+    with pytest.raises(ValueError, match="unknown curvature"):
+        F.extract_features(scan, "harris")
+    # a larger nn_eigen neighbourhood reaches the next scan line on a 2000-column sensor
+    narrow = F.extract_features(scan, "nn_eigen", fit_geometry=False)
+    wide = F.extract_features(scan, "nn_eigen", nn_neighbours=8, fit_geometry=False)
+    assert np.isfinite(wide.score).mean() > np.isfinite(narrow.score).mean()
