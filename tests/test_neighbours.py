@@ -1,0 +1,164 @@
+"""The voxel-hash neighbour search against scipy's cKDTree and brute force."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
+
+from lo_core.neighbours import (
+    build_voxel_index,
+    hash_lookup,
+    k_nearest,
+    nearest_neighbour,
+    voxel_key,
+)
+
+
+def kdtree_nearest(points, queries, k, max_distance):
+    """cKDTree answers in this module's conventions: -1 / inf where nothing is in range."""
+    dist, idx = cKDTree(points).query(queries, k=k, distance_upper_bound=max_distance)
+    idx = np.where(np.isinf(dist), -1, idx)
+    return idx, dist
+
+
+def lidar_like_cloud(rng, n):
+    """A ground ring plus a wall and a cluster: uneven density, as in real scans."""
+    n_ground = n // 2
+    r = rng.uniform(1.0, 30.0, n_ground)
+    a = rng.uniform(0.0, 2.0 * np.pi, n_ground)
+    ground = np.c_[r * np.cos(a), r * np.sin(a), rng.normal(-1.5, 0.02, n_ground)]
+    n_wall = n // 4
+    wall = np.c_[np.full(n_wall, 8.0), rng.uniform(-10, 10, n_wall), rng.uniform(-1.5, 3, n_wall)]
+    cluster = rng.normal([3.0, -4.0, 0.0], 0.3, (n - n_ground - n_wall, 3))
+    return np.concatenate([ground, wall, cluster])
+
+
+@pytest.mark.parametrize(
+    ("voxel_size", "max_distance"),
+    [(1.0, 1.0), (2.0, 0.7), (0.5, 0.5), (0.3, 1.0), (0.05, 0.4)],
+)
+@pytest.mark.parametrize("cloud", ["uniform", "lidar_like"])
+def test_nearest_and_k_nearest_match_kdtree(voxel_size, max_distance, cloud):
+    rng = np.random.default_rng(7)
+    if cloud == "uniform":
+        points = rng.uniform(-10.0, 10.0, (4000, 3))
+    else:
+        points = lidar_like_cloud(rng, 4000)
+    # Half near the cloud, half anywhere, so both hits and misses occur.
+    queries = np.concatenate(
+        [
+            points[rng.integers(0, len(points), 1000)] + rng.normal(0.0, 0.3, (1000, 3)),
+            rng.uniform(-35.0, 35.0, (1000, 3)),
+        ]
+    )
+    index = build_voxel_index(points, voxel_size)
+
+    idx, dist = nearest_neighbour(*index, voxel_size, queries, max_distance)
+    ref_idx, ref_dist = kdtree_nearest(points, queries, 1, max_distance)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-12)
+    assert (idx == -1).any() and (idx >= 0).any()
+
+    k_idx, k_dist = k_nearest(*index, voxel_size, queries, 6, max_distance)
+    ref_k_idx, ref_k_dist = kdtree_nearest(points, queries, 6, max_distance)
+    np.testing.assert_array_equal(k_idx, ref_k_idx)
+    np.testing.assert_allclose(k_dist, ref_k_dist, rtol=1e-12)
+    np.testing.assert_array_equal(k_idx[:, 0], idx)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_points=st.integers(0, 60),
+    voxel_size=st.sampled_from([0.25, 0.5, 1.0, 3.0]),
+    max_distance=st.sampled_from([0.5, 1.0, 2.5]),
+    k=st.integers(1, 8),
+)
+def test_integer_grid_ties_resolve_to_lowest_index(seed, n_points, voxel_size, max_distance, k):
+    """Points on an integer grid make many exact ties and points on voxel faces."""
+    rng = np.random.default_rng(seed)
+    points = rng.integers(-3, 4, (n_points, 3)).astype(float)
+    queries = rng.integers(-4, 5, (25, 3)).astype(float) * 0.5
+    index = build_voxel_index(points, voxel_size)
+    idx, dist = nearest_neighbour(*index, voxel_size, queries, max_distance)
+    k_idx, k_dist = k_nearest(*index, voxel_size, queries, k, max_distance)
+
+    # Brute force on squared distances, as the kernels compare them (the square
+    # roots of two different squares can round to the same value).
+    all_sq = ((queries[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+    for q in range(len(queries)):
+        order = np.lexsort((np.arange(n_points), all_sq[q]))
+        in_range = [j for j in order if all_sq[q, j] <= max_distance**2][:k]
+        expected_idx = np.full(k, -1)
+        expected_idx[: len(in_range)] = in_range
+        expected_dist = np.full(k, np.inf)
+        expected_dist[: len(in_range)] = np.sqrt(all_sq[q, in_range])
+        np.testing.assert_array_equal(k_idx[q], expected_idx)
+        np.testing.assert_array_equal(k_dist[q], expected_dist)
+        assert idx[q] == expected_idx[0]
+        assert dist[q] == expected_dist[0]
+
+
+def test_index_groups_every_finite_point_once_by_voxel():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-5.0, 5.0, (3000, 3))
+    points[::97] = np.nan
+    points[5] = [np.inf, 0.0, 0.0]
+    points[6] = [1e12, 0.0, 0.0]  # beyond the key range
+    voxel_size = 0.7
+    table_keys, table_voxels, voxel_starts, sorted_points, point_ids = build_voxel_index(
+        points, voxel_size
+    )
+    keep = np.all(np.abs(points) < 1e6, axis=1)  # also False for NaN rows
+    assert sorted(point_ids) == list(np.flatnonzero(keep))
+    np.testing.assert_array_equal(sorted_points, points[point_ids])
+
+    cells = np.floor(points[keep] / voxel_size).astype(np.int64)
+    unique_cells = np.unique(cells, axis=0)
+    assert len(voxel_starts) == len(unique_cells) + 1
+    for cell in unique_cells:
+        v = hash_lookup(table_keys, table_voxels, voxel_key(cell[0], cell[1], cell[2]))
+        assert v >= 0
+        members = point_ids[voxel_starts[v] : voxel_starts[v + 1]]
+        expected = np.flatnonzero(keep)[np.all(cells == cell, axis=1)]
+        # Input order within a voxel: the build is a stable counting sort.
+        np.testing.assert_array_equal(members, expected)
+    assert hash_lookup(table_keys, table_voxels, voxel_key(100, 100, 100)) == -1
+
+
+def test_degenerate_inputs():
+    empty = build_voxel_index(np.empty((0, 3)), 1.0)
+    idx, dist = nearest_neighbour(*empty, 1.0, np.zeros((3, 3)), 2.0)
+    assert (idx == -1).all() and np.isinf(dist).all()
+
+    points = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    index = build_voxel_index(points, 1.0)
+    queries = np.array([[np.nan, 0.0, 0.0], [0.1, 0.0, 0.0], [1e15, 0.0, 0.0]])
+    idx, dist = nearest_neighbour(*index, 1.0, queries, 2.0)
+    np.testing.assert_array_equal(idx, [-1, 0, -1])
+    k_idx, k_dist = k_nearest(*index, 1.0, queries, 4, 2.0)
+    np.testing.assert_array_equal(k_idx[1], [0, 1, -1, -1])
+    np.testing.assert_allclose(k_dist[1], [0.1, 0.9, np.inf, np.inf])
+    assert (k_idx[[0, 2]] == -1).all()
+    assert k_nearest(*index, 1.0, queries, 0, 2.0)[0].shape == (3, 0)
+
+
+def test_scan_sized_build_and_queries_are_fast():
+    """A smoke check with a generous bound; ~2 ms build and ~3 ms queries when idle."""
+    rng = np.random.default_rng(0)
+    points = lidar_like_cloud(rng, 65536)
+    queries = points[rng.integers(0, len(points), 10000)] + rng.normal(0.0, 0.05, (10000, 3))
+    index = build_voxel_index(points, 1.0)
+    nearest_neighbour(*index, 1.0, queries, 1.0)  # compile outside the timing
+    best = np.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        index = build_voxel_index(points, 1.0)
+        nearest_neighbour(*index, 1.0, queries, 1.0)
+        best = min(best, time.perf_counter() - start)
+    assert best < 0.1
