@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_enum_values=True, validate_default=True)
 
 
 class Motion(str, Enum):
@@ -88,8 +88,9 @@ class FeatureConfig(_Strict):
     max_edge: int = Field(10, ge=0)
     max_planar: int = Field(50, ge=0)
     max_point: int = Field(50, ge=0)
-    edge_threshold: float = Field(50.0, ge=0.0)
-    planar_threshold: float = Field(1.0, ge=0.0)
+    #: None: the curvature method's default (LOAM: 50 and 1.0, the reference values)
+    edge_threshold: float | None = Field(None, ge=0.0)
+    planar_threshold: float | None = Field(None, ge=0.0)
 
     @field_validator("types")
     @classmethod
@@ -104,8 +105,11 @@ class FeatureConfig(_Strict):
 class RegistrationConfig(_Strict):
     planar_residual: PlanarResidual = PlanarResidual.point_to_plane
     epsilon: float = Field(0.0, ge=0.0, le=1.0, description="weight of the pseudo residuals' extra directions")
-    robust: RobustKernel = RobustKernel.huber
-    robust_scale: float = Field(1.0, gt=0.0)
+    # Cauchy(0.05 m), not the reference's Huber(1.0): on the synthetic twins a 1 m
+    # Huber scale lets wrong-surface matches bias each step (indoor drift ~10%),
+    # and a redescending kernel fails from identity initialization; see docs/benchmarks.md.
+    robust: RobustKernel = RobustKernel.cauchy
+    robust_scale: float = Field(0.05, gt=0.0, description="m")
     solver: Solver = Solver.gauss_newton
     max_iterations: int = Field(20, ge=1, le=1000)
     convergence_rotation: float = Field(1e-3, gt=0.0, description="rad")

@@ -16,7 +16,7 @@ from lo_core.simulator.world import WorldStyle
 FULL_SECONDS = 180.0
 SHORT_SECONDS = 15.0
 
-CAMPUS = WorldStyle("campus", buildings=24, cars=12, poles=18, trees=16, bushes=12, corridor=4.0, band=45.0)
+CAMPUS = WorldStyle("campus", buildings=24, cars=12, poles=25, trees=25, bushes=30, rocks=15, corridor=4.0, band=45.0)
 INDOOR = WorldStyle(
     "indoor", slope=0.0, hill_amplitude=0.01, rough_amplitude=0.005, rough_wavelength=(0.5, 1.5),
     corridor=1.6, band=8.0,

@@ -1,0 +1,111 @@
+"""Running an odometry pipeline over a sequence: the interface both pipelines share.
+
+A pipeline turns scans into LiDAR poses, one scan at a time; :func:`run_odometry`
+feeds it a sequence, times it, and returns the trajectory in the ground
+truth's body frame (the IMU frame) plus per-scan diagnostics. lo_core's
+pipeline and the kiss-icp baseline both go through here, so their outputs
+are comparable by construction.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from lo_core.sequence import Sequence
+from lo_core.types import Scan, Trajectory
+
+
+@dataclass
+class ScanReport:
+    """What happened to one scan."""
+
+    stamp_ns: int
+    ok: bool = True
+    reason: str = ""
+    iterations: int = 0
+    cost: float = float("nan")
+    condition: float = float("nan")
+    correspondences: dict[str, int] = field(default_factory=dict)
+    #: seconds per stage (e.g. dewarp, features, correspondences, solve)
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    seconds: float = 0.0  # processing only, loading excluded
+
+
+class Pipeline(Protocol):
+    name: str
+    version: str
+
+    def params(self) -> dict:
+        """Everything that determines the pipeline's output, JSON-serialisable."""
+
+    def process(self, scan: Scan) -> tuple[np.ndarray, ScanReport]:
+        """The pose ``first_lidar_T_lidar`` of this scan, and its report."""
+
+    #: seconds added to a scan's stamp to get the instant its pose refers to
+    pose_offset_s: float
+
+
+@dataclass
+class OdometryRun:
+    trajectory: Trajectory  # world_T_imu, aligned to ground truth at the first pose
+    reports: list[ScanReport]
+    wall_seconds: float  # including loading
+
+    @property
+    def total_seconds(self) -> float:
+        """Processing time of all scans, loading excluded."""
+        return float(self.scan_seconds.sum())
+
+    @property
+    def scan_seconds(self) -> np.ndarray:
+        return np.array([r.seconds for r in self.reports])
+
+    @property
+    def failed_scans(self) -> int:
+        return sum(not r.ok for r in self.reports)
+
+    def timing(self) -> dict[str, float]:
+        s = self.scan_seconds * 1000.0
+        return {
+            "total_seconds": self.total_seconds,
+            "scan_median_ms": float(np.median(s)) if len(s) else float("nan"),
+            "scan_p95_ms": float(np.percentile(s, 95)) if len(s) else float("nan"),
+            "scan_max_ms": float(s.max()) if len(s) else float("nan"),
+        }
+
+
+def run_odometry(
+    sequence: Sequence,
+    pipeline: Pipeline,
+    limit: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> OdometryRun:
+    """Run ``pipeline`` over the first ``limit`` scans of ``sequence``."""
+    total = sequence.scan_count() if limit is None else min(limit, sequence.scan_count())
+    gt_lidar = sequence.ground_truth_lidar()
+    stamps, poses, reports = [], [], []
+    world_T_first = None
+    started = time.perf_counter()
+    for k, scan in enumerate(sequence.scans(total)):
+        if should_stop is not None and should_stop():
+            break
+        t0 = time.perf_counter()
+        pose, report = pipeline.process(scan)
+        report.seconds = time.perf_counter() - t0
+        stamp = scan.stamp_ns + int(round(pipeline.pose_offset_s * 1e9))
+        if world_T_first is None:
+            # Anchor the estimate at the ground truth of the first pose, as evaluation aligns it anyway.
+            world_T_first = gt_lidar.interpolate(np.array([stamp]))[0] @ np.linalg.inv(pose)
+        stamps.append(stamp)
+        poses.append(world_T_first @ pose @ sequence.lidar_T_imu)
+        reports.append(report)
+        if progress is not None:
+            progress(k + 1, total)
+    trajectory = Trajectory(np.array(stamps, dtype=np.int64), np.array(poses).reshape(-1, 4, 4))
+    return OdometryRun(trajectory, reports, time.perf_counter() - started)

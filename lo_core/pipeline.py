@@ -1,0 +1,183 @@
+"""lo_core's scan-to-scan LiDAR odometry, the paper's Fig. 1 in a few lines:
+
+    guess   = initialization (identity | constant velocity | IMU | ground truth)
+    points  = dewarp(scan)  (none | constant velocity | IMU)
+    feats   = features(points)  (planar / edge / point, by one of three curvatures)
+    pose    = registration(feats -> previous feats, from guess)
+
+Every choice comes from one :class:`~lo_core.config.PipelineConfig`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from lo_core import __version__
+from lo_core.config import PipelineConfig
+from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lidar_motion, twist_of_step
+from lo_core.features import extract_features
+from lo_core.imu_graph import ImuStates, imu_states_for
+from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
+from lo_core.matching import FeatureCloud, MatchSettings, feature_cloud, match_scans
+from lo_core.odometry import ScanReport
+from lo_core.registration import STATUS_NAMES, registration_codes
+from lo_core.sequence import Sequence
+from lo_core.types import NS_PER_S, Scan
+
+MIN_POINTS = 100
+
+
+class LidarOdometry:
+    name = "lo_core"
+    version = __version__
+    pose_offset_s = 0.0  # poses refer to the scan stamp (start of sweep)
+
+    def __init__(self, config: PipelineConfig, sequence: Sequence):
+        self.config = config
+        self.lidar = sequence.lidar
+        self.imu_T_lidar = sequence.imu_T_lidar
+        self.lidar_T_imu = sequence.lidar_T_imu
+        self._gt_lidar = sequence.ground_truth_lidar()
+        needs_imu = "imu" in (config.dewarp.method, config.initialization.method, config.initialization.guess)
+        self._imu = sequence.imu() if needs_imu else None
+        self._states: ImuStates | None = imu_states_for(sequence) if needs_imu else None
+        reg = config.registration
+        planar, robust, solver = registration_codes(reg.planar_residual, reg.robust, reg.solver)
+        feats = config.features
+        self._match = MatchSettings(
+            planar_residual=planar, epsilon=reg.epsilon, robust_code=robust, robust_scale=reg.robust_scale,
+            solver_code=solver, max_iterations=reg.max_iterations,
+            rotation_tolerance=reg.convergence_rotation, translation_tolerance=reg.convergence_translation,
+            min_associations=reg.min_associations,
+            radius={"planar": 2.0, "edge": 1.0, "point": reg.max_correspondence_distance},
+            use=tuple(feats.types),
+        )
+        # state carried from the previous scan
+        self._pose: np.ndarray | None = None  # first_lidar_T_lidar
+        self._stamp_ns: int | None = None
+        self._step: np.ndarray | None = None  # last estimated step
+        self._step_dt = 0.0
+        self._target: FeatureCloud | None = None
+        self._anchor: np.ndarray | None = None  # world_T_lidar of the first scan, from ground truth
+
+    def params(self) -> dict:
+        return self.config.model_dump(mode="json")
+
+    # ------------------------------------------------------------------ stages
+
+    def _gt_at(self, stamp_ns: int) -> np.ndarray:
+        return self._gt_lidar.interpolate(np.array([stamp_ns]))[0]
+
+    def _world_T_imu(self, lidar_pose_first: np.ndarray, source: str, stamp_ns: int) -> np.ndarray:
+        """Where IMU integration starts: ground truth (oracle) or the estimate."""
+        if source == "ground_truth":
+            return self._gt_at(stamp_ns) @ self.lidar_T_imu
+        return self._anchor @ lidar_pose_first @ self.lidar_T_imu
+
+    def initialization(self, scan: Scan, method: str) -> np.ndarray:
+        init = self.config.initialization
+        if self._pose is None or method == "identity":
+            return identity_guess()
+        dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
+        if method == "ground_truth":
+            return ground_truth_guess(self._gt_at(self._stamp_ns), self._gt_at(scan.stamp_ns))
+        if method == "constant_velocity":
+            if init.velocity_source == "ground_truth":
+                previous = self._stamp_ns - int(round(dt * NS_PER_S))
+                return ground_truth_guess(self._gt_at(previous), self._gt_at(self._stamp_ns))
+            return constant_velocity_guess(self._step, self._step_dt, dt)
+        if method == "imu":
+            start = self._world_T_imu(self._pose, init.velocity_source, self._stamp_ns)
+            return imu_guess(start, self._stamp_ns, scan.stamp_ns, self._imu, self._states, self.imu_T_lidar)
+        raise ValueError(f"unknown initialization {method!r}")
+
+    def dewarp(self, scan: Scan, guess_pose: np.ndarray) -> np.ndarray:
+        d = self.config.dewarp
+        if d.method == "none":
+            return scan.points
+        sweep = self.lidar.sweep_seconds
+        if d.method == "constant_velocity":
+            if d.velocity_source == "ground_truth":
+                before = scan.stamp_ns - int(round(sweep * NS_PER_S))
+                step = ground_truth_guess(self._gt_at(before), self._gt_at(scan.stamp_ns))
+                dt = sweep
+            elif self._step is not None:
+                step, dt = self._step, self._step_dt
+            else:
+                return scan.points
+            return dewarp_constant_velocity(scan.points, scan.t, twist_of_step(step, dt), sweep)
+        start = self._world_T_imu(guess_pose, d.velocity_source, scan.stamp_ns)
+        end_ns = scan.stamp_ns + int(round(sweep * NS_PER_S))
+        times, relative = imu_lidar_motion(start, scan.stamp_ns, end_ns, self._imu, self._states, self.imu_T_lidar)
+        return dewarp_with_poses(scan.points, scan.t, times, relative, sweep)
+
+    def features(self, scan: Scan, points: np.ndarray) -> FeatureCloud:
+        f, p = self.config.features, self.config.preprocess
+        feats = extract_features(
+            replace(scan, points=points), f.curvature, neighbours=f.neighbours, sectors=f.sectors,
+            max_edge=f.max_edge, max_planar=f.max_planar, max_point=f.max_point,
+            edge_threshold=f.edge_threshold, planar_threshold=f.planar_threshold,
+            occlusion_threshold=p.occlusion_threshold, parallel_threshold=p.parallel_threshold,
+            min_range=self.lidar.min_range if p.min_range is None else p.min_range,
+            max_range=self.lidar.max_range if p.max_range is None else p.max_range,
+        )
+        if f.all_points:
+            feats = replace(feats, point_idx=np.flatnonzero(feats.valid))
+        return feature_cloud(points, feats, self._match.radius)
+
+    # ------------------------------------------------------------------ one scan
+
+    def process(self, scan: Scan) -> tuple[np.ndarray, ScanReport]:
+        report = ScanReport(stamp_ns=scan.stamp_ns)
+        stages = report.stage_seconds
+        if self._anchor is None:
+            self._anchor = self._gt_at(scan.stamp_ns)
+        init = self.config.initialization
+        t = time.perf_counter()
+        method = init.guess if init.method == "none" else init.method
+        guess = self.initialization(scan, method)
+        previous = np.eye(4) if self._pose is None else self._pose
+        guess_pose = previous @ guess
+        stages["initialization"] = time.perf_counter() - t
+
+        finite = np.isfinite(scan.points).all(axis=1)
+        if init.method == "none":
+            return self._advance(scan, guess_pose, None), report
+        if finite.sum() < MIN_POINTS:
+            return self._fail(scan, guess_pose, report, f"only {int(finite.sum())} finite points")
+        if not finite.all():
+            scan = replace(scan, points=scan.points[finite], t=scan.t[finite], row=scan.row[finite],
+                           col=scan.col[finite], intensity=scan.intensity[finite])
+
+        t = time.perf_counter()
+        points = self.dewarp(scan, guess_pose)
+        stages["dewarp"] = time.perf_counter() - t
+        t = time.perf_counter()
+        cloud = self.features(scan, points)
+        stages["features"] = time.perf_counter() - t
+        if self._target is None:  # the first scan anchors the trajectory
+            return self._advance(scan, guess_pose, cloud), report
+
+        t = time.perf_counter()
+        result = match_scans(guess, cloud, self._target, self._match)
+        stages["registration"] = time.perf_counter() - t
+        report.iterations, report.cost, report.condition = result.iterations, result.cost, result.condition
+        report.correspondences = result.correspondences
+        if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
+            return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status], cloud)
+        return self._advance(scan, previous @ result.pose, cloud), report
+
+    def _fail(self, scan: Scan, guess_pose: np.ndarray, report: ScanReport, reason: str, cloud=None):
+        """Keep going from the motion model; the next scan matches against this one if it has features."""
+        report.ok, report.reason = False, reason
+        return self._advance(scan, guess_pose, cloud if cloud is not None else self._target), report
+
+    def _advance(self, scan: Scan, pose: np.ndarray, cloud: FeatureCloud | None) -> np.ndarray:
+        if self._pose is not None:
+            self._step = np.linalg.inv(self._pose) @ pose
+            self._step_dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
+        self._pose, self._stamp_ns, self._target = pose, scan.stamp_ns, cloud
+        return pose
