@@ -60,7 +60,8 @@ class LidarOdometry:
         self._stamp_ns: int | None = None
         self._step: np.ndarray | None = None  # last estimated step
         self._step_dt = 0.0
-        self._target: FeatureCloud | None = None
+        self._target: FeatureCloud | None = None  # features of the last registered scan
+        self._target_pose: np.ndarray | None = None  # ... and its pose
         self._anchor: np.ndarray | None = None  # world_T_lidar of the first scan, from ground truth
 
     def params(self) -> dict:
@@ -162,22 +163,25 @@ class LidarOdometry:
             return self._advance(scan, guess_pose, cloud), report
 
         t = time.perf_counter()
-        result = match_scans(guess, cloud, self._target, self._match)
+        result = match_scans(np.linalg.inv(self._target_pose) @ guess_pose, cloud, self._target, self._match)
         stages["registration"] = time.perf_counter() - t
         report.iterations, report.cost, report.condition = result.iterations, result.cost, result.condition
         report.correspondences = result.correspondences
         if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
-            return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status], cloud)
-        return self._advance(scan, previous @ result.pose, cloud), report
+            return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
+        return self._advance(scan, self._target_pose @ result.pose, cloud), report
 
-    def _fail(self, scan: Scan, guess_pose: np.ndarray, report: ScanReport, reason: str, cloud=None):
-        """Keep going from the motion model; the next scan matches against this one if it has features."""
+    def _fail(self, scan: Scan, guess_pose: np.ndarray, report: ScanReport, reason: str):
+        """Keep going from the motion model; the next scan matches against the last good one."""
         report.ok, report.reason = False, reason
-        return self._advance(scan, guess_pose, cloud if cloud is not None else self._target), report
+        return self._advance(scan, guess_pose, None), report
 
     def _advance(self, scan: Scan, pose: np.ndarray, cloud: FeatureCloud | None) -> np.ndarray:
+        """Record this scan's pose; with ``cloud``, it becomes the target of the next scan."""
         if self._pose is not None:
             self._step = np.linalg.inv(self._pose) @ pose
             self._step_dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
-        self._pose, self._stamp_ns, self._target = pose, scan.stamp_ns, cloud
+        self._pose, self._stamp_ns = pose, scan.stamp_ns
+        if cloud is not None:
+            self._target, self._target_pose = cloud, pose
         return pose

@@ -22,8 +22,17 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def echo_json(data: dict) -> None:
+    """Print one JSON object; NaN (e.g. no complete RTE window) becomes null, as JSON has no NaN."""
+    import json
+    import math
+
+    plain = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in data.items()}
+    typer.echo(json.dumps(plain, allow_nan=False))
+
+
 def _register_commands() -> None:
-    from lo_core.cli import datasets, evaluate, simulate  # noqa: F401  (registration side effect)
+    from lo_core.cli import datasets, evaluate, odometry, simulate  # noqa: F401  (registration side effect)
 
 
 _register_commands()

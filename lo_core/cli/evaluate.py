@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from enum import Enum
 from pathlib import Path
@@ -11,7 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from lo_core.cli import app, fail
+from lo_core.cli import app, echo_json, fail
 from lo_core.metrics import evaluate as evaluate_trajectories
 from lo_core.metrics import parse_window
 from lo_core.trajectory_files import TrajectoryFileError, read_trajectory
@@ -65,9 +64,7 @@ def evaluate(
     except ValueError as error:
         fail(str(error))
     if as_json:
-        # NaN (no complete RTE window) is not JSON; null is.
-        plain = {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in result.items()}
-        typer.echo(json.dumps(plain))
+        echo_json(result)
     else:
         _print_table(result, trajectory, gt)
 

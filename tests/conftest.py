@@ -1,0 +1,55 @@
+"""Shared fixtures: simulated sequences rendered once per test session."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+
+import pytest
+
+from lo_core.catalogue import open_sequence
+from lo_core.sequence import Sequence
+
+
+class RenderedSequence(Sequence):
+    """A catalogue sequence whose first scans are rendered once and replayed."""
+
+    def __init__(self, name: str, count: int):
+        self.source = open_sequence(name)
+        self.name, self.dataset = self.source.name, self.source.dataset
+        self.lidar, self.imu_noise, self.imu_T_lidar = self.source.lidar, self.source.imu_noise, self.source.imu_T_lidar
+        self._scans = list(self.source.scans(count))
+
+    def scans(self, limit=None):
+        return iter(self._scans[:limit])
+
+    def scan_count(self):
+        return len(self._scans)
+
+    def ground_truth(self):
+        return self.source.ground_truth()
+
+    def imu(self):
+        return self.source.imu()
+
+    def digest(self):
+        return f"{self.source.digest()}:{len(self._scans)}"
+
+
+@lru_cache(maxsize=None)
+def rendered(name: str, count: int) -> RenderedSequence:
+    return RenderedSequence(name, count)
+
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache(tmp_path_factory):
+    """Keep the IMU-graph cache of the tests out of the user's ~/.cache."""
+    path = tmp_path_factory.mktemp("lobench-cache")
+    old = os.environ.get("LOBENCH_CACHE_DIR")
+    os.environ["LOBENCH_CACHE_DIR"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("LOBENCH_CACHE_DIR", None)
+    else:
+        os.environ["LOBENCH_CACHE_DIR"] = old

@@ -1,0 +1,168 @@
+"""lo_core's LO pipeline end to end, each block switchable, and its failure handling."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import rendered
+from lo_core.catalogue import open_sequence
+from lo_core.config import PipelineConfig
+from lo_core.metrics import evaluate
+from lo_core.odometry import run_odometry
+from lo_core.pipeline import LidarOdometry
+from lo_core.se3 import rotation_angle, se3_inverse
+
+INDOOR = "synthetic_short/indoor_handheld_xt32"
+
+
+def step_error(trajectory, seq) -> float:
+    """RMSE of the scan-to-scan translation error, metres."""
+    return evaluate(trajectory, seq.ground_truth(), window="1")["rte_trans_m"]
+
+
+def config(**overrides) -> PipelineConfig:
+    return PipelineConfig.from_overrides(overrides={k.replace("__", "."): v for k, v in overrides.items()})
+
+
+def run(seq, limit=None, **overrides):
+    return run_odometry(seq, LidarOdometry(config(**overrides), seq), limit=limit)
+
+
+def test_structured_sequence_end_to_end_drifts_under_one_percent():
+    seq = rendered(INDOOR, 110)
+    result = run(seq, dewarp__method="imu")
+    metrics = evaluate(result.trajectory, seq.ground_truth(), window="10s")
+    gt = seq.ground_truth()
+    travelled = np.median([gt.path_length()[i + 100] - gt.path_length()[i] for i in range(10)])
+    assert metrics["rte_windows"] >= 5
+    assert metrics["rte_trans_m"] < 0.01 * travelled
+    assert result.failed_scans == 0
+    # and the estimate's stamps are the scan stamps, in the IMU (ground-truth body) frame
+    np.testing.assert_array_equal(result.trajectory.stamps_ns, gt.stamps_ns[:110])
+    np.testing.assert_allclose(result.trajectory.poses[0], gt.poses[0], atol=1e-9)
+
+
+def test_imu_dewarping_beats_no_dewarping_on_handheld_motion():
+    seq = rendered(INDOOR, 110)
+    with_imu = step_error(run(seq, limit=40, dewarp__method="imu").trajectory, seq)
+    without = step_error(run(seq, limit=40).trajectory, seq)
+    assert with_imu < 0.5 * without
+
+
+@pytest.mark.parametrize(
+    "residual, features",
+    [("point_to_plane", ["planar"]), ("plane_to_plane", ["planar"]), ("pseudo_point_to_plane", ["planar"]),
+     ("pseudo_plane_to_plane", ["planar"]), ("point_to_plane", ["planar", "edge"])],
+)
+def test_planar_residuals_recover_a_known_relative_pose(residual, features):
+    """Two undistorted scans of a campus, matched from identity to tight convergence
+    (the default stopping rule, 1e-3 rad, is itself ~0.06 deg)."""
+    seq = open_sequence("synthetic_short/campus_handheld_os1_64")
+    lo = LidarOdometry(config(registration__planar_residual=residual, registration__epsilon=0.0, features__types=features,
+                              registration__max_iterations=60, registration__convergence_rotation=1e-6,
+                              registration__convergence_translation=1e-5), seq)
+    gt = seq.ground_truth_lidar().poses
+    a, b = seq.render(20, static=True), seq.render(22, static=True)
+    from lo_core.matching import match_scans
+
+    truth = se3_inverse(gt[20]) @ gt[22]
+    result = match_scans(np.eye(4), lo.features(b, b.points), lo.features(a, a.points), lo._match)
+    err = se3_inverse(truth) @ result.pose
+    assert np.linalg.norm(truth[:3, 3]) > 0.15  # there was something to recover
+    assert np.linalg.norm(err[:3, 3]) < 0.01
+    assert np.degrees(rotation_angle(err[:3, :3].copy())) < 0.1
+
+
+def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():
+    # (epsilon = 1 equals point-to-point exactly at the residual level: tests/test_registration.py)
+    seq = rendered(INDOOR, 110)
+    base = run(seq, limit=6, features__types=["planar"]).trajectory.poses
+    pseudo0 = run(seq, limit=6, features__types=["planar"], registration__planar_residual="pseudo_point_to_plane",
+                  registration__epsilon=0.0).trajectory.poses
+    np.testing.assert_array_equal(base, pseudo0)
+    pseudo = run(seq, limit=6, features__types=["planar"], registration__planar_residual="pseudo_point_to_plane",
+                 registration__epsilon=0.5).trajectory.poses
+    assert not np.array_equal(base, pseudo)
+
+
+def test_initialization_none_reports_the_guess_itself():
+    seq = rendered(INDOOR, 110)
+    oracle = run(seq, limit=20, initialization__method="none", initialization__guess="ground_truth")
+    np.testing.assert_allclose(oracle.trajectory.poses, seq.ground_truth().poses[:20], atol=1e-9)
+    cv = run(seq, limit=20, initialization__method="none", initialization__guess="constant_velocity")
+    assert 0 < step_error(cv.trajectory, seq) < 0.05
+
+
+@pytest.mark.parametrize("method", ["identity", "constant_velocity", "imu", "ground_truth"])
+def test_every_initialization_runs(method):
+    seq = rendered(INDOOR, 110)
+    result = run(seq, limit=8, initialization__method=method, initialization__velocity_source="estimate")
+    assert result.failed_scans == 0
+    assert step_error(result.trajectory, seq) < 0.05
+
+
+@pytest.mark.parametrize("curvature", ["loam", "scanline_eigen", "nn_eigen"])
+def test_every_curvature_runs(curvature):
+    seq = rendered(INDOOR, 110)
+    result = run(seq, limit=6, features__curvature=curvature, features__types=["planar"])
+    assert result.failed_scans == 0
+    assert all(r.correspondences["planar"] >= 100 for r in result.reports[1:])
+
+
+def test_scan_reports_carry_diagnostics():
+    seq = rendered(INDOOR, 110)
+    reports = run(seq, limit=5).reports
+    for r in reports[1:]:
+        assert r.ok and r.iterations >= 1 and np.isfinite(r.cost) and r.condition >= 1.0
+        assert set(r.correspondences) == {"planar", "edge"}
+        assert {"features", "registration", "dewarp"} <= set(r.stage_seconds)
+
+
+class Corrupted:
+    """Wraps a sequence and spoils chosen scans."""
+
+    def __init__(self, seq, spoil):
+        self.seq, self.spoil = seq, spoil
+
+    def __getattr__(self, name):
+        return getattr(self.seq, name)
+
+    def scans(self, limit=None):
+        for k, scan in enumerate(self.seq.scans(limit)):
+            yield self.spoil.get(k, lambda s: s)(scan)
+
+
+def _empty(scan):
+    return replace(scan, points=np.zeros((0, 3)), t=np.zeros(0), row=np.zeros(0, np.int32),
+                   col=np.zeros(0, np.int32), intensity=np.zeros(0, np.float32))
+
+
+def _nan(scan):
+    points = scan.points.copy()
+    points[::50] = np.nan
+    points[1::97] = np.inf
+    return replace(scan, points=points)
+
+
+def _few(scan):
+    return replace(scan, points=scan.points[:150], t=scan.t[:150], row=scan.row[:150], col=scan.col[:150],
+                   intensity=scan.intensity[:150])
+
+
+def test_bad_scans_are_marked_failed_and_the_run_goes_on():
+    seq = rendered(INDOOR, 110)
+    bad = Corrupted(seq, {3: _empty, 5: _nan, 7: _few})
+    result = run_odometry(bad, LidarOdometry(config(initialization__method="constant_velocity",
+                                                     initialization__velocity_source="estimate"), bad), limit=12)
+    by_index = {k: r for k, r in enumerate(result.reports)}
+    assert not by_index[3].ok and "finite points" in by_index[3].reason
+    assert by_index[5].ok  # NaN points are dropped, the rest still registers
+    assert not by_index[7].ok and by_index[7].reason in ("too_few_associations", "diverged")
+    assert result.failed_scans == 2
+    assert np.isfinite(result.trajectory.poses).all() and len(result.trajectory) == 12
+    # re-initialised from the motion model: the scans after the failures are registered again
+    assert all(r.ok for r in result.reports[8:])
+    assert step_error(result.trajectory, seq) < 0.1
