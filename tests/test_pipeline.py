@@ -104,6 +104,19 @@ def test_every_initialization_runs(method):
     assert step_error(result.trajectory, seq) < 0.05
 
 
+@pytest.mark.parametrize("features, all_points", [(["point"], False), (["point"], True), (["planar", "edge", "point"], False)])
+def test_point_features_run(features, all_points):
+    seq = rendered(INDOOR, 110)
+    result = run(seq, limit=6, features__types=features, features__all_points=all_points,
+                 initialization__method="constant_velocity", initialization__velocity_source="ground_truth")
+    assert result.failed_scans == 0
+    assert all(r.correspondences["point"] >= 100 for r in result.reports[1:])
+    # point-to-point between differently sampled scans is the weakest residual (the paper's
+    # finding too); it must still beat standing still
+    steps = np.linalg.norm(np.diff(seq.ground_truth().positions[:6], axis=0), axis=1)
+    assert step_error(result.trajectory, seq) < 0.75 * np.sqrt(np.mean(steps**2))
+
+
 @pytest.mark.parametrize("curvature", ["loam", "scanline_eigen", "nn_eigen"])
 def test_every_curvature_runs(curvature):
     seq = rendered(INDOOR, 110)
@@ -147,6 +160,12 @@ def _nan(scan):
     return replace(scan, points=points)
 
 
+def _garbage(scan):
+    """Uniform noise in place of the world: nothing in it matches the previous scan."""
+    noise = np.random.default_rng(0).uniform(-30, 30, scan.points.shape)
+    return replace(scan, points=noise)
+
+
 def _few(scan):
     return replace(scan, points=scan.points[:150], t=scan.t[:150], row=scan.row[:150], col=scan.col[:150],
                    intensity=scan.intensity[:150])
@@ -154,15 +173,16 @@ def _few(scan):
 
 def test_bad_scans_are_marked_failed_and_the_run_goes_on():
     seq = rendered(INDOOR, 110)
-    bad = Corrupted(seq, {3: _empty, 5: _nan, 7: _few})
+    bad = Corrupted(seq, {3: _empty, 5: _nan, 7: _few, 9: _garbage})
     result = run_odometry(bad, LidarOdometry(config(initialization__method="constant_velocity",
                                                      initialization__velocity_source="estimate"), bad), limit=12)
     by_index = {k: r for k, r in enumerate(result.reports)}
     assert not by_index[3].ok and "finite points" in by_index[3].reason
     assert by_index[5].ok  # NaN points are dropped, the rest still registers
     assert not by_index[7].ok and by_index[7].reason in ("too_few_associations", "diverged")
-    assert result.failed_scans == 2
+    assert not by_index[9].ok
+    assert result.failed_scans == 3
     assert np.isfinite(result.trajectory.poses).all() and len(result.trajectory) == 12
     # re-initialised from the motion model: the scans after the failures are registered again
-    assert all(r.ok for r in result.reports[8:])
+    assert by_index[8].ok and all(r.ok for r in result.reports[10:])
     assert step_error(result.trajectory, seq) < 0.1
