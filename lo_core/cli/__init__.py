@@ -5,6 +5,9 @@ Each command lives in its own module and registers itself on :data:`app`.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
 import typer
 
 app = typer.Typer(
@@ -20,6 +23,23 @@ def fail(message: str, code: int = 2) -> None:
     """Print one clear error line to stderr and exit non-zero."""
     typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)
     raise typer.Exit(code)
+
+
+@contextmanager
+def scan_progress(description: str, total: int, disable: bool = False) -> Iterator[Callable[[int, int], None]]:
+    """A progress bar in scans/s; yields the ``progress(done, total)`` callback the jobs take."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[rate]} scans/s"), TimeRemainingColumn())
+    with Progress(*columns, disable=disable) as progress:
+        task = progress.add_task(description, total=total, rate="-")
+
+        def advance(done: int, _total: int) -> None:
+            elapsed = progress.tasks[0].elapsed or 1e-9
+            progress.update(task, completed=done, rate=f"{done / elapsed:.1f}")
+
+        yield advance
 
 
 def echo_json(data: dict) -> None:

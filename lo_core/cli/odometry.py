@@ -7,10 +7,9 @@ from pathlib import Path
 import typer
 import yaml
 from pydantic import ValidationError
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from lo_core.catalogue import UnknownSequenceError, open_sequence
-from lo_core.cli import app, echo_json, fail
+from lo_core.cli import app, echo_json, fail, scan_progress
 from lo_core.config import PipelineConfig
 from lo_core.run import PIPELINES, RunSpec, run_and_write
 from lo_core.sequence import Sequence
@@ -75,15 +74,7 @@ def odometry(
     sequence = open_source(source)
     spec = RunSpec(pipeline=pipeline, config=cfg, scans=scans, threads=threads, kiss_deskew=deskew)
     total = sequence.scan_count() if scans is None else min(scans, sequence.scan_count())
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[rate]} scans/s"), TimeRemainingColumn())
-    with Progress(*columns, disable=as_json) as progress:
-        task = progress.add_task(f"{pipeline} on {sequence.name}", total=total, rate="-")
-
-        def advance(done: int, _total: int) -> None:
-            elapsed = progress.tasks[0].elapsed or 1e-9
-            progress.update(task, completed=done, rate=f"{done / elapsed:.1f}")
-
+    with scan_progress(f"{pipeline} on {sequence.name}", total, disable=as_json) as advance:
         run, metrics = run_and_write(sequence, spec, out, progress=advance)
     summary = {"out": str(out), **run.timing(), "failed_scans": run.failed_scans, **metrics}
     if as_json:

@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from lo_core.catalogue import UnknownSequenceError, open_sequence
-from lo_core.cli import app, fail
+from lo_core.cli import app, fail, scan_progress
 
 
 @app.command()
@@ -31,15 +30,7 @@ def simulate(
         fail(str(e))
     limit = None if seconds is None else int(round(seconds * seq.lidar.rate_hz))
     total = seq.scan_count() if limit is None else min(limit, seq.scan_count())
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[rate]} scans/s"), TimeRemainingColumn())
-    with Progress(*columns, transient=False) as progress:
-        task = progress.add_task(f"simulating {name}", total=total, rate="-")
-
-        def advance(done: int, _total: int) -> None:
-            elapsed = progress.tasks[0].elapsed or 1e-9
-            progress.update(task, completed=done, rate=f"{done / elapsed:.1f}")
-
+    with scan_progress(f"simulating {name}", total) as advance:
         try:
             write_folder(seq, out, limit=limit, progress=advance, replace=force)
         except FileExistsError as e:
