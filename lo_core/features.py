@@ -30,7 +30,10 @@ neighbours all sit on one scan line (sparse-beam sensors, or many more
 columns than rows -- raise ``nn_neighbours`` there).
 
 Numba kernels take and return plain arrays; :func:`extract_features` wires
-them together for a :class:`~lo_core.types.Scan`.
+them together for a :class:`~lo_core.types.Scan`. The plane and line fits
+find each feature's neighbours among the features with
+:func:`self_k_nearest`, a grid search giving exactly the table a cKDTree
+query gave, several times faster on feature clouds.
 """
 
 from __future__ import annotations
@@ -154,7 +157,21 @@ def symmetric_eigen_3x3(a):
     the nearly repeated small eigenvalues of points on a line or a plane.
     """
     m = a.copy()
-    v = np.eye(3)
+    v = np.empty((3, 3))
+    _jacobi_3x3(m, v)
+    values = np.array([m[0, 0], m[1, 1], m[2, 2]])
+    order = np.argsort(values)
+    return values[order], v[:, order]
+
+
+@njit(cache=True)
+def _jacobi_3x3(m, v):
+    """In place: diagonalise the symmetric ``m`` by Jacobi rotations and store
+    the rotations' product (the eigenvectors, columns in the order of
+    ``m``'s diagonal) in ``v``. Allocation-free, for per-point kernels."""
+    for r in range(3):
+        for c in range(3):
+            v[r, c] = 1.0 if r == c else 0.0
     for _ in range(32):
         off = m[0, 1] ** 2 + m[0, 2] ** 2 + m[1, 2] ** 2
         diag = m[0, 0] ** 2 + m[1, 1] ** 2 + m[2, 2] ** 2
@@ -185,9 +202,143 @@ def symmetric_eigen_3x3(a):
                 vkp, vkq = v[k, p], v[k, q]
                 v[k, p] = c * vkp - s * vkq
                 v[k, q] = s * vkp + c * vkq
-    values = np.array([m[0, 0], m[1, 1], m[2, 2]])
-    order = np.argsort(values)
-    return values[order], v[:, order]
+
+
+@njit(cache=True)
+def _jacobi_rotation(app, aqq, apq, arp, arq):
+    """One rotation of :func:`_jacobi_3x3` zeroing ``m[p, q]`` (``r`` is the
+    third index): the new ``m[p,p], m[q,q], m[r,p], m[r,q]`` and (c, s)."""
+    theta = (aqq - app) / (2.0 * apq)
+    if abs(theta) > 1e150:
+        t = 0.5 / theta
+    else:
+        t = np.sign(theta) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+        if theta == 0.0:
+            t = 1.0
+    c = 1.0 / np.sqrt(t * t + 1.0)
+    s = t * c
+    return app - t * apq, aqq + t * apq, c * arp - s * arq, s * arp + c * arq, c, s
+
+
+@njit(cache=True)
+def _jacobi_symmetric_3x3(m, v):
+    """:func:`_jacobi_3x3` for a symmetric ``m``, operation for operation (so
+    bit for bit) but on scalars held in registers, about twice as fast; reads
+    the upper triangle only."""
+    a00, a01, a02, a11, a12, a22 = m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]
+    v00, v01, v02 = 1.0, 0.0, 0.0
+    v10, v11, v12 = 0.0, 1.0, 0.0
+    v20, v21, v22 = 0.0, 0.0, 1.0
+    for _ in range(32):
+        off = a01**2 + a02**2 + a12**2
+        diag = a00**2 + a11**2 + a22**2
+        if off <= 1e-36 * diag or off == 0.0:
+            break
+        if a01 != 0.0:  # (p, q, r) = (0, 1, 2)
+            a00, a11, a02, a12, c, s = _jacobi_rotation(a00, a11, a01, a02, a12)
+            a01 = 0.0
+            v00, v01 = c * v00 - s * v01, s * v00 + c * v01
+            v10, v11 = c * v10 - s * v11, s * v10 + c * v11
+            v20, v21 = c * v20 - s * v21, s * v20 + c * v21
+        if a02 != 0.0:  # (0, 2, 1)
+            a00, a22, a01, a12, c, s = _jacobi_rotation(a00, a22, a02, a01, a12)
+            a02 = 0.0
+            v00, v02 = c * v00 - s * v02, s * v00 + c * v02
+            v10, v12 = c * v10 - s * v12, s * v10 + c * v12
+            v20, v22 = c * v20 - s * v22, s * v20 + c * v22
+        if a12 != 0.0:  # (1, 2, 0)
+            a11, a22, a01, a02, c, s = _jacobi_rotation(a11, a22, a12, a01, a02)
+            a12 = 0.0
+            v01, v02 = c * v01 - s * v02, s * v01 + c * v02
+            v11, v12 = c * v11 - s * v12, s * v11 + c * v12
+            v21, v22 = c * v21 - s * v22, s * v21 + c * v22
+    m[0, 0], m[1, 1], m[2, 2] = a00, a11, a22
+    m[0, 1] = m[1, 0] = a01
+    m[0, 2] = m[2, 0] = a02
+    m[1, 2] = m[2, 1] = a12
+    v[0, 0], v[0, 1], v[0, 2] = v00, v01, v02
+    v[1, 0], v[1, 1], v[1, 2] = v10, v11, v12
+    v[2, 0], v[2, 1], v[2, 2] = v20, v21, v22
+
+
+@njit(cache=True)
+def _jacobi_symmetric_batch(upper, vectors, count):
+    """:func:`_jacobi_symmetric_3x3` on ``count`` matrices at once, bit for
+    bit: ``upper`` (B, 6) holds ``m00, m01, m02, m11, m12, m22`` per matrix and
+    is diagonalised in place; ``vectors`` (B, 9) receives the eigenvectors,
+    row-major. Each sweep runs over all unconverged matrices, so the long
+    division/square-root chains of different matrices overlap in the CPU
+    instead of running one after another."""
+    active = np.arange(count)
+    for b in range(count):
+        for e in range(9):
+            vectors[b, e] = 1.0 if e % 4 == 0 else 0.0
+    n_active = count
+    for _ in range(32):
+        kept = 0
+        for t in range(n_active):
+            b = active[t]
+            a00, a01, a02 = upper[b, 0], upper[b, 1], upper[b, 2]
+            a11, a12, a22 = upper[b, 3], upper[b, 4], upper[b, 5]
+            off = a01**2 + a02**2 + a12**2
+            diag = a00**2 + a11**2 + a22**2
+            if off <= 1e-36 * diag or off == 0.0:
+                continue
+            v00, v01, v02 = vectors[b, 0], vectors[b, 1], vectors[b, 2]
+            v10, v11, v12 = vectors[b, 3], vectors[b, 4], vectors[b, 5]
+            v20, v21, v22 = vectors[b, 6], vectors[b, 7], vectors[b, 8]
+            if a01 != 0.0:  # (p, q, r) = (0, 1, 2)
+                a00, a11, a02, a12, c, s = _jacobi_rotation(a00, a11, a01, a02, a12)
+                a01 = 0.0
+                v00, v01 = c * v00 - s * v01, s * v00 + c * v01
+                v10, v11 = c * v10 - s * v11, s * v10 + c * v11
+                v20, v21 = c * v20 - s * v21, s * v20 + c * v21
+            if a02 != 0.0:  # (0, 2, 1)
+                a00, a22, a01, a12, c, s = _jacobi_rotation(a00, a22, a02, a01, a12)
+                a02 = 0.0
+                v00, v02 = c * v00 - s * v02, s * v00 + c * v02
+                v10, v12 = c * v10 - s * v12, s * v10 + c * v12
+                v20, v22 = c * v20 - s * v22, s * v20 + c * v22
+            if a12 != 0.0:  # (1, 2, 0)
+                a11, a22, a01, a02, c, s = _jacobi_rotation(a11, a22, a12, a01, a02)
+                a12 = 0.0
+                v01, v02 = c * v01 - s * v02, s * v01 + c * v02
+                v11, v12 = c * v11 - s * v12, s * v11 + c * v12
+                v21, v22 = c * v21 - s * v22, s * v21 + c * v22
+            upper[b, 0], upper[b, 1], upper[b, 2] = a00, a01, a02
+            upper[b, 3], upper[b, 4], upper[b, 5] = a11, a12, a22
+            vectors[b, 0], vectors[b, 1], vectors[b, 2] = v00, v01, v02
+            vectors[b, 3], vectors[b, 4], vectors[b, 5] = v10, v11, v12
+            vectors[b, 6], vectors[b, 7], vectors[b, 8] = v20, v21, v22
+            active[kept] = b
+            kept += 1
+        n_active = kept
+        if n_active == 0:
+            break
+
+
+@njit(cache=True)
+def _float_less(a, b):
+    """Numba's (and NumPy's) sort order for floats: NaN last."""
+    return a < b or (np.isnan(b) and not np.isnan(a))
+
+
+@njit(cache=True)
+def _diagonal_order(m, order):
+    """``order`` := ``np.argsort([m[0,0], m[1,1], m[2,2]])`` (a stable
+    insertion sort, which is what ``np.argsort`` runs on three values)."""
+    order[0] = 0
+    order[1] = 1
+    order[2] = 2
+    for i in range(1, 3):
+        k = order[i]
+        value = m[k, k]
+        j = i
+        while j > 0 and _float_less(value, m[order[j - 1], order[j - 1]]):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+
 
 # --------------------------------------------------------------------------- scores
 
@@ -277,7 +428,12 @@ def nn_eigen_score(points, row, neighbour_idx, min_lines):
 
 @njit(cache=True)
 def _distinct_rows(row, members, count):
-    seen = np.empty(count, dtype=row.dtype)
+    return _count_distinct_rows(row, members, count, np.empty(count, dtype=row.dtype))
+
+
+@njit(cache=True)
+def _count_distinct_rows(row, members, count, seen):
+    """Distinct ``row`` values among ``members[:count]``; ``seen`` is scratch of length >= count."""
     distinct = 0
     for m in range(count):
         r = row[members[m]]
@@ -295,7 +451,6 @@ def _distinct_rows(row, members, count):
 # --------------------------------------------------------------------------- selection
 
 
-@njit(cache=True)
 def select_features(
     scores, valid, line_starts, line_ends, n_sectors, n, max_edge, max_planar, max_point,
     edge_threshold, planar_threshold,
@@ -309,17 +464,88 @@ def select_features(
     neighbours each side unavailable (LOAM's non-maximum suppression), so
     edges are never planar and features spread out. Point features are the
     sector's edge and planar locations, thinned evenly to ``max_point``.
+    Equal scores rank by index (lower first among planar candidates, higher
+    first among edge candidates, as a stable sort would). Lines must not
+    overlap (scan lines and their segments never do).
+
+    The ranking is one NumPy argsort (vectorised, several times faster than
+    sorting each sector in Numba) of the scores that can be picked at all
+    -- finite, valid, and beyond a threshold -- which also keeps out the
+    NaNs that would drop NumPy onto a ten times slower path.
     """
+    scores = np.ascontiguousarray(scores, dtype=np.float64)
+    valid = np.ascontiguousarray(valid, dtype=np.bool_)
+    # what the edge and planar loops accept, as they test it (a NaN threshold accepts all)
+    pickable = ~(scores <= edge_threshold) | (scores < planar_threshold)
+    candidates = np.flatnonzero(valid & np.isfinite(scores) & pickable)
+    order = candidates[np.argsort(scores[candidates])]
+    return select_features_in_order(
+        order, scores, valid,
+        np.ascontiguousarray(line_starts, dtype=np.int64), np.ascontiguousarray(line_ends, dtype=np.int64),
+        n_sectors, n, max_edge, max_planar, max_point, edge_threshold, planar_threshold,
+    )
+
+
+@njit(cache=True)
+def select_features_in_order(
+    order, scores, valid, line_starts, line_ends, n_sectors, n, max_edge, max_planar, max_point,
+    edge_threshold, planar_threshold,
+):
+    """:func:`select_features`, given ``order``: indices of (at least) every
+    point that may be picked -- valid, finite score above ``edge_threshold``
+    or below ``planar_threshold`` -- ascending by score, ties in any order.
+    Other points in ``order`` are ignored."""
     count = scores.shape[0]
     available = valid.copy()
     for i in range(count):
         if not np.isfinite(scores[i]):
             available[i] = False
+    n_lines = line_starts.shape[0]
+    sector_of = np.full(count, -1, dtype=np.int64)
+    for line in range(n_lines):
+        s0 = line_starts[line]
+        s1 = line_ends[line]
+        for sector in range(n_sectors):
+            a = s0 + ((s1 - s0) * sector) // n_sectors
+            b = s0 + ((s1 - s0) * (sector + 1)) // n_sectors
+            for i in range(a, b):
+                sector_of[i] = line * n_sectors + sector
+
+    # Candidates (available points, by score then index) grouped by sector,
+    # by a counting sort that keeps the global order within each sector.
+    n_total = n_lines * n_sectors
+    bounds = np.zeros(n_total + 1, dtype=np.int64)
+    for r in range(order.shape[0]):
+        i = order[r]
+        if available[i] and sector_of[i] >= 0:
+            bounds[sector_of[i] + 1] += 1
+    for s in range(n_total):
+        bounds[s + 1] += bounds[s]
+    cursor = bounds[:-1].copy()
+    candidates = np.empty(bounds[n_total], dtype=np.int64)
+    for r in range(order.shape[0]):
+        i = order[r]
+        if available[i] and sector_of[i] >= 0:
+            candidates[cursor[sector_of[i]]] = i
+            cursor[sector_of[i]] += 1
+    start = 0
+    while start < candidates.shape[0]:  # equal scores (in one sector) -> index order
+        stop = start + 1
+        while (
+            stop < candidates.shape[0]
+            and scores[candidates[stop]] == scores[candidates[start]]
+            and sector_of[candidates[stop]] == sector_of[candidates[start]]
+        ):
+            stop += 1
+        if stop - start > 1:
+            candidates[start:stop] = np.sort(candidates[start:stop])
+        start = stop
+
     is_edge = np.zeros(count, dtype=np.bool_)
     is_planar = np.zeros(count, dtype=np.bool_)
     is_point = np.zeros(count, dtype=np.bool_)
     picked = np.empty(count, dtype=np.int64)
-    for line in range(line_starts.shape[0]):
+    for line in range(n_lines):
         s0 = line_starts[line]
         s1 = line_ends[line]
         for sector in range(n_sectors):
@@ -327,14 +553,13 @@ def select_features(
             b = s0 + ((s1 - s0) * (sector + 1)) // n_sectors
             if b <= a:
                 continue
-            order = np.argsort(scores[a:b], kind="mergesort") + a  # NaNs last
+            first = bounds[line * n_sectors + sector]
+            last = bounds[line * n_sectors + sector + 1]
             taken = 0
-            for k in range(b - a - 1, -1, -1):
+            for k in range(last - 1, first - 1, -1):
                 if taken >= max_edge:
                     break
-                i = order[k]
-                if np.isnan(scores[i]):
-                    continue
+                i = candidates[k]
                 if scores[i] <= edge_threshold:
                     break
                 if available[i]:
@@ -343,11 +568,11 @@ def select_features(
                     for j in range(max(s0, i - n), min(s1, i + n + 1)):
                         available[j] = False
             taken = 0
-            for k in range(b - a):
+            for k in range(first, last):
                 if taken >= max_planar:
                     break
-                i = order[k]
-                if not scores[i] < planar_threshold:  # also stops at the NaNs
+                i = candidates[k]
+                if not scores[i] < planar_threshold:
                     break
                 if available[i]:
                     is_planar[i] = True
@@ -384,22 +609,60 @@ def fit_plane_normals(cloud, cloud_row, neighbour_idx, min_points, min_lines, ma
     centroids = np.zeros((q_count, 3))
     valid = np.zeros(q_count, dtype=np.bool_)
     members = np.empty(k, dtype=np.int64)
-    for q in range(q_count):
-        found = _found_neighbours(neighbour_idx[q], m_count, members)
-        if found < min_points or _distinct_rows(cloud_row, members, found) < min_lines:
-            continue
-        centroid, scatter = _mean_and_scatter(cloud, members, found)
-        normal = symmetric_eigen_3x3(scatter)[1][:, 0].copy()
-        spread = 0.0
-        for m in range(found):
-            spread += abs(np.dot(normal, cloud[members[m]] - centroid))
-        if spread / found > max_mean_distance:
-            continue
-        if normal[0] * centroid[0] + normal[1] * centroid[1] + normal[2] * centroid[2] > 0.0:
-            normal = -normal
-        normals[q] = normal
-        centroids[q] = centroid
-        valid[q] = True
+    seen = np.empty(k, dtype=cloud_row.dtype)
+    centroid = np.empty(3)
+    scatter = np.empty((3, 3))
+    order = np.empty(3, dtype=np.int64)
+    # Blocks of queries: scatters first, then their eigen problems in one batch.
+    block = 256
+    block_query = np.empty(block, dtype=np.int64)
+    block_centroid = np.empty((block, 3))
+    block_upper = np.empty((block, 6))
+    block_vectors = np.empty((block, 9))
+    for q0 in range(0, q_count, block):
+        queued = 0
+        for q in range(q0, min(q0 + block, q_count)):
+            found = _found_neighbours(neighbour_idx[q], m_count, members)
+            if found < min_points or _count_distinct_rows(cloud_row, members, found, seen) < min_lines:
+                continue
+            _mean_and_scatter_into(cloud, members, found, centroid, scatter)
+            block_query[queued] = q
+            for d in range(3):
+                block_centroid[queued, d] = centroid[d]
+            block_upper[queued, 0] = scatter[0, 0]
+            block_upper[queued, 1] = scatter[0, 1]
+            block_upper[queued, 2] = scatter[0, 2]
+            block_upper[queued, 3] = scatter[1, 1]
+            block_upper[queued, 4] = scatter[1, 2]
+            block_upper[queued, 5] = scatter[2, 2]
+            queued += 1
+        _jacobi_symmetric_batch(block_upper, block_vectors, queued)
+        for t in range(queued):
+            q = block_query[t]
+            found = _found_neighbours(neighbour_idx[q], m_count, members)
+            scatter[0, 0] = block_upper[t, 0]
+            scatter[1, 1] = block_upper[t, 3]
+            scatter[2, 2] = block_upper[t, 5]
+            _diagonal_order(scatter, order)
+            n0 = block_vectors[t, order[0]]
+            n1 = block_vectors[t, 3 + order[0]]
+            n2 = block_vectors[t, 6 + order[0]]
+            c0, c1, c2 = block_centroid[t, 0], block_centroid[t, 1], block_centroid[t, 2]
+            spread = 0.0
+            for m in range(found):
+                p = members[m]
+                spread += abs(n0 * (cloud[p, 0] - c0) + n1 * (cloud[p, 1] - c1) + n2 * (cloud[p, 2] - c2))
+            if spread / found > max_mean_distance:
+                continue
+            if n0 * c0 + n1 * c1 + n2 * c2 > 0.0:
+                n0, n1, n2 = -n0, -n1, -n2
+            normals[q, 0] = n0
+            normals[q, 1] = n1
+            normals[q, 2] = n2
+            centroids[q, 0] = c0
+            centroids[q, 1] = c1
+            centroids[q, 2] = c2
+            valid[q] = True
     return normals, centroids, valid
 
 
@@ -418,21 +681,42 @@ def fit_edge_directions(cloud, neighbour_idx, min_points, min_linearity):
     centroids = np.zeros((q_count, 3))
     valid = np.zeros(q_count, dtype=np.bool_)
     members = np.empty(k, dtype=np.int64)
+    centroid = np.empty(3)
+    scatter = np.empty((3, 3))
+    vectors = np.empty((3, 3))
+    order = np.empty(3, dtype=np.int64)
     for q in range(q_count):
         found = _found_neighbours(neighbour_idx[q], m_count, members)
         if found < min_points:
             continue
-        centroid, scatter = _mean_and_scatter(cloud, members, found)
-        values, vectors = symmetric_eigen_3x3(scatter)
-        if not values[2] > min_linearity * values[1]:
+        _mean_and_scatter_into(cloud, members, found, centroid, scatter)
+        _jacobi_symmetric_3x3(scatter, vectors)
+        _diagonal_order(scatter, order)
+        if not scatter[order[2], order[2]] > min_linearity * scatter[order[1], order[1]]:
             continue
-        direction = vectors[:, 2].copy()
-        if direction[np.argmax(np.abs(direction))] < 0.0:
-            direction = -direction
-        directions[q] = direction
-        centroids[q] = centroid
+        c = order[2]
+        largest = _argmax_abs3(vectors[0, c], vectors[1, c], vectors[2, c])
+        sign = -1.0 if vectors[largest, c] < 0.0 else 1.0
+        for d in range(3):
+            directions[q, d] = sign * vectors[d, c]
+            centroids[q, d] = centroid[d]
         valid[q] = True
     return directions, centroids, valid
+
+
+@njit(cache=True)
+def _argmax_abs3(a, b, c):
+    """``np.argmax(np.abs([a, b, c]))``: the first largest, or the first NaN."""
+    values = (abs(a), abs(b), abs(c))
+    best = 0
+    if np.isnan(values[0]):
+        return 0
+    for i in range(1, 3):
+        if np.isnan(values[i]):
+            return i
+        if values[i] > values[best]:
+            best = i
+    return best
 
 
 @njit(cache=True)
@@ -446,16 +730,171 @@ def _found_neighbours(neighbours, missing, members):
 
 
 @njit(cache=True)
-def _mean_and_scatter(cloud, members, count):
-    centroid = np.zeros(3)
+def _mean_and_scatter_into(cloud, members, count, centroid, scatter):
+    """Mean and ``1/count sum (p - mean)(p - mean)^T`` of ``cloud[members[:count]]``,
+    written into the (3,) and (3, 3) buffers."""
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
     for m in range(count):
-        centroid += cloud[members[m]]
-    centroid /= count
-    scatter = np.zeros((3, 3))
+        p = members[m]
+        c0 += cloud[p, 0]
+        c1 += cloud[p, 1]
+        c2 += cloud[p, 2]
+    c0 /= count
+    c1 /= count
+    c2 /= count
+    s00 = s01 = s02 = s11 = s12 = s22 = 0.0
     for m in range(count):
-        d = cloud[members[m]] - centroid
-        scatter += np.outer(d, d)
-    return centroid, scatter / count
+        p = members[m]
+        d0 = cloud[p, 0] - c0
+        d1 = cloud[p, 1] - c1
+        d2 = cloud[p, 2] - c2
+        s00 += d0 * d0
+        s01 += d0 * d1
+        s02 += d0 * d2
+        s11 += d1 * d1
+        s12 += d1 * d2
+        s22 += d2 * d2
+    centroid[0] = c0
+    centroid[1] = c1
+    centroid[2] = c2
+    scatter[0, 0] = s00 / count
+    scatter[0, 1] = scatter[1, 0] = s01 / count
+    scatter[0, 2] = scatter[2, 0] = s02 / count
+    scatter[1, 1] = s11 / count
+    scatter[1, 2] = scatter[2, 1] = s12 / count
+    scatter[2, 2] = s22 / count
+
+
+@njit(cache=True)
+def self_k_nearest(cloud, k, radius):
+    """For every point of ``cloud``, its ``k`` nearest points of ``cloud``
+    (itself included) closer than ``radius``: ``cKDTree(cloud).query(cloud, k,
+    distance_upper_bound=radius)[1]`` as a (N, k) int64 table.
+
+    Rows are sorted by distance, ties by index; ``N`` pads missing neighbours.
+    Like the tree's, the bound is strict, and points that are not finite are
+    nobody's neighbour and have none. Needs a finite ``radius > 0``.
+
+    The search runs on a dense grid of square x-y columns, about a quarter
+    of ``radius`` wide (wider if the cloud's footprint would need too many),
+    visited in square rings of growing size around the query's column until
+    no unseen column can hold a closer point -- feature clouds are dense
+    near the sensor, where the k nearest are much closer than the radius.
+    Columns are stored x-major, so a run of columns along y is one
+    contiguous stretch of points, scanned without branching on columns.
+    """
+    n = cloud.shape[0]
+    out = np.full((n, k), n, dtype=np.int64)
+    if k <= 0:
+        return out
+    finite = np.empty(n, dtype=np.bool_)
+    x_lo = y_lo = np.inf
+    x_hi = y_hi = -np.inf
+    for i in range(n):
+        finite[i] = np.isfinite(cloud[i, 0]) and np.isfinite(cloud[i, 1]) and np.isfinite(cloud[i, 2])
+        if finite[i]:
+            x_lo = min(x_lo, cloud[i, 0])
+            x_hi = max(x_hi, cloud[i, 0])
+            y_lo = min(y_lo, cloud[i, 1])
+            y_hi = max(y_hi, cloud[i, 1])
+    if not x_lo <= x_hi:
+        return out
+    max_cells = 8 * n + 16384
+    cell = 0.25 * radius
+    area = (x_hi - x_lo + cell) * (y_hi - y_lo + cell)
+    if area > max_cells * cell * cell:
+        cell = np.sqrt(area / max_cells)
+    while (np.floor((x_hi - x_lo) / cell) + 1.0) * (np.floor((y_hi - y_lo) / cell) + 1.0) > max_cells:
+        cell *= 1.125
+    nx = np.int64(np.floor((x_hi - x_lo) / cell)) + 1
+    ny = np.int64(np.floor((y_hi - y_lo) / cell)) + 1
+
+    # Counting sort of the points by column, each column in index order.
+    col_x = np.zeros(n, dtype=np.int64)
+    col_y = np.zeros(n, dtype=np.int64)
+    starts = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(n):
+        if finite[i]:
+            col_x[i] = min(np.int64((cloud[i, 0] - x_lo) / cell), nx - 1)
+            col_y[i] = min(np.int64((cloud[i, 1] - y_lo) / cell), ny - 1)
+            starts[col_x[i] * ny + col_y[i] + 1] += 1
+    for c in range(1, nx * ny + 1):
+        starts[c] += starts[c - 1]
+    cursor = starts[:-1].copy()
+    sorted_xyz = np.empty((starts[nx * ny], 3))
+    sorted_id = np.empty(starts[nx * ny], dtype=np.int64)
+    for i in range(n):
+        if finite[i]:
+            c = col_x[i] * ny + col_y[i]
+            s = cursor[c]
+            cursor[c] += 1
+            sorted_xyz[s, 0] = cloud[i, 0]
+            sorted_xyz[s, 1] = cloud[i, 1]
+            sorted_xyz[s, 2] = cloud[i, 2]
+            sorted_id[s] = i
+
+    r_sq = radius * radius
+    # Columns more than this many away cannot hold a point within the radius
+    # (one extra for rounding in the column of a point).
+    reach_cols = np.int64(np.ceil(radius / cell)) + 1
+    # Shrinks the stopping distance well past any rounding of the column bounds.
+    tolerance = 1e-6 * cell
+    best_sq = np.empty(k)
+    best_id = np.empty(k, dtype=np.int64)
+    for q in range(n):
+        if not finite[q]:
+            continue
+        qx, qy, qz = cloud[q, 0], cloud[q, 1], cloud[q, 2]
+        cx, cy = col_x[q], col_y[q]
+        left = x_lo + cx * cell
+        bottom = y_lo + cy * cell
+        margin = max(min(qx - left, left + cell - qx, qy - bottom, bottom + cell - qy), 0.0)
+        found = 0
+        limit = r_sq  # squared distance a point must be within (strictly) to count
+        for r in range(1, reach_cols + 1):
+            # Square ring r around the query's column (ring 1 includes the
+            # column itself); stop once nothing unseen can be closer.
+            if r > 1:
+                reach = margin + (r - 1) * cell - tolerance
+                if found == k and reach > 0.0 and best_sq[k - 1] < reach * reach:
+                    break
+            for ix in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                full = r == 1 or ix == cx - r or ix == cx + r
+                for part in range(1 if full else 2):
+                    if full:
+                        y0, y1 = max(cy - r, 0), min(cy + r, ny - 1)
+                    else:
+                        y0 = y1 = cy - r if part == 0 else cy + r
+                        if y0 < 0 or y0 >= ny:
+                            continue
+                    for s in range(starts[ix * ny + y0], starts[ix * ny + y1 + 1]):
+                        dx = sorted_xyz[s, 0] - qx
+                        dy = sorted_xyz[s, 1] - qy
+                        dz = sorted_xyz[s, 2] - qz
+                        d_sq = dx * dx + dy * dy + dz * dz
+                        if d_sq > limit or not d_sq < r_sq:
+                            continue
+                        j = sorted_id[s]
+                        if found == k and d_sq == best_sq[k - 1] and j > best_id[k - 1]:
+                            continue
+                        m = found if found < k else k - 1
+                        while m > 0 and (
+                            best_sq[m - 1] > d_sq or (best_sq[m - 1] == d_sq and best_id[m - 1] > j)
+                        ):
+                            best_sq[m] = best_sq[m - 1]
+                            best_id[m] = best_id[m - 1]
+                            m -= 1
+                        best_sq[m] = d_sq
+                        best_id[m] = j
+                        if found < k:
+                            found += 1
+                        if found == k:
+                            limit = best_sq[k - 1]
+        for m in range(found):
+            out[q, m] = best_id[m]
+    return out
 
 
 # --------------------------------------------------------------------------- wiring
@@ -580,23 +1019,30 @@ def extract_features(
     edge_ok = np.zeros(len(edge_idx), dtype=bool)
     if fit_geometry and len(planar_idx):
         planar_points = points[planar_idx]
-        k = min(plane_neighbours, len(planar_idx))
-        _, idx = cKDTree(planar_points).query(planar_points, k=k, distance_upper_bound=plane_radius)
+        idx = feature_neighbours(planar_points, min(plane_neighbours, len(planar_idx)), plane_radius)
         normals, plane_centroids, plane_ok = fit_plane_normals(
-            planar_points, row[planar_idx], _as_neighbour_table(idx), plane_neighbours, plane_min_lines,
-            plane_max_mean_distance,
+            planar_points, row[planar_idx], idx, plane_neighbours, plane_min_lines, plane_max_mean_distance,
         )
     if fit_geometry and len(edge_idx):
         edge_points = points[edge_idx]
-        k = min(edge_neighbours, len(edge_idx))
-        _, idx = cKDTree(edge_points).query(edge_points, k=k, distance_upper_bound=edge_radius)
+        idx = feature_neighbours(edge_points, min(edge_neighbours, len(edge_idx)), edge_radius)
         directions, edge_centroids, edge_ok = fit_edge_directions(
-            edge_points, _as_neighbour_table(idx), edge_min_points, edge_min_linearity
+            edge_points, idx, edge_min_points, edge_min_linearity
         )
     return ScanFeatures(
         valid, score, edge_idx, planar_idx, point_idx, normals, plane_centroids, plane_ok,
         directions, edge_centroids, edge_ok,
     )
+
+
+def feature_neighbours(cloud: np.ndarray, k: int, radius: float) -> np.ndarray:
+    """``cKDTree(cloud).query(cloud, k, distance_upper_bound=radius)[1]`` as a
+    (N, k) int64 table, by :func:`self_k_nearest` where it applies (the tree
+    handles the odd arguments: ``k < 1``, a radius that is not finite and positive)."""
+    if k >= 1 and 0.0 < radius < np.inf:
+        return self_k_nearest(cloud, k, float(radius))
+    _, idx = cKDTree(cloud).query(cloud, k=k, distance_upper_bound=radius)
+    return _as_neighbour_table(idx)
 
 
 def _as_neighbour_table(idx: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from numba import njit
 from scipy.spatial import cKDTree
 
 from lo_core import features as F
@@ -147,7 +148,8 @@ def slow_select(scores, valid, starts, ends, sectors, n, max_edge, max_planar, m
             a, b = s0 + (s1 - s0) * s // sectors, s0 + (s1 - s0) * (s + 1) // sectors
             members = [i for i in range(a, b) if np.isfinite(scores[i])]
             for pool, ranked, accept, cap in (
-                (edges, sorted(members, key=lambda i: -scores[i]), lambda v: v > edge_thr, max_edge),
+                # equal scores: the higher index first among edges (LOAM walks a stable sort backwards)
+                (edges, sorted(members, key=lambda i: (-scores[i], -i)), lambda v: v > edge_thr, max_edge),
                 (planars, sorted(members, key=lambda i: scores[i]), lambda v: v < planar_thr, max_planar),
             ):
                 picked = 0
@@ -162,6 +164,53 @@ def slow_select(scores, valid, starts, ends, sectors, n, max_edge, max_planar, m
             keep = min(len(union), max_point)
             points.update(union[m * len(union) // keep] for m in range(keep))
     return [np.array(sorted(x), dtype=np.int64) for x in (edges, planars, points)]
+
+
+def slow_self_k_nearest(cloud, k, radius):
+    """Brute force: per point, the k smallest (squared distance, index) strictly
+    within ``radius`` among the finite points, padded with ``len(cloud)``."""
+    n = len(cloud)
+    out = np.full((n, k), n, dtype=np.int64)
+    finite = np.flatnonzero(np.isfinite(cloud).all(axis=1))
+    for q in finite:
+        d = cloud[finite] - cloud[q]
+        d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]  # the kernel's rounding
+        inside = d_sq < radius * radius
+        ranked = np.lexsort((finite[inside], d_sq[inside]))[:k]
+        out[q, : len(ranked)] = finite[inside][ranked]
+    return out
+
+
+def ckdtree_neighbours(cloud, k, radius):
+    """The neighbour table extract_features used to get from scipy."""
+    _, idx = cKDTree(cloud).query(cloud, k=k, distance_upper_bound=radius)
+    return np.asarray(idx, dtype=np.int64).reshape(len(cloud), -1)
+
+
+def reference_extract_features(scan, curvature, min_range, max_range):
+    """extract_features at its defaults the straightforward way: the slow
+    selection and cKDTree neighbour tables, as before the fast paths."""
+    n = N
+    edge_thr, planar_thr = F.DEFAULT_THRESHOLDS[curvature]
+    points, row, col = np.asarray(scan.points, dtype=np.float64), scan.row, scan.col
+    starts, ends = slow_line_segments(row, col, F.NO_GAP_LIMIT)
+    lo, hi = F.segment_of_each_point(*slow_line_segments(row, col, 2))
+    valid = F.reject_unreliable(points, lo, hi, n, min_range, max_range, 0.9, 0.01, curvature == "nn_eigen")
+    score = F.curvature_scores(points, row, lo, hi, curvature, n, n)
+    edge_idx, planar_idx, point_idx = slow_select(score, valid, starts, ends, 6, n, 10, 50, 50, edge_thr, planar_thr)
+    planar = points[planar_idx]
+    normals, centroids, plane_ok = F.fit_plane_normals(
+        planar, row[planar_idx], ckdtree_neighbours(planar, min(5, len(planar)), 2.0), 5, 2, 0.1
+    )
+    edges = points[edge_idx]
+    directions, edge_centroids, edge_ok = F.fit_edge_directions(
+        edges, ckdtree_neighbours(edges, min(5, len(edges)), 1.0), 3, 3.0
+    )
+    return dict(
+        valid=valid, score=score, edge_idx=edge_idx, planar_idx=planar_idx, point_idx=point_idx,
+        planar_normals=normals, planar_centroids=centroids, planar_fit_ok=plane_ok,
+        edge_directions=directions, edge_centroids=edge_centroids, edge_fit_ok=edge_ok,
+    )
 
 
 def slow_plane_fit(cloud, cloud_row, idx, min_points, min_lines, max_mean):
@@ -217,6 +266,34 @@ def test_closed_form_3x3_eigen_matches_lapack():
         for k, gap in ((0, gaps[0]), (2, gaps[1])):  # the plane normal and the line direction
             if gap > 1e-6 * scale:
                 assert abs(got_vectors[:, k] @ vectors[:, k]) > 1 - 1e-9
+
+
+def test_jacobi_variants_are_bit_identical():
+    """The scalar and batched sweeps the fits use repeat the array version's arithmetic exactly."""
+    rng = np.random.default_rng(15)
+    mats = []
+    for trial in range(400):
+        x = rng.normal(size=(int(rng.integers(2, 9)), 3)) * rng.lognormal(0.0, 3.0, 3)
+        if trial % 3 == 0:
+            x[:, trial % 3] = 0.0  # rank-deficient
+        if trial % 5 == 0:
+            x = np.round(x)  # exact zeros and repeated values
+        a = x.T @ x
+        a = (a + a.T) / 2
+        mats.append(np.diag(np.diag(a)) if trial % 7 == 0 else a)
+    mats += [np.zeros((3, 3)), np.eye(3), np.diag([1e-300, 1.0, 1e300])]
+    upper = np.array([[a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2]] for a in mats])
+    vectors = np.empty((len(mats), 9))
+    F._jacobi_symmetric_batch(upper, vectors, len(mats))
+    for a, u, v in zip(mats, upper, vectors):
+        m1, v1 = a.copy(), np.empty((3, 3))
+        F._jacobi_3x3(m1, v1)
+        m2, v2 = a.copy(), np.empty((3, 3))
+        F._jacobi_symmetric_3x3(m2, v2)
+        np.testing.assert_array_equal(m2, m1)
+        np.testing.assert_array_equal(v2, v1)
+        np.testing.assert_array_equal(u, m1[np.triu_indices(3)])
+        np.testing.assert_array_equal(v.reshape(3, 3), v1)
 
 
 @pytest.mark.parametrize("gap", [1, 2, F.NO_GAP_LIMIT])
@@ -294,6 +371,94 @@ def test_select_features_matches_slow(caps):
         np.testing.assert_array_equal(got, want)
 
 
+def test_select_features_breaks_ties_by_index():
+    rng = np.random.default_rng(16)
+    count = 900
+    scores = np.round(rng.lognormal(0.0, 2.0, count))  # many equal scores, zeros among them
+    scores[rng.uniform(size=count) < 0.05] = np.nan
+    scores[rng.uniform(size=count) < 0.01] = np.inf
+    valid = rng.uniform(size=count) > 0.1
+    starts, ends = np.array([0, 300, 301, 900]), np.array([300, 301, 900, 900])
+    assert len(np.unique(scores[np.isfinite(scores)])) < 0.1 * count
+    for caps in ((10, 50, 50), (3, 4, 5)):
+        args = (scores, valid, starts, ends, 6, N, *caps, 5.0, 2.0)
+        for got, want in zip(F.select_features(*args), slow_select(*args)):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_select_features_in_order_takes_any_tie_order():
+    rng = np.random.default_rng(17)
+    count = 500
+    scores = np.round(rng.lognormal(0.0, 1.5, count))
+    valid = rng.uniform(size=count) > 0.1
+    starts, ends = np.array([0, 200]), np.array([200, 500])
+    args = (scores, valid, starts, ends, 4, N, 5, 20, 10, 5.0, 2.0)
+    want = F.select_features(*args)
+    for _ in range(5):
+        shuffled = rng.permutation(count)
+        order = shuffled[np.argsort(scores[shuffled], kind="stable")]  # ties in random order
+        for got, w in zip(F.select_features_in_order(order, *args), want):
+            np.testing.assert_array_equal(got, w)
+
+
+@njit
+def _numba_argsort(values):
+    return np.argsort(values)
+
+
+def test_diagonal_order_is_numbas_argsort():
+    rng = np.random.default_rng(18)
+    order = np.empty(3, dtype=np.int64)
+    for trial in range(500):
+        m = np.diag(rng.integers(0, 3, 3).astype(float))  # ties
+        if trial % 5 == 0:
+            m[trial % 3, trial % 3] = np.nan
+        if trial % 7 == 0:
+            m[(trial + 1) % 3, (trial + 1) % 3] = np.nan
+        F._diagonal_order(m, order)
+        np.testing.assert_array_equal(order, _numba_argsort(np.diag(m).copy()))
+
+
+def neighbour_test_cloud(rng):
+    """Clusters, a wall, isolated points, duplicates, exact-radius pairs, non-finite points."""
+    cluster = rng.normal(0.0, 0.3, (300, 3))
+    wall = np.column_stack([rng.uniform(-3, 3, 200), np.full(200, 4.0), rng.uniform(-1, 4, 200)])
+    far = rng.uniform(-40, 40, (30, 3))
+    grid = np.round(rng.uniform(-2, 2, (60, 3)) * 4) / 4  # many exact duplicates and distance ties
+    pair = np.array([[10.0, 10.0, 0.0], [12.0, 10.0, 0.0], [10.0, 10.0, 2.0]])  # exactly 2 m apart
+    bad = np.array([[np.nan, 0.0, 0.0], [np.inf, 1.0, 1.0], [0.0, -np.inf, 0.0]])
+    cloud = np.vstack([cluster, wall, far, grid, pair, bad])
+    return cloud[rng.permutation(len(cloud))]
+
+
+@pytest.mark.parametrize("k, radius", [(1, 2.0), (5, 2.0), (5, 0.5), (9, 1.0), (5, 100.0), (700, 3.0)])
+def test_self_k_nearest_matches_slow(k, radius):
+    cloud = neighbour_test_cloud(np.random.default_rng(19))
+    got = F.self_k_nearest(cloud, k, radius)
+    np.testing.assert_array_equal(got, slow_self_k_nearest(cloud, k, radius))
+    if radius == 2.0:
+        pair = np.flatnonzero((cloud == [10.0, 10.0, 0.0]).all(axis=1))[0]
+        assert got[pair, 0] == pair and set(got[pair]) <= {pair, len(cloud)}  # 2 m is not within 2 m
+
+
+def test_self_k_nearest_matches_ckdtree_without_ties():
+    rng = np.random.default_rng(20)
+    cloud = np.vstack([rng.normal(0.0, 1.0, (500, 3)), rng.uniform(-50, 50, (300, 3))])
+    for k, radius in ((5, 2.0), (5, 1.0), (3, 0.2)):
+        np.testing.assert_array_equal(F.self_k_nearest(cloud, k, radius), ckdtree_neighbours(cloud, k, radius))
+    # a huge footprint for few points coarsens the grid instead of allocating it
+    spread = np.vstack([cloud[:20], [[1e6, -1e6, 3.0], [-1e6, 1e6, -3.0]]])
+    np.testing.assert_array_equal(F.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
+
+
+def test_feature_neighbours_falls_back_to_the_tree():
+    cloud = neighbour_test_cloud(np.random.default_rng(21))[:200]
+    cloud = cloud[np.isfinite(cloud).all(axis=1)]
+    for k, radius in ((5, np.inf), (1, np.inf), (3, 0.0)):
+        np.testing.assert_array_equal(F.feature_neighbours(cloud, k, radius), ckdtree_neighbours(cloud, k, radius))
+    assert F.feature_neighbours(cloud, 5, 2.0).shape == (len(cloud), 5)
+
+
 def test_fit_plane_normals_matches_slow_and_finds_the_plane():
     rng = np.random.default_rng(7)
     normal = np.array([0.3, -0.2, 0.93])
@@ -341,6 +506,23 @@ def test_fit_edge_directions_matches_slow_and_finds_the_line():
 
 
 # --------------------------------------------------------------------------- simulated scans
+
+
+@pytest.mark.parametrize(
+    "name, curvature",
+    [("campus_handheld_os1_64", c) for c in F.CURVATURES] + [("forest_trail_atv_vlp16", "loam")],
+)
+def test_extract_features_equals_the_reference_path(name, curvature):
+    seq, scan, _, _ = simulated(name)
+    got = vars(features_of(name, curvature))
+    want = reference_extract_features(scan, curvature, seq.lidar.min_range, seq.lidar.max_range)
+    assert len(want["planar_idx"]) > 1000 and want["planar_fit_ok"].sum() > 500  # a real workout
+    assert len(want["edge_idx"]) > 100 and want["edge_fit_ok"].sum() > 50
+    for key, value in want.items():
+        if value.dtype.kind == "f":
+            np.testing.assert_allclose(got[key], value, rtol=0, atol=1e-9, err_msg=key)
+        else:
+            np.testing.assert_array_equal(got[key], value, err_msg=key)
 
 
 def test_planar_normals_on_campus_ground_follow_the_terrain():
