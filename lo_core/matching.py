@@ -81,7 +81,9 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float])
     raw_normals = np.where(planar_ok[:, None], f.planar_normals, np.nan)
     index, voxel = {}, {}
     for kind, locations in anchors.items():
-        voxel[kind] = max(radius[kind], 0.25)
+        # The search is exact for any voxel size; half the radius (at most 1 m) visits
+        # the fewest points on these clouds (measured: 2 m voxels cost 1.7x more).
+        voxel[kind] = min(max(0.5 * radius[kind], 0.25), 1.0)
         index[kind] = build_voxel_index(np.ascontiguousarray(locations, dtype=np.float64), voxel[kind])
     return FeatureCloud(
         points={k: np.ascontiguousarray(v[0], dtype=np.float64) for k, v in targets.items()},

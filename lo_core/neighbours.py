@@ -33,7 +33,7 @@ surrounding voxels are read.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 _KEY_BITS = 21
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
@@ -177,7 +177,7 @@ def _voxel_nearest(voxel_starts, sorted_points, point_ids, v, qx, qy, qz, best_s
     return best_sq, best_id
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def nearest_neighbour(
     table_keys,
     table_voxels,
@@ -196,7 +196,7 @@ def nearest_neighbour(
     idx = np.full(n_queries, -1, dtype=np.int64)
     dist = np.full(n_queries, np.inf)
     max_sq = max_distance * max_distance
-    for q in range(n_queries):
+    for q in prange(n_queries):  # queries are independent: each writes only its own row
         qx = queries[q, 0]
         qy = queries[q, 1]
         qz = queries[q, 2]
