@@ -41,7 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy.spatial import cKDTree
 
 from lo_core.types import Scan
@@ -767,7 +767,7 @@ def _mean_and_scatter_into(cloud, members, count, centroid, scatter):
     scatter[2, 2] = s22 / count
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def self_k_nearest(cloud, k, radius):
     """For every point of ``cloud``, its ``k`` nearest points of ``cloud``
     (itself included) closer than ``radius``: ``cKDTree(cloud).query(cloud, k,
@@ -841,11 +841,11 @@ def self_k_nearest(cloud, k, radius):
     reach_cols = np.int64(np.ceil(radius / cell)) + 1
     # Shrinks the stopping distance well past any rounding of the column bounds.
     tolerance = 1e-6 * cell
-    best_sq = np.empty(k)
-    best_id = np.empty(k, dtype=np.int64)
-    for q in range(n):
+    for q in prange(n):  # queries are independent: each fills only its own row
         if not finite[q]:
             continue
+        best_sq = np.empty(k)
+        best_id = np.empty(k, dtype=np.int64)
         qx, qy, qz = cloud[q, 0], cloud[q, 1], cloud[q, 2]
         cx, cy = col_x[q], col_y[q]
         left = x_lo + cx * cell
