@@ -28,9 +28,6 @@ from lo_core.registration import (
 )
 from lo_core.se3 import rotation_angle, transform_points
 
-KINDS = ("planar", "edge", "point")
-
-
 @dataclass
 class MatchSettings:
     planar_residual: int  # a registration residual code

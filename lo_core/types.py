@@ -19,10 +19,6 @@ def seconds_to_ns(seconds: float) -> int:
     return int(round(seconds * NS_PER_S))
 
 
-def ns_to_seconds(stamp_ns: int | np.ndarray) -> float | np.ndarray:
-    return np.asarray(stamp_ns, dtype=np.int64) / NS_PER_S
-
-
 @dataclass(frozen=True)
 class LidarParams:
     """What a consumer of scans needs to know about the sensor."""
@@ -92,10 +88,6 @@ class ImuMeasurements:
 
     def __len__(self) -> int:
         return self.stamps_ns.shape[0]
-
-    def between(self, start_ns: int, end_ns: int) -> ImuMeasurements:
-        lo, hi = np.searchsorted(self.stamps_ns, [start_ns, end_ns], side="left")
-        return ImuMeasurements(self.stamps_ns[lo:hi], self.gyro[lo:hi], self.accel[lo:hi])
 
 
 @dataclass

@@ -16,6 +16,7 @@ from lo_core.simulator.sensors import LIDARS
 from lo_core.simulator.source import SimulatedSequence
 from lo_core.simulator.terrain import terrain_height
 from lo_core.simulator.world import KIND_BOX, KIND_CYLINDER, KIND_ELLIPSOID, KIND_TERRAIN
+from lo_core.types import Scan
 
 SPEC_BY_NAME = {s.name: s for s in SPECS}
 
@@ -208,3 +209,15 @@ def test_imu_frame_differs_from_lidar_frame():
     assert not np.allclose(seq.imu_T_lidar, np.eye(4))
     gt_lidar = seq.ground_truth_lidar()
     np.testing.assert_allclose(gt_lidar.poses[0], seq.ground_truth().poses[0] @ seq.imu_T_lidar)
+
+
+def test_stream_merges_scans_and_imu_in_stamp_order():
+    seq = SimulatedSequence(replace(SPEC_BY_NAME["forest_trail_atv_vlp16"], duration_s=0.5))
+    items = list(seq.stream())
+    stamps = [item.stamp_ns if isinstance(item, Scan) else int(item.stamps_ns[0]) for item in items]
+    assert stamps == sorted(stamps)
+    assert sum(isinstance(i, Scan) for i in items) == seq.scan_count()
+    assert sum(not isinstance(i, Scan) for i in items) == len(seq.imu())
+    # at equal stamps the IMU sample, already measured, comes before the scan that starts then
+    first_scan = next(k for k, i in enumerate(items) if isinstance(i, Scan))
+    assert not isinstance(items[first_scan - 1], Scan) and int(items[first_scan - 1].stamps_ns[0]) == stamps[first_scan]

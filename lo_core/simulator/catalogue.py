@@ -59,9 +59,6 @@ SPECS: list[SimulationSpec] = [
                    twin_of="botanic_garden", description="ATV on an uneven forest trail, VLP-16"),
 ]
 
-STRUCTURED = {"campus", "indoor"}
-
-
 def synthetic_sequences() -> dict[str, partial]:
     """Catalogue provider: full sequences and their short slices."""
     entries = {}

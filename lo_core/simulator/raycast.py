@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit, prange
 
 from lo_core.simulator.terrain import terrain_derivatives, terrain_height, wave_height
-from lo_core.simulator.world import KIND_BOX, KIND_CYLINDER, KIND_ELLIPSOID, KIND_NONE, KIND_TERRAIN
+from lo_core.simulator.world import KIND_BOX, KIND_CYLINDER, KIND_NONE, KIND_TERRAIN
 
 _EPS = 1e-6
 _INF = np.inf

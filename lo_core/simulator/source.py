@@ -10,14 +10,14 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 
 import numpy as np
 
 from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
 from lo_core.sequence import Sequence
-from lo_core.simulator.motion import body_poses, imu_ideal, motion_state, path_samples
+from lo_core.simulator.motion import MotionStyle, body_poses, imu_ideal, motion_state, path_samples
 from lo_core.simulator.raycast import cast_rays
 from lo_core.simulator.scan_kernels import column_rays, ranges_to_points
 from lo_core.simulator.sensors import IMU_GRADES, LIDARS, LidarModel
@@ -45,7 +45,6 @@ class SimulationSpec:
     extrinsic: tuple[float, float, float, float, float, float] = (0.02, -0.01, 0.08, np.pi / 2, 0.0, 0.0)
     noise: bool = True
     description: str = ""
-    tags: tuple[str, ...] = field(default=())
 
     def with_duration(self, seconds: float) -> SimulationSpec:
         return replace(self, duration_s=seconds)

@@ -51,9 +51,6 @@ class World:
     def rough_amplitude(self) -> float:
         return float(np.abs(self.rough[:, 0]).sum()) if self.rough.shape[0] else 0.0
 
-    def height(self, x: float, y: float) -> float:
-        return terrain_height(self.plane, self.hills, self.rough, x, y)
-
     def kernel_args(self) -> tuple:
         """The arrays, in the order the ray-casting kernels take them."""
         return (
