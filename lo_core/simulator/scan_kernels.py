@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from lo_core.simulator.motion import motion_state
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def column_rays(col_times, frozen, channels, height, plane, hills, rough, imu_T_lidar, elevations, azimuths, row_delays):
     """World-frame ray origins and directions, row-major (row, column).
 
@@ -25,7 +25,7 @@ def column_rays(col_times, frozen, channels, height, plane, hills, rough, imu_T_
     local = np.empty((rows * cols, 3))
     R_il = imu_T_lidar[:3, :3].copy()
     t_il = imu_T_lidar[:3, 3].copy()
-    for c in range(cols):
+    for c in prange(cols):  # columns are independent: each fills only its own rays
         t = col_times[0] if frozen else col_times[c]
         p, v, _a, R, w = motion_state(t, channels, height, plane, hills, rough)
         R_l = R @ R_il
