@@ -21,6 +21,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -146,17 +147,38 @@ class FolderSequence(Sequence):
                     intensity=z["intensity"],
                 )
 
-    def imu(self) -> ImuMeasurements:
-        path = self.path / "imu.csv"
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
-        stamps = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=0, dtype=np.int64).reshape(-1)
-        return ImuMeasurements(stamps, data[:, 1:4], data[:, 4:7])
+    # Read once: a run asks for the IMU, ground truth and digest several times
+    # (IMU graph, pipeline, evaluation, trajectory header), and the digest reads every file.
+    @cached_property
+    def _imu(self) -> ImuMeasurements:
+        # one pass, stamps kept as int64: float64 would round 1.6e18 ns stamps to ~256 ns
+        columns = IMU_HEADER.split(",")
+        rows = np.loadtxt(
+            self.path / "imu.csv", delimiter=",", skiprows=1, ndmin=1,
+            dtype={"names": columns, "formats": ["i8"] + ["f8"] * 6},
+        )
+        return ImuMeasurements(
+            rows["stamp_ns"].copy(),
+            np.column_stack([rows[c] for c in columns[1:4]]),
+            np.column_stack([rows[c] for c in columns[4:7]]),
+        )
 
-    def ground_truth(self) -> Trajectory:
+    @cached_property
+    def _ground_truth(self) -> Trajectory:
         return read_trajectory(self.path / "ground_truth.csv")
 
-    def digest(self) -> str:
+    @cached_property
+    def _digest(self) -> str:
         h = hashlib.sha256()
         for f in [self.path / "sequence.yaml", self.path / "imu.csv", self.path / "ground_truth.csv", *self._scan_files]:
             h.update(f.read_bytes())
         return h.hexdigest()
+
+    def imu(self) -> ImuMeasurements:
+        return self._imu
+
+    def ground_truth(self) -> Trajectory:
+        return self._ground_truth
+
+    def digest(self) -> str:
+        return self._digest
