@@ -72,6 +72,10 @@ class LidarOdometry:
     def _gt_at(self, stamp_ns: int) -> np.ndarray:
         return self._gt_lidar.interpolate(np.array([stamp_ns]))[0]
 
+    def _gt_step(self, end_ns: int, seconds: float) -> np.ndarray:
+        """The ground-truth LiDAR motion over the ``seconds`` ending at ``end_ns`` (the paper's CV oracle)."""
+        return ground_truth_guess(self._gt_at(end_ns - int(round(seconds * NS_PER_S))), self._gt_at(end_ns))
+
     def _world_T_imu(self, lidar_pose_first: np.ndarray, source: str, stamp_ns: int) -> np.ndarray:
         """Where IMU integration starts: ground truth (oracle) or the estimate."""
         if source == "ground_truth":
@@ -87,8 +91,7 @@ class LidarOdometry:
             return ground_truth_guess(self._gt_at(self._stamp_ns), self._gt_at(scan.stamp_ns))
         if method == "constant_velocity":
             if init.velocity_source == "ground_truth":
-                previous = self._stamp_ns - int(round(dt * NS_PER_S))
-                return ground_truth_guess(self._gt_at(previous), self._gt_at(self._stamp_ns))
+                return self._gt_step(self._stamp_ns, dt)
             return constant_velocity_guess(self._step, self._step_dt, dt)
         if method == "imu":
             start = self._world_T_imu(self._pose, init.velocity_source, self._stamp_ns)
@@ -102,9 +105,7 @@ class LidarOdometry:
         sweep = self.lidar.sweep_seconds
         if d.method == "constant_velocity":
             if d.velocity_source == "ground_truth":
-                before = scan.stamp_ns - int(round(sweep * NS_PER_S))
-                step = ground_truth_guess(self._gt_at(before), self._gt_at(scan.stamp_ns))
-                dt = sweep
+                step, dt = self._gt_step(scan.stamp_ns, sweep), sweep
             elif self._step is not None:
                 step, dt = self._step, self._step_dt
             else:
