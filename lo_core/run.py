@@ -65,6 +65,7 @@ def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: Odometry
         extras={
             "lobench_version": __version__,
             "sequence_digest": sequence.digest(),
+            "source_notes": sequence.source_notes(),
             "scan_median_ms": timing["scan_median_ms"],
             "scan_p95_ms": timing["scan_p95_ms"],
             "scans": len(run.reports),

@@ -67,6 +67,13 @@ class Sequence(ABC):
         for *_, item in heapq.merge(imu_items, scan_items):
             yield item
 
+    def source_notes(self) -> dict[str, str]:
+        """How the source filled what the data lacked, e.g. ``{"point_time": "from azimuth"}``.
+
+        Recorded in every run's metadata, so a result says what it was computed from.
+        """
+        return {}
+
     @cached_property
     def lidar_T_imu(self) -> np.ndarray:
         return np.linalg.inv(self.imu_T_lidar)
