@@ -1,0 +1,425 @@
+"""Turning a driver's raw point arrays into a :class:`~lo_core.types.Scan`.
+
+Bags and folders of scans carry points with whatever a driver chose to store:
+per-point times in ns, us or s, relative to the message stamp or absolute;
+ring numbers counted from the top or the bottom beam, or none; no column at
+all. These helpers put that into lo-bench's layout (stamp = start of sweep,
+``t`` seconds since it, row 0 = highest beam, row-major order) and fill what
+is missing from geometry:
+
+* rings from elevation angles (:func:`recover_rings`),
+* columns and times from azimuth (:func:`azimuth_times`), with the
+  simulator's convention: the head spins clockwise seen from above and the
+  sweep starts at azimuth 0 (+x).
+
+:func:`assemble_scan` does all of it and says, in its notes, what it derived.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from lo_core.types import NS_PER_S, LidarParams, Scan
+
+#: Point-time units tried, largest first (see :func:`point_times_seconds`).
+TIME_UNITS: tuple[tuple[str, int], ...] = (("s", NS_PER_S), ("ms", 1_000_000), ("us", 1_000), ("ns", 1))
+#: Point times may stray this many sweeps either side of the stamp, and span this many sweeps.
+SWEEP_TOLERANCE = 1.5
+#: More points than this cannot all fire at one instant (a column has at most 128 beams, x2 returns).
+MAX_POINTS_AT_ONE_INSTANT = 512
+#: Elevation histogram resolution used to find the gaps between beams.
+ELEVATION_BINS = 1 << 16
+#: Beam centres are found from points at least this far away (metres, horizontally):
+#: the beam origins sit millimetres off the sensor axis, which smears the elevation
+#: of very near points towards the neighbouring beams.
+RING_FIT_MIN_RANGE = 1.0
+
+
+class ScanLayoutError(ValueError):
+    """Raw point arrays that cannot be a sweep (message names the field at fault)."""
+
+
+# ------------------------------------------------------------------ point times
+
+
+def point_times_seconds(raw: np.ndarray, stamp_ns: int, sweep_s: float, field: str = "t") -> tuple[np.ndarray, str]:
+    """Per-point times as float64 seconds since ``stamp_ns``, from a raw time field.
+
+    The unit and convention are detected from the values against the sweep
+    period ``sweep_s``. For each unit, largest first (s, ms, us, ns), the
+    values are read two ways: *relative* (offsets = value) and *absolute*
+    (offsets = value - stamp, same clock as the stamp, e.g. epoch). A reading
+    fits when its offsets span at most ``SWEEP_TOLERANCE`` (1.5) sweeps and
+    all lie within 1.5 sweeps either side of the stamp (drivers that stamp
+    the end of the sweep give offsets in [-sweep, 0]). The first unit with a
+    fitting reading wins: units are 1000x apart, so a real sweep's times read
+    in the next larger unit span ~1000 sweeps and never fit, while in smaller
+    units they fit but are implausibly short. When both readings fit (a stamp
+    within a few sweeps of the clock's zero) the one closer to the stamp wins.
+
+    Returns ``(t, description)``, description like ``"field 't': uint32 ns
+    relative to the scan stamp"``. Raises :class:`ScanLayoutError` naming the
+    field when the values cannot be one sweep's times: not numeric, NaN or
+    infinite, no fitting reading (span too long for a sweep, or on another
+    clock than the stamp), a float type too coarse for absolute times, or
+    more than ``MAX_POINTS_AT_ONE_INSTANT`` points all at the same time
+    (a field the driver left at zero).
+    """
+    raw = np.asarray(raw)
+    label = f"field {field!r}"
+    if raw.dtype.kind not in "uif":
+        raise ScanLayoutError(f"{label}: dtype {raw.dtype} is not a number")
+    raw = raw.reshape(-1)
+    if raw.size == 0:
+        return np.zeros(0), f"{label}: empty"
+    if raw.dtype.kind == "f":
+        bad = int(np.count_nonzero(~np.isfinite(raw)))
+        if bad:
+            raise ScanLayoutError(f"{label}: {bad} of {raw.size} values are NaN or infinite")
+    lo, hi = raw.min(), raw.max()
+    if raw.size > MAX_POINTS_AT_ONE_INSTANT and lo == hi:
+        raise ScanLayoutError(
+            f"{label}: all {raw.size} values are {lo}: the field carries no per-point time"
+        )
+    stamp_ns = int(stamp_ns)
+    window = SWEEP_TOLERANCE * sweep_s
+    closest = None  # (unit, distance from the stamp in s) of the best near miss, for the error message
+    for unit, unit_ns in TIME_UNITS:
+        span = (float(hi) - float(lo)) * unit_ns / NS_PER_S
+        if span > window:
+            continue
+        fits = []
+        for absolute in (False, True):
+            first, last = _offset_seconds(np.array([lo, hi], dtype=raw.dtype), unit_ns, stamp_ns if absolute else 0)
+            reach = max(abs(first), abs(last))
+            if reach <= window:
+                fits.append((reach, absolute))
+            elif closest is None or reach < closest[1]:
+                closest = (unit, reach)
+        if not fits:
+            continue
+        _, absolute = min(fits)
+        if absolute and raw.dtype.kind == "f":
+            resolution = float(np.spacing(np.abs(raw.astype(raw.dtype)).max())) * unit_ns / NS_PER_S
+            if resolution > 1e-3 * sweep_s:
+                raise ScanLayoutError(
+                    f"{label}: {raw.dtype} holds absolute times in {unit} only to {resolution:.3g} s, "
+                    f"too coarse to time points within a {sweep_s:.3g} s sweep"
+                )
+        t = _offset_seconds(raw, unit_ns, stamp_ns if absolute else 0)
+        convention = "absolute (same clock as the scan stamp)" if absolute else "relative to the scan stamp"
+        return t, f"{label}: {raw.dtype} {unit} {convention}"
+    if closest is not None:
+        raise ScanLayoutError(
+            f"{label}: values {lo}..{hi} ({raw.dtype}) span a sweep read as {closest[0]} but lie "
+            f"{closest[1]:.6g} s from the scan stamp, neither relative to it nor on its clock"
+        )
+    shortest = (float(hi) - float(lo)) * TIME_UNITS[-1][1] / NS_PER_S
+    raise ScanLayoutError(
+        f"{label}: values {lo}..{hi} ({raw.dtype}) span at least {shortest:.6g} s (read as ns), "
+        f"far longer than a {sweep_s:.3g} s sweep"
+    )
+
+
+def _offset_seconds(values: np.ndarray, unit_ns: int, origin_ns: int) -> np.ndarray:
+    """``values`` (in units of ``unit_ns``) minus ``origin_ns``, in float64 seconds.
+
+    Integers are subtracted exactly before converting: epoch nanoseconds do not
+    fit a float64 to better than ~256 ns.
+    """
+    whole, rest = divmod(origin_ns, unit_ns)
+    if values.dtype.kind in "ui":
+        ticks = values.astype(np.int64) - np.int64(whole)
+        return (ticks.astype(np.float64) * unit_ns - rest) / NS_PER_S
+    return ((values.astype(np.float64) - float(whole)) * unit_ns - rest) / NS_PER_S
+
+
+# ------------------------------------------------------------------ rings
+
+
+@njit(cache=True)
+def elevation_sines(points):
+    """Sine of each point's elevation angle (monotonic in the angle, and cheaper
+    than arctan2) and its horizontal range."""
+    n = points.shape[0]
+    sine = np.empty(n)
+    horizontal = np.empty(n)
+    for i in range(n):
+        xy2 = points[i, 0] ** 2 + points[i, 1] ** 2
+        horizontal[i] = np.sqrt(xy2)
+        sine[i] = points[i, 2] / np.sqrt(xy2 + points[i, 2] ** 2)
+    return sine, horizontal
+
+
+@njit(cache=True)
+def elevation_histogram(sine, use, lo, hi, bins):
+    """Counts of the used points' elevation sines in ``bins`` equal bins over [lo, hi]."""
+    counts = np.zeros(bins, dtype=np.int64)
+    scale = (bins - 1) / (hi - lo)
+    for i in range(sine.shape[0]):
+        if use[i]:
+            counts[int((sine[i] - lo) * scale)] += 1
+    return counts
+
+
+@njit(cache=True)
+def beam_lookup(counts, rows):
+    """Ring of every histogram bin, 0 = highest beam.
+
+    The ``rows - 1`` widest runs of empty bins are the gaps between beams and
+    each gap's middle a boundary. Beams with few points are kept (one point
+    makes a bin) and spacing may be anything (Hesai and Ouster tables are not
+    uniform). With fewer occupied runs than rows, the beams present are
+    numbered 0.. from the top.
+    """
+    bins = counts.shape[0]
+    occupied = np.flatnonzero(counts)
+    lut = np.zeros(bins, dtype=np.int32)
+    if occupied.shape[0] < 2:
+        return lut
+    gaps = occupied[1:] - occupied[:-1] - 1
+    # widest first; equal widths in bin order, so ties resolve the same way every time
+    order = np.argsort(-gaps, kind="mergesort")
+    chosen = np.sort(order[: min(rows - 1, gaps.shape[0])])
+    ring = chosen.shape[0]  # the bottom bins belong to the lowest beam found
+    b = 0
+    for k in range(chosen.shape[0] + 1):
+        # bins up to this gap's middle (2 * bin < first + last + 1) are below the boundary
+        stop = bins if k == chosen.shape[0] else (occupied[chosen[k]] + occupied[chosen[k] + 1] + 2) // 2
+        while b < stop:
+            lut[b] = ring
+            b += 1
+        ring -= 1
+    return lut
+
+
+@njit(cache=True)
+def rings_from_lookup(sine, lo, hi, lut):
+    """Ring of each point from the bin its elevation sine falls in."""
+    n = sine.shape[0]
+    bins = lut.shape[0]
+    scale = (bins - 1) / (hi - lo)
+    ring = np.empty(n, dtype=np.int32)
+    for i in range(n):
+        ring[i] = lut[int((sine[i] - lo) * scale)]
+    return ring
+
+
+def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
+    """Ring (row) index of every point, 0 = highest beam, from elevation angles.
+
+    A 1-D clustering of the elevations into ``rows`` beams by gaps: a fine
+    histogram (``ELEVATION_BINS`` bins) of elevation sines, whose ``rows - 1``
+    widest empty runs separate the beams (:func:`beam_lookup`). Exact whenever
+    each beam's elevations are tighter than the gaps between beams, whatever
+    the beam table, and a beam with a single point still counts. The gaps are
+    found among points at least ``RING_FIT_MIN_RANGE`` away (all points when
+    those show fewer beams), then every point takes the ring of its bin.
+    If fewer than ``rows`` beams have points (sky), the beams present are
+    numbered 0.. from the top. int32.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int32)
+    sine, horizontal = elevation_sines(points)
+    lo, hi = float(sine.min()), float(sine.max())
+    if not lo < hi:
+        return np.zeros(len(points), dtype=np.int32)
+    far = horizontal >= RING_FIT_MIN_RANGE
+    lut = beam_lookup(elevation_histogram(sine, far, lo, hi, ELEVATION_BINS), rows)
+    if lut[0] < rows - 1 and not far.all():
+        everything = beam_lookup(elevation_histogram(sine, np.ones_like(far), lo, hi, ELEVATION_BINS), rows)
+        if everything[0] > lut[0]:
+            lut = everything
+    return rings_from_lookup(sine, lo, hi, lut)
+
+
+# ------------------------------------------------------------------ azimuth
+
+
+def azimuth_times(points: np.ndarray, sweep_s: float, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t seconds since sweep start, col int32) from each point's azimuth.
+
+    The simulator's convention: column c has azimuth -2*pi*c/columns (the head
+    spins clockwise seen from above, column 0 at azimuth 0 = +x), a point
+    takes the nearest column, and ``t = col * sweep_s / columns``.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    # numpy's arctan2 is vectorised, several times faster than a compiled loop's
+    turns = np.arctan2(points[:, 1], points[:, 0]) * (-columns / (2.0 * np.pi))
+    col = np.rint(turns).astype(np.int32) % np.int32(columns)
+    return col * (sweep_s / columns), col
+
+
+# ------------------------------------------------------------------ assembly
+
+
+@njit(cache=True)
+def valid_returns(points):
+    """Points with finite coordinates, not all zero (organised clouds store a
+    missing return as (0, 0, 0) or NaN)."""
+    n = points.shape[0]
+    keep = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        keep[i] = np.isfinite(x) and np.isfinite(y) and np.isfinite(z) and (x != 0.0 or y != 0.0 or z != 0.0)
+    return keep
+
+
+@njit(cache=True)
+def row_major_order(row, col, t, rows, columns):
+    """Permutation sorting points by (row, col, t), stable: a counting sort on
+    the cell, then insertion sort by time inside each cell (a cell holds one
+    point, two or three with multiple returns)."""
+    n = row.shape[0]
+    cells = rows * columns
+    start = np.zeros(cells + 1, dtype=np.int64)
+    for i in range(n):
+        start[row[i] * columns + col[i] + 1] += 1
+    for c in range(cells):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        cell = row[i] * columns + col[i]
+        order[fill[cell]] = i
+        fill[cell] += 1
+    for c in range(cells):
+        for j in range(start[c] + 1, start[c + 1]):
+            item = order[j]
+            k = j - 1
+            while k >= start[c] and t[order[k]] > t[item]:
+                order[k + 1] = order[k]
+                k -= 1
+            order[k + 1] = item
+    return order
+
+
+def assemble_scan(
+    stamp_ns: int,
+    points: np.ndarray,
+    lidar: LidarParams,
+    *,
+    t: np.ndarray | None = None,
+    ring: np.ndarray | None = None,
+    col: np.ndarray | None = None,
+    intensity: np.ndarray | None = None,
+    stamp_at: str = "start",
+) -> tuple[Scan, dict[str, str]]:
+    """A :class:`Scan` from raw per-point arrays, with notes on what was derived.
+
+    * Points with a non-finite coordinate or at exactly (0, 0, 0) (how drivers
+      store missing returns in organised clouds) are dropped.
+    * ``ring`` None: recovered from elevation angles (:func:`recover_rings`).
+      A given ring is put in row order, 0 = highest beam: labels counted from
+      the bottom (Velodyne) are flipped, and labels that do not follow
+      elevation at all (laser ids) are ranked by their mean elevation.
+    * ``col`` None: from azimuth (:func:`azimuth_times`).
+    * ``t`` None: from the column, ``t = col * sweep / columns``.
+    * ``stamp_at="end"``: ``stamp_ns`` marks the end of the sweep. The stamp
+      moves back one nominal sweep (``1 / rate_hz``) to the start; given times
+      (seconds since the given stamp, so mostly in [-sweep, 0]) move forward
+      by the same amount and so stay >= 0 up to a sweep that ran long; derived
+      times already count from the sweep start and are not shifted.
+    * Sorted row-major: row, then column, then time.
+
+    Notes have one entry per derived thing, e.g. ``{"ring": "recovered from
+    elevation angles (64 beams)", "point_time": "from azimuth"}``.
+    """
+    if stamp_at not in ("start", "end"):
+        raise ScanLayoutError(f"stamp_at: must be 'start' or 'end', got {stamp_at!r}")
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ScanLayoutError(f"points: must be (N, 3), got shape {points.shape}")
+    n = points.shape[0]
+    given = {"t": t, "ring": ring, "col": col, "intensity": intensity}
+    for name, values in given.items():
+        if values is not None and np.shape(values) != (n,):
+            raise ScanLayoutError(f"{name}: shape {np.shape(values)} for {n} points")
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    keep = valid_returns(points)
+    if t is not None:
+        t = np.asarray(t, dtype=np.float64)
+        bad = ~np.isfinite(t[keep])
+        if bad.any():
+            raise ScanLayoutError(f"t: {int(bad.sum())} of {int(keep.sum())} valid points have a non-finite time")
+    if not keep.all():
+        points = points[keep]
+        given = {name: None if v is None else np.asarray(v)[keep] for name, v in given.items()}
+    t, ring, col, intensity = (given[name] for name in ("t", "ring", "col", "intensity"))
+    points = np.ascontiguousarray(points)
+    notes: dict[str, str] = {}
+
+    if ring is None:
+        row = recover_rings(points, lidar.rows)
+        notes["ring"] = f"recovered from elevation angles ({lidar.rows} beams)"
+    else:
+        row, how = _rows_from_ring_labels(np.asarray(ring), points, lidar.rows)
+        if how:
+            notes["ring"] = how
+
+    if col is None:
+        _, col = azimuth_times(points, lidar.sweep_seconds, lidar.columns)
+        notes["col"] = "from azimuth"
+        time_source = "from azimuth"
+    else:
+        col = _checked_labels(np.asarray(col), lidar.columns, "col", "columns")
+        time_source = "from column index"
+
+    sweep_s = lidar.sweep_seconds
+    sweep_ns = int(round(sweep_s * NS_PER_S))
+    stamp_ns = int(stamp_ns)
+    if t is None:
+        t = col * (sweep_s / lidar.columns)
+        notes["point_time"] = time_source
+        if stamp_at == "end":
+            stamp_ns -= sweep_ns
+    elif stamp_at == "end":
+        stamp_ns -= sweep_ns
+        t = t + sweep_ns / NS_PER_S
+    if stamp_at == "end":
+        notes["stamp"] = "moved from the end of the sweep to its start (one sweep earlier)"
+
+    if intensity is None:
+        intensity = np.zeros(len(points), dtype=np.float32)
+        notes["intensity"] = "missing: zeros"
+
+    order = row_major_order(row, col, t, lidar.rows, lidar.columns)
+    scan = Scan(
+        stamp_ns=stamp_ns,
+        points=points[order],
+        t=np.asarray(t, dtype=np.float64)[order],
+        row=row[order],
+        col=col[order],
+        intensity=np.asarray(intensity, dtype=np.float32)[order],
+    )
+    return scan, notes
+
+
+def _checked_labels(values: np.ndarray, count: int, name: str, what: str) -> np.ndarray:
+    if values.dtype.kind not in "ui":
+        if values.dtype.kind != "f" or not np.all(values == np.round(values)):
+            raise ScanLayoutError(f"{name}: dtype {values.dtype} values are not whole numbers")
+    if len(values) and (values.min() < 0 or values.max() >= count):
+        raise ScanLayoutError(f"{name}: values {values.min()}..{values.max()} outside 0..{count - 1} ({count} {what})")
+    return values.astype(np.int32)
+
+
+def _rows_from_ring_labels(ring: np.ndarray, points: np.ndarray, rows: int) -> tuple[np.ndarray, str]:
+    """Row of each point from a driver's ring labels, and a note if the labels were reordered."""
+    ring = _checked_labels(ring, rows, "ring", "rows")
+    if len(ring) == 0:
+        return ring, ""
+    elevation, _ = elevation_sines(points)
+    counts = np.bincount(ring, minlength=rows)
+    present = np.flatnonzero(counts)
+    mean_elevation = np.bincount(ring, weights=elevation, minlength=rows)[present] / counts[present]
+    steps = np.diff(mean_elevation)
+    if np.all(steps < 0):
+        return ring, ""
+    if np.all(steps > 0):
+        return (rows - 1 - ring).astype(np.int32), "flipped: ring 0 is the lowest beam in the data"
+    rank = np.zeros(rows, dtype=np.int32)
+    rank[present[np.argsort(-mean_elevation, kind="stable")]] = np.arange(len(present), dtype=np.int32)
+    return rank[ring], "reordered by beam elevation: ring labels do not follow elevation (laser ids)"
