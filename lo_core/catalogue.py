@@ -30,9 +30,13 @@ def register_provider(provider: Provider) -> None:
 
 
 def _builtin_providers() -> None:
+    from lo_core.datasets import public_sequences
+    from lo_core.datasets.evalio_adapter import evalio_sequences
     from lo_core.simulator.catalogue import synthetic_sequences
 
     register_provider(synthetic_sequences)
+    register_provider(public_sequences)
+    register_provider(evalio_sequences)
 
 
 def _all() -> dict[str, Factory]:
