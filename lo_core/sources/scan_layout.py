@@ -26,8 +26,10 @@ from lo_core.types import NS_PER_S, LidarParams, Scan
 TIME_UNITS: tuple[tuple[str, int], ...] = (("s", NS_PER_S), ("ms", 1_000_000), ("us", 1_000), ("ns", 1))
 #: Point times may stray this many sweeps either side of the stamp, and span this many sweeps.
 SWEEP_TOLERANCE = 1.5
-#: More points than this cannot all fire at one instant (a column has at most 128 beams, x2 returns).
+#: More points than this cannot all fire at one instant (a column has at most 128 beams, x2 returns)...
 MAX_POINTS_AT_ONE_INSTANT = 512
+#: ...nor within this fraction of a sweep (3.6 degrees of azimuth).
+MIN_SPAN_FRACTION = 0.01
 #: Elevation histogram resolution used to find the gaps between beams.
 ELEVATION_BINS = 1 << 16
 #: Beam centres are found from points at least this far away (metres, horizontally):
@@ -48,23 +50,28 @@ def point_times_seconds(raw: np.ndarray, stamp_ns: int, sweep_s: float, field: s
 
     The unit and convention are detected from the values against the sweep
     period ``sweep_s``. For each unit, largest first (s, ms, us, ns), the
-    values are read two ways: *relative* (offsets = value) and *absolute*
-    (offsets = value - stamp, same clock as the stamp, e.g. epoch). A reading
-    fits when its offsets span at most ``SWEEP_TOLERANCE`` (1.5) sweeps and
-    all lie within 1.5 sweeps either side of the stamp (drivers that stamp
-    the end of the sweep give offsets in [-sweep, 0]). The first unit with a
-    fitting reading wins: units are 1000x apart, so a real sweep's times read
-    in the next larger unit span ~1000 sweeps and never fit, while in smaller
-    units they fit but are implausibly short. When both readings fit (a stamp
-    within a few sweeps of the clock's zero) the one closer to the stamp wins.
+    values are read two ways: *relative* (offset = value) and *absolute*
+    (offset = value - stamp, on the stamp's clock, e.g. epoch). A reading fits
+    when
+
+    * its offsets span at most ``SWEEP_TOLERANCE`` (1.5) sweeps, and, for more
+      than ``MAX_POINTS_AT_ONE_INSTANT`` points, at least ``MIN_SPAN_FRACTION``
+      (1%) of a sweep: that many points cannot fire at one instant, and
+    * every offset lies within 1.5 sweeps of the stamp (drivers that stamp
+      the end of the sweep give offsets in [-sweep, 0]).
+
+    The first unit with a fitting reading wins. Units are 1000x apart, so a
+    sweep's times read in a larger unit span ~1000 sweeps and read in a
+    smaller one span ~0.1% of a sweep: neither fits. When both readings fit
+    (a stamp within a few sweeps of its clock's zero) the one whose offsets
+    stay closer to the stamp wins.
 
     Returns ``(t, description)``, description like ``"field 't': uint32 ns
     relative to the scan stamp"``. Raises :class:`ScanLayoutError` naming the
     field when the values cannot be one sweep's times: not numeric, NaN or
-    infinite, no fitting reading (span too long for a sweep, or on another
-    clock than the stamp), a float type too coarse for absolute times, or
-    more than ``MAX_POINTS_AT_ONE_INSTANT`` points all at the same time
-    (a field the driver left at zero).
+    infinite, spanning far longer than a sweep, (almost) all equal (a field
+    the driver left at zero), on another clock than the stamp, or absolute
+    times in a float type too coarse to tell a sweep's points apart.
     """
     raw = np.asarray(raw)
     label = f"field {field!r}"
@@ -78,47 +85,49 @@ def point_times_seconds(raw: np.ndarray, stamp_ns: int, sweep_s: float, field: s
         if bad:
             raise ScanLayoutError(f"{label}: {bad} of {raw.size} values are NaN or infinite")
     lo, hi = raw.min(), raw.max()
-    if raw.size > MAX_POINTS_AT_ONE_INSTANT and lo == hi:
-        raise ScanLayoutError(
-            f"{label}: all {raw.size} values are {lo}: the field carries no per-point time"
-        )
     stamp_ns = int(stamp_ns)
     window = SWEEP_TOLERANCE * sweep_s
-    closest = None  # (unit, distance from the stamp in s) of the best near miss, for the error message
+    shortest = MIN_SPAN_FRACTION * sweep_s if raw.size > MAX_POINTS_AT_ONE_INSTANT else 0.0
+    extremes = np.array([lo, hi], dtype=raw.dtype)
+    nearest = None  # (distance from the stamp in s, unit) of a reading that only missed the stamp
     for unit, unit_ns in TIME_UNITS:
         span = (float(hi) - float(lo)) * unit_ns / NS_PER_S
         if span > window:
             continue
         fits = []
         for absolute in (False, True):
-            first, last = _offset_seconds(np.array([lo, hi], dtype=raw.dtype), unit_ns, stamp_ns if absolute else 0)
-            reach = max(abs(first), abs(last))
+            reach = float(np.abs(_offset_seconds(extremes, unit_ns, stamp_ns if absolute else 0)).max())
+            if absolute and raw.dtype.kind == "f":
+                # before the span and reach tests: a float32 epoch collapses a sweep to one rounded value
+                resolution = float(np.spacing(np.abs(extremes).max())) * unit_ns / NS_PER_S
+                if resolution > 1e-3 * sweep_s and reach <= window + resolution:
+                    raise ScanLayoutError(
+                        f"{label}: {raw.dtype} holds absolute times in {unit} only to {resolution:.3g} s, "
+                        f"too coarse to time points within a {sweep_s:.3g} s sweep"
+                    )
+            if span < shortest:
+                continue
             if reach <= window:
                 fits.append((reach, absolute))
-            elif closest is None or reach < closest[1]:
-                closest = (unit, reach)
+            elif nearest is None or reach < nearest[0]:
+                nearest = (reach, unit)
         if not fits:
             continue
-        _, absolute = min(fits)
-        if absolute and raw.dtype.kind == "f":
-            resolution = float(np.spacing(np.abs(raw.astype(raw.dtype)).max())) * unit_ns / NS_PER_S
-            if resolution > 1e-3 * sweep_s:
-                raise ScanLayoutError(
-                    f"{label}: {raw.dtype} holds absolute times in {unit} only to {resolution:.3g} s, "
-                    f"too coarse to time points within a {sweep_s:.3g} s sweep"
-                )
-        t = _offset_seconds(raw, unit_ns, stamp_ns if absolute else 0)
+        absolute = min(fits)[1]
         convention = "absolute (same clock as the scan stamp)" if absolute else "relative to the scan stamp"
-        return t, f"{label}: {raw.dtype} {unit} {convention}"
-    if closest is not None:
+        return _offset_seconds(raw, unit_ns, stamp_ns if absolute else 0), f"{label}: {raw.dtype} {unit} {convention}"
+    values = f"{label}: values {lo}..{hi} ({raw.dtype})"
+    if nearest is not None:
         raise ScanLayoutError(
-            f"{label}: values {lo}..{hi} ({raw.dtype}) span a sweep read as {closest[0]} but lie "
-            f"{closest[1]:.6g} s from the scan stamp, neither relative to it nor on its clock"
+            f"{values} span a sweep read as {nearest[1]} but lie {nearest[0]:.6g} s from the scan stamp: "
+            f"neither relative to it nor on its clock"
         )
-    shortest = (float(hi) - float(lo)) * TIME_UNITS[-1][1] / NS_PER_S
+    as_ns = (float(hi) - float(lo)) / NS_PER_S
+    if as_ns > window:
+        raise ScanLayoutError(f"{values} span at least {as_ns:.6g} s (read as ns), far longer than a {sweep_s:.3g} s sweep")
     raise ScanLayoutError(
-        f"{label}: values {lo}..{hi} ({raw.dtype}) span at least {shortest:.6g} s (read as ns), "
-        f"far longer than a {sweep_s:.3g} s sweep"
+        f"{values} for {raw.size} points span under {MIN_SPAN_FRACTION:.0%} of a sweep in every unit: "
+        f"the field carries no per-point time"
     )
 
 
@@ -185,8 +194,8 @@ def beam_lookup(counts, rows):
     ring = chosen.shape[0]  # the bottom bins belong to the lowest beam found
     b = 0
     for k in range(chosen.shape[0] + 1):
-        # bins up to this gap's middle (2 * bin < first + last + 1) are below the boundary
-        stop = bins if k == chosen.shape[0] else (occupied[chosen[k]] + occupied[chosen[k] + 1] + 2) // 2
+        # a bin whose centre lies below the middle of the gap, b + 1/2 < (first + last + 1) / 2, is below it
+        stop = bins if k == chosen.shape[0] else (occupied[chosen[k]] + occupied[chosen[k] + 1] + 1) // 2
         while b < stop:
             lut[b] = ring
             b += 1
@@ -370,16 +379,14 @@ def assemble_scan(
     sweep_s = lidar.sweep_seconds
     sweep_ns = int(round(sweep_s * NS_PER_S))
     stamp_ns = int(stamp_ns)
-    if t is None:
-        t = col * (sweep_s / lidar.columns)
-        notes["point_time"] = time_source
-        if stamp_at == "end":
-            stamp_ns -= sweep_ns
-    elif stamp_at == "end":
-        stamp_ns -= sweep_ns
-        t = t + sweep_ns / NS_PER_S
     if stamp_at == "end":
+        stamp_ns -= sweep_ns
         notes["stamp"] = "moved from the end of the sweep to its start (one sweep earlier)"
+    if t is None:
+        t = col * (sweep_s / lidar.columns)  # counts from the sweep start whatever the stamp marked
+        notes["point_time"] = time_source
+    elif stamp_at == "end":
+        t = t + sweep_ns / NS_PER_S
 
     if intensity is None:
         intensity = np.zeros(len(points), dtype=np.float32)
@@ -388,7 +395,7 @@ def assemble_scan(
     order = row_major_order(row, col, t, lidar.rows, lidar.columns)
     scan = Scan(
         stamp_ns=stamp_ns,
-        points=points[order],
+        points=np.take(points, order, axis=0),  # several times faster than points[order] on (N, 3)
         t=np.asarray(t, dtype=np.float64)[order],
         row=row[order],
         col=col[order],
