@@ -344,3 +344,48 @@ def evaluate(
         "unmatched_estimate": matches.unmatched_estimate,
         "unmatched_ground_truth": matches.unmatched_ground_truth,
     }
+
+
+#: windows every stored run is evaluated at: the paper's window figure spans 1 s to 2 min
+STANDARD_WINDOWS = ("1s", "2s", "5s", "10s", "20s", "30s", "60s", "120s", "10m", "30m", "100m", "100")
+ATE_METRICS = ("ate_trans_m", "ate_rot_deg")
+RTE_METRICS = ("rte_trans_m", "rte_rot_deg")
+
+
+def parse_metric(name: str) -> tuple[str, str | None]:
+    """``"rte_trans_m@10s"`` -> ``("rte_trans_m", "10s")``; ``"ate_trans_m"`` -> ``("ate_trans_m", None)``.
+
+    The window is normalised (``"10.0s"`` -> ``"10s"``) so equal windows give equal names.
+    """
+    base, sep, window = name.partition("@")
+    if base in ATE_METRICS and not sep:
+        return base, None
+    if base in RTE_METRICS:
+        if not sep:
+            raise ValueError(f"metric {name!r}: RTE needs a window, e.g. {base}@10s")
+        return base, parse_window(window).label
+    known = ", ".join([*ATE_METRICS, *(f"{m}@WINDOW" for m in RTE_METRICS)])
+    raise ValueError(f"unknown metric {name!r}; known: {known}")
+
+
+def metric_name(base: str, window: str | None) -> str:
+    return base if window is None else f"{base}@{window}"
+
+
+def evaluate_metrics(
+    estimate: Trajectory, ground_truth: Trajectory, windows: tuple[str, ...] | list[str] = STANDARD_WINDOWS,
+    tolerance_s: float = 0.05,
+) -> dict[str, float]:
+    """ATE and RTE at every window, named as :func:`parse_metric` reads them (RMSE; NaN when too short)."""
+    matches = match_by_stamp(estimate, ground_truth, tolerance_s)
+    if len(matches) == 0:
+        raise ValueError(f"no estimate pose lies within {tolerance_s} s of a ground-truth pose")
+    est = Trajectory(estimate.stamps_ns[matches.estimate_index], estimate.poses[matches.estimate_index])
+    ref = Trajectory(ground_truth.stamps_ns[matches.ground_truth_index], ground_truth.poses[matches.ground_truth_index])
+    out = dict(zip(ATE_METRICS, ate(est, ref).summary("rmse")))
+    for text in windows:
+        window = parse_window(text)
+        values = rte(est, ref, window).summary("rmse")
+        for base, value in zip(RTE_METRICS, values):
+            out[metric_name(base, window.label)] = value
+    return out

@@ -1,0 +1,291 @@
+"""Ablation specifications and their expansion into runs.
+
+A spec names sequences, a pipeline, a base configuration and a grid; the runs
+are the cartesian product of the grid's axes over the sequences. An axis is
+either a dotted configuration field with a list of values (each value labels
+itself) or a mapping ``label -> value``; an axis that is not a field (e.g.
+``residual``) maps labels to dicts of field overrides, so one variant can set
+several fields. The special axis ``pipeline`` switches between lo_core and
+kiss-icp inside one experiment.
+
+Every planned run carries a *key*: the hash of everything that determines its
+result. Equal keys are one computation, whichever experiment asked for it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from lo_core import __version__ as ALGORITHM_VERSION
+from lo_core.catalogue import expand as expand_sequences
+from lo_core.catalogue import open_sequence
+from lo_core.config import PipelineConfig
+from lo_core.metrics import metric_name, parse_metric
+from lo_core.run import PIPELINES, RunSpec
+
+#: fields of the kiss-icp baseline an ablation may set (``kiss_icp.deskew``)
+KISS_FIELDS = {"deskew": bool}
+MAX_AXES = 12
+MAX_VALUES_PER_AXIS = 1000
+
+
+class SpecError(ValueError):
+    """A spec that cannot be run; ``field`` is the dotted path at fault."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        self.message = message
+        super().__init__(f"{field}: {message}")
+
+
+class AblationSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(min_length=1, max_length=200)
+    description: str = Field("", max_length=5000)
+    sequences: list[str] = Field(min_length=1, max_length=1000, description="catalogue names or globs")
+    pipeline: str = Field("lo_core", description=f"one of {', '.join(PIPELINES)}")
+    base: dict[str, Any] = Field(default_factory=dict, description="a partial lo_core configuration")
+    grid: dict[str, list[Any] | dict[str, Any]] = Field(default_factory=dict, max_length=MAX_AXES)
+    #: axis -> label of the grid point percent change is measured against; axes left
+    #: out are compared within their own value (e.g. per feature set)
+    baseline: dict[str, Any] = Field(default_factory=dict)
+    metrics: list[str] = Field(default_factory=lambda: ["rte_trans_m@10s"], min_length=1, max_length=50)
+    scans: int | None = Field(None, ge=1, le=1_000_000, description="at most this many scans per sequence")
+
+    @field_validator("pipeline")
+    @classmethod
+    def _known_pipeline(cls, v: str) -> str:
+        if v not in PIPELINES:
+            raise ValueError(f"must be one of {', '.join(PIPELINES)}")
+        return v
+
+    @field_validator("metrics")
+    @classmethod
+    def _known_metrics(cls, v: list[str]) -> list[str]:
+        return [metric_name(*parse_metric(m)) for m in v]
+
+    @model_validator(mode="after")
+    def _grid_shape(self) -> AblationSpec:
+        for axis, values in self.grid.items():
+            if len(values) == 0:
+                raise SpecError(f"grid.{axis}", "an axis needs at least one value (zero values make zero runs)")
+            if len(values) > MAX_VALUES_PER_AXIS:
+                raise SpecError(f"grid.{axis}", f"at most {MAX_VALUES_PER_AXIS} values per axis")
+        for axis, label in self.baseline.items():
+            if axis not in self.grid:
+                raise SpecError(f"baseline.{axis}", f"not a grid axis; axes: {', '.join(self.grid) or 'none'}")
+            if _label(label) not in _axis_variants(axis, self.grid[axis]):
+                raise SpecError(f"baseline.{axis}", f"{label!r} is not one of the axis' values {list(_axis_variants(axis, self.grid[axis]))}")
+        return self
+
+    @property
+    def primary_metric(self) -> str:
+        return self.metrics[0]
+
+    def run_count_bound(self, sequences: int) -> int:
+        return sequences * math.prod(len(v) for v in self.grid.values())
+
+
+@dataclass(frozen=True)
+class RunDefinition:
+    """What one run computes, without the sequence."""
+
+    pipeline: str
+    params: dict[str, Any]
+
+    @property
+    def config_key(self) -> str:
+        return _sha256({"pipeline": self.pipeline, "params": self.params})
+
+    def run_spec(self, scans: int, threads: int = 1) -> RunSpec:
+        if self.pipeline == "kiss_icp":
+            return RunSpec(pipeline="kiss_icp", scans=scans, threads=threads, kiss_deskew=self.params["deskew"])
+        return RunSpec(pipeline="lo_core", config=PipelineConfig.model_validate(self.params), scans=scans,
+                       threads=threads)
+
+
+@dataclass(frozen=True)
+class SequenceIdentity:
+    name: str
+    dataset: str
+    digest: str
+    scan_count: int
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    variant: str  # "axis=label,axis=label" ("base" for an empty grid)
+    point: dict[str, str]
+    sequence: SequenceIdentity
+    definition: RunDefinition
+    scans: int
+
+    @property
+    def key(self) -> str:
+        return run_key(self.definition, self.sequence, self.scans)
+
+
+def run_key(definition: RunDefinition, sequence: SequenceIdentity, scans: int) -> str:
+    return _sha256({
+        "pipeline": definition.pipeline,
+        "params": definition.params,
+        "sequence": sequence.name,
+        "sequence_digest": sequence.digest,
+        "scans": scans,
+        "algorithm_version": ALGORITHM_VERSION,
+    })
+
+
+def parse_spec(data: Any) -> AblationSpec:
+    """Validate a spec from parsed YAML/JSON; errors name the field path."""
+    if not isinstance(data, dict):
+        raise SpecError("spec", "must be a mapping with at least 'name' and 'sequences'")
+    try:
+        return AblationSpec.model_validate(data)
+    except ValidationError as e:
+        first = e.errors()[0]
+        ctx_error = (first.get("ctx") or {}).get("error")
+        if isinstance(ctx_error, SpecError):
+            raise ctx_error from None
+        raise SpecError(".".join(str(p) for p in first["loc"]) or "spec", first["msg"]) from None
+
+
+def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
+    """Every (grid point, sequence) of the spec as a planned run, validated."""
+    names = _sequence_names(spec)
+    bound = spec.run_count_bound(len(names))
+    if bound > max_runs:
+        raise SpecError("grid", f"the spec expands to {bound} runs, more than the limit of {max_runs}")
+    identities = [sequence_identity(n) for n in names]
+    axes = [(axis, _axis_variants(axis, values)) for axis, values in spec.grid.items()]
+    definitions = []
+    for combo in itertools.product(*(list(variants.items()) for _, variants in axes)):
+        point = {axis: label for (axis, _), (label, _) in zip(axes, combo)}
+        overrides: dict[str, Any] = {}
+        for (axis, _), (_, setting) in zip(axes, combo):
+            overrides.update(setting)
+        definitions.append((point, _definition(spec, overrides, point)))
+    planned = []
+    for point, definition in definitions:
+        variant = variant_label(point)
+        for seq in identities:
+            scans = seq.scan_count if spec.scans is None else min(spec.scans, seq.scan_count)
+            planned.append(PlannedRun(variant, point, seq, definition, scans))
+    return planned
+
+
+def variant_label(point: dict[str, str]) -> str:
+    return ",".join(f"{axis}={label}" for axis, label in point.items()) or "base"
+
+
+def baseline_point(spec: AblationSpec, point: dict[str, str]) -> dict[str, str]:
+    """The grid point a variant is compared with: its own values, with the baseline's axes replaced."""
+    return {**point, **{axis: _label(label) for axis, label in spec.baseline.items()}}
+
+
+@lru_cache(maxsize=4096)
+def sequence_identity(name: str) -> SequenceIdentity:
+    seq = open_sequence(name)
+    return SequenceIdentity(name, seq.dataset, seq.digest(), seq.scan_count())
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _sha256(data: dict) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _label(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return "+".join(_label(v) for v in value)
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value)
+
+
+def _is_field(axis: str) -> bool:
+    if axis == "pipeline" or axis.startswith("kiss_icp."):
+        return True
+    node: Any = PipelineConfig
+    for part in axis.split("."):
+        fields = getattr(node, "model_fields", None)
+        if fields is None or part not in fields:
+            return False
+        node = fields[part].annotation
+    return True
+
+
+def _axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """label -> field overrides of that value of the axis."""
+    field = _is_field(axis)
+    if isinstance(values, list):
+        if not field:
+            raise SpecError(f"grid.{axis}", "not a configuration field: give named variants "
+                            "(label: {field: value, ...}) or use a dotted field such as registration.epsilon")
+        variants = {_label(v): {axis: v} for v in values}
+        if len(variants) != len(values):
+            raise SpecError(f"grid.{axis}", "values must be distinct")
+        return variants
+    out = {}
+    for label, setting in values.items():
+        if field:
+            out[str(label)] = {axis: setting}
+        elif isinstance(setting, dict) and setting:
+            bad = [k for k in setting if not _is_field(k)]
+            if bad:
+                raise SpecError(f"grid.{axis}.{label}.{bad[0]}", "not a configuration field")
+            out[str(label)] = dict(setting)
+        else:
+            raise SpecError(f"grid.{axis}.{label}", "a named variant of a non-field axis must map fields to values")
+    return out
+
+
+def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str]) -> RunDefinition:
+    pipeline = overrides.get("pipeline", spec.pipeline)
+    where = f"grid point {variant_label(point)}" if point else "base"
+    if pipeline not in PIPELINES:
+        raise SpecError("grid.pipeline", f"must be one of {', '.join(PIPELINES)}")
+    if pipeline == "kiss_icp":
+        params: dict[str, Any] = {"deskew": False}
+        for key, value in overrides.items():
+            if key.startswith("kiss_icp."):
+                name = key.split(".", 1)[1]
+                if name not in KISS_FIELDS or not isinstance(value, KISS_FIELDS[name]):
+                    raise SpecError(f"grid.{key}", f"kiss_icp fields: {', '.join(f'{k} ({t.__name__})' for k, t in KISS_FIELDS.items())}")
+                params[name] = value
+        return RunDefinition("kiss_icp", params)
+    config_overrides = {k: v for k, v in overrides.items() if k != "pipeline" and not k.startswith("kiss_icp.")}
+    try:
+        config = PipelineConfig.from_overrides(spec.base, config_overrides)
+    except ValidationError as e:
+        first = e.errors()[0]
+        path = ".".join(str(p) for p in first["loc"])
+        raise SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})") from None
+    except ValueError as e:
+        raise SpecError("grid", f"{e} ({where})") from None
+    return RunDefinition("lo_core", config.model_dump(mode="json"))
+
+
+def _sequence_names(spec: AblationSpec) -> list[str]:
+    from lo_core.catalogue import UnknownSequenceError
+
+    names: list[str] = []
+    for i, pattern in enumerate(spec.sequences):
+        try:
+            matched = expand_sequences(pattern)
+        except UnknownSequenceError as e:
+            raise SpecError(f"sequences.{i}", str(e)) from None
+        if not matched:
+            raise SpecError(f"sequences.{i}", f"{pattern!r} matches no catalogue sequence")
+        names.extend(n for n in matched if n not in names)
+    return names

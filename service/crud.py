@@ -1,0 +1,224 @@
+"""Every write the service makes to the database, in one place.
+
+State changes are single conditional UPDATEs (``... WHERE state = 'queued'``),
+so two workers, a reconciler and a cancel can race and the database decides:
+a run is claimed once, and completed once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence as Seq
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+from sqlalchemy import func, select, update
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.orm import Session
+
+from service.ablation import AblationSpec, PlannedRun
+from service.models import FINAL_STATES, Experiment, ExperimentRun, Metric, Run, RunArtifacts, RunState, utcnow
+
+
+@dataclass
+class Submission:
+    experiment: Experiment
+    runs: int
+    already_known: int
+    #: run ids (and their enqueue counter) the caller must put on the queue
+    to_enqueue: list[tuple[int, int]]
+
+
+def _insert(session: Session, model):
+    dialect = session.get_bind().dialect.name
+    return (postgresql.insert(model) if dialect == "postgresql" else sqlite.insert(model))
+
+
+def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
+    """Record the experiment and its runs; identical runs already stored are shared, not repeated.
+
+    Runs that failed or were cancelled before are queued again: submitting is how a user retries.
+    """
+    experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
+    session.add(experiment)
+    session.flush()
+    keys = list({p.key: p for p in planned}.items())
+    existing = _ids_by_key(session, [k for k, _ in keys])
+    rows = [
+        {
+            "key": key, "pipeline": p.definition.pipeline, "params": p.definition.params,
+            "config_key": p.definition.config_key, "sequence": p.sequence.name, "dataset": p.sequence.dataset,
+            "sequence_digest": p.sequence.digest, "scans": p.scans, "algorithm_version": _version(),
+            "state": RunState.queued, "attempts": 0, "enqueues": 1, "scans_done": 0, "created_at": utcnow(),
+        }
+        for key, p in keys if key not in existing
+    ]
+    for chunk in _chunks(rows, 2000):
+        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly
+        session.execute(_insert(session, Run).values(chunk).on_conflict_do_nothing(index_elements=["key"]))
+    ids = _ids_by_key(session, [k for k, _ in keys])
+    new_ids = [ids[k] for k, _ in keys if k not in existing]
+    retry = session.execute(
+        update(Run).where(Run.id.in_(list(existing.values())), Run.state.in_([RunState.failed, RunState.cancelled]))
+        .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
+                scans_done=0, heartbeat_at=None).returning(Run.id, Run.enqueues)
+    ).all() if existing else []
+    members = [
+        {"experiment_id": experiment.id, "variant": p.variant, "sequence": p.sequence.name, "point": p.point,
+         "run_id": ids[p.key]}
+        for p in planned
+    ]
+    for chunk in _chunks(members, 2000):
+        session.execute(_insert(session, ExperimentRun).values(chunk))
+    enqueues = dict(session.execute(select(Run.id, Run.enqueues).where(Run.id.in_(new_ids))).all()) if new_ids else {}
+    session.commit()
+    return Submission(experiment, len(keys), len(existing),
+                      [(i, enqueues.get(i, 1)) for i in new_ids] + [tuple(r) for r in retry])
+
+
+def claim_run(session: Session, run_id: int, worker: str) -> Run | None:
+    """queued -> running for exactly one caller; None if the run is not queued (done, taken, cancelled)."""
+    now = utcnow()
+    claimed = session.execute(
+        update(Run).where(Run.id == run_id, Run.state == RunState.queued)
+        .values(state=RunState.running, attempts=Run.attempts + 1, worker=worker, started_at=now,
+                heartbeat_at=now, scans_done=0)
+    ).rowcount
+    session.commit()
+    return session.get(Run, run_id, populate_existing=True) if claimed else None
+
+
+def heartbeat(session: Session, run_id: int, worker: str, scans_done: int) -> bool:
+    """Record progress; False when the run should stop (cancelled, or taken over after a presumed loss)."""
+    alive = session.execute(
+        update(Run).where(Run.id == run_id, Run.state == RunState.running, Run.worker == worker)
+        .values(heartbeat_at=utcnow(), scans_done=scans_done)
+    ).rowcount
+    session.commit()
+    return bool(alive)
+
+
+def complete_run(session: Session, run_id: int, worker: str, result: dict) -> bool:
+    """running -> done with metrics and artifacts, once: a second completion changes nothing."""
+    done = session.execute(
+        update(Run).where(Run.id == run_id, Run.state == RunState.running, Run.worker == worker)
+        .values(state=RunState.done, finished_at=utcnow(), heartbeat_at=utcnow(), scans_done=result["scans"],
+                failed_scans=result["failed_scans"], seconds=result["seconds"],
+                scan_median_ms=result["scan_median_ms"], error=None, traceback=None)
+    ).rowcount
+    if not done:
+        session.rollback()
+        return False
+    session.add_all(Metric(run_id=run_id, name=k, value=_finite(v)) for k, v in result["metrics"].items())
+    session.add(RunArtifacts(run_id=run_id, header=result["header"], trajectory=result["trajectory"], scans=result["scan_table"]))
+    session.commit()
+    return True
+
+
+def fail_run(session: Session, run_id: int, worker: str, error: str, traceback: str | None = None) -> bool:
+    failed = session.execute(
+        update(Run).where(Run.id == run_id, Run.state == RunState.running, Run.worker == worker)
+        .values(state=RunState.failed, finished_at=utcnow(), error=error[:5000], traceback=traceback)
+    ).rowcount
+    session.commit()
+    return bool(failed)
+
+
+def finish_cancelled(session: Session, run_id: int, worker: str, scans_done: int) -> None:
+    session.execute(
+        update(Run).where(Run.id == run_id, Run.state == RunState.running, Run.worker == worker)
+        .values(state=RunState.cancelled, finished_at=utcnow(), scans_done=scans_done)
+    )
+    session.commit()
+
+
+def cancel_experiment(session: Session, experiment: Experiment) -> int:
+    """Cancel the experiment's unfinished runs that no other live experiment still needs."""
+    experiment.cancelled = True
+    session.flush()
+    needed_elsewhere = (
+        select(ExperimentRun.run_id).join(Experiment)
+        .where(Experiment.id != experiment.id, Experiment.cancelled.is_(False))
+    )
+    mine = select(ExperimentRun.run_id).where(ExperimentRun.experiment_id == experiment.id)
+    count = session.execute(
+        update(Run).where(Run.id.in_(mine), Run.id.not_in(needed_elsewhere),
+                          Run.state.in_([RunState.queued, RunState.running]))
+        .values(state=RunState.cancelled, finished_at=utcnow())
+    ).rowcount
+    session.commit()
+    return count
+
+
+def expired_runs(session: Session, timeout_s: float, now: datetime | None = None) -> list[Run]:
+    cutoff = (now or utcnow()) - timedelta(seconds=timeout_s)
+    return list(session.scalars(select(Run).where(Run.state == RunState.running, Run.heartbeat_at < cutoff)))
+
+
+def requeue_lost(session: Session, run: Run, max_attempts: int) -> tuple[int, int] | None:
+    """A run whose worker vanished: queued again, or failed after ``max_attempts``. Returns (id, enqueues) to send."""
+    if run.attempts >= max_attempts:
+        session.execute(
+            update(Run).where(Run.id == run.id, Run.state == RunState.running, Run.heartbeat_at == run.heartbeat_at)
+            .values(state=RunState.failed, finished_at=utcnow(),
+                    error=f"worker lost {run.attempts} times (no heartbeat); giving up after {max_attempts} attempts")
+        )
+        session.commit()
+        return None
+    row = session.execute(
+        update(Run).where(Run.id == run.id, Run.state == RunState.running, Run.heartbeat_at == run.heartbeat_at)
+        .values(state=RunState.queued, worker=None, enqueues=Run.enqueues + 1).returning(Run.enqueues)
+    ).first()
+    session.commit()
+    return (run.id, row[0]) if row else None
+
+
+def bump_enqueues(session: Session, run_ids: list[int]) -> list[tuple[int, int]]:
+    """Queued runs the broker lost: a new enqueue number each, so their stale messages are told apart."""
+    if not run_ids:
+        return []
+    rows = session.execute(
+        update(Run).where(Run.id.in_(run_ids), Run.state == RunState.queued)
+        .values(enqueues=Run.enqueues + 1).returning(Run.id, Run.enqueues)
+    ).all()
+    session.commit()
+    return [tuple(r) for r in rows]
+
+
+def progress_counts(session: Session, experiment_id: int) -> dict[str, int]:
+    rows = session.execute(
+        select(Run.state, func.count()).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+        .where(ExperimentRun.experiment_id == experiment_id).group_by(Run.state)
+    ).all()
+    counts = {s.value: 0 for s in RunState}
+    for state, n in rows:
+        counts[RunState(state).value] = n
+    counts["total"] = sum(counts[s.value] for s in RunState)
+    return counts
+
+
+def is_final(state: RunState) -> bool:
+    return RunState(state) in FINAL_STATES
+
+
+def _ids_by_key(session: Session, keys: list[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for chunk in _chunks(keys, 2000):
+        out.update(session.execute(select(Run.key, Run.id).where(Run.key.in_(chunk))).all())
+    return out
+
+
+def _chunks(items: list, size: int):
+    for i in range(0, len(items), size):
+        yield items[i : i + size]
+
+
+def _finite(value: float | None) -> float | None:
+    import math
+
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def _version() -> str:
+    from lo_core import __version__
+
+    return __version__

@@ -1,0 +1,176 @@
+"""The job: compute one stored run. Celery tasks and the local runner both call :func:`execute_run`.
+
+A run's failure (bad data, a pipeline error) is recorded on the run and is not
+an exception here; only trouble reaching the database escapes, so the caller
+can retry it.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import time
+import traceback as tb
+from collections.abc import Callable
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session, sessionmaker
+
+from lo_core.metrics import evaluate_metrics
+from lo_core.odometry import OdometryRun
+from lo_core.run import run_and_write
+from lo_core.sequence import Sequence
+from service import crud
+from service.ablation import RunDefinition
+from service.core.config import Settings, get_settings
+from service.core.db import session_factory as default_session_factory
+
+#: how long a finished run keeps retrying its result write while the database is away
+RESULT_WRITE_PATIENCE_S = 300.0
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def execute_run(
+    run_id: int,
+    sessions: sessionmaker[Session] | None = None,
+    settings: Settings | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> str:
+    """Claim, compute and store run ``run_id``; returns the state it ended in, or ``"skipped"``."""
+    sessions = sessions or default_session_factory()
+    settings = settings or get_settings()
+    worker = worker_name()
+    with sessions() as session:
+        run = crud.claim_run(session, run_id, worker)
+    if run is None:
+        return "skipped"  # done, cancelled, or claimed by another worker: a duplicate delivery
+    try:
+        sequence = prepared_sequence(run.sequence)
+        if sequence.digest() != run.sequence_digest:
+            raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
+        spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads)
+        beat = _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress)
+        odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)
+        if beat.stop:
+            with sessions() as session:
+                crud.finish_cancelled(session, run_id, worker, len(odometry.reports))
+            return "cancelled"
+        result = result_record(odometry, sequence)
+    except OperationalError:
+        raise
+    except Exception as e:  # the run failed, not the service: record it and let the neighbours go on
+        with sessions() as session:
+            crud.fail_run(session, run_id, worker, f"{type(e).__name__}: {e}", tb.format_exc())
+        return "failed"
+    _write_with_patience(lambda: _complete(sessions, run_id, worker, result))
+    return "done"
+
+
+def result_record(odometry: OdometryRun, sequence: Sequence) -> dict:
+    timing = odometry.timing()
+    return {
+        "metrics": evaluate_metrics(odometry.trajectory, sequence.ground_truth()),
+        "header": odometry.trajectory.metadata,
+        "trajectory": pack_arrays(stamps_ns=odometry.trajectory.stamps_ns,
+                                  poses=odometry.trajectory.poses[:, :3, :].reshape(-1, 12)),
+        "scan_table": pack_arrays(**scan_columns(odometry)),
+        "scans": len(odometry.reports),
+        "failed_scans": odometry.failed_scans,
+        "seconds": timing["total_seconds"],
+        "scan_median_ms": timing["scan_median_ms"],
+    }
+
+
+def scan_columns(odometry: OdometryRun) -> dict[str, np.ndarray]:
+    reports = odometry.reports
+    kinds = sorted({k for r in reports for k in r.correspondences})
+    columns = {
+        "stamp_ns": np.array([r.stamp_ns for r in reports], dtype=np.int64),
+        "ok": np.array([r.ok for r in reports], dtype=bool),
+        "iterations": np.array([r.iterations for r in reports], dtype=np.int32),
+        "condition": np.array([r.condition for r in reports], dtype=np.float64),
+        "ms": np.array([r.seconds * 1000.0 for r in reports], dtype=np.float64),
+    }
+    for kind in kinds:
+        columns[f"correspondences_{kind}"] = np.array([r.correspondences.get(kind, 0) for r in reports], dtype=np.int32)
+    return columns
+
+
+def pack_arrays(**arrays: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def unpack_arrays(data: bytes) -> dict[str, np.ndarray]:
+    with np.load(io.BytesIO(data)) as z:
+        return {k: z[k] for k in z.files}
+
+
+def prepared_sequence(name: str) -> Sequence:
+    """The catalogue sequence, with rendered scans cached on disk so no worker renders a sequence twice.
+
+    The IMU factor graph is cached by lo_core itself (``lo_core.imu_graph``), in the same directory.
+    """
+    from lo_core.imu_graph import cache_dir
+    from lo_core.sources.scan_cache import CachedScans
+
+    sequence = _opened(name)
+    return CachedScans(sequence, cache_dir()) if hasattr(sequence, "render") else sequence
+
+
+@lru_cache(maxsize=32)
+def _opened(name: str) -> Sequence:
+    from lo_core.catalogue import open_sequence
+
+    return open_sequence(name)
+
+
+class _Heartbeat:
+    """The progress callback: records progress every ``period`` seconds and learns whether to stop."""
+
+    def __init__(self, sessions, run_id: int, worker: str, period: float, on_progress=None):
+        self.sessions, self.run_id, self.worker, self.period = sessions, run_id, worker, period
+        self.on_progress = on_progress
+        self.last = time.monotonic()
+        self.stop = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.on_progress:
+            self.on_progress(done, total)
+        now = time.monotonic()
+        if now - self.last < self.period and done < total:
+            return
+        self.last = now
+        try:
+            with self.sessions() as session:
+                self.stop = not crud.heartbeat(session, self.run_id, self.worker, done)
+        except OperationalError:
+            pass  # a missed beat is not a failure; the run goes on and the next beat may land
+
+    def stopped(self) -> bool:
+        return self.stop
+
+
+def _complete(sessions, run_id: int, worker: str, result: dict) -> None:
+    with sessions() as session:
+        crud.complete_run(session, run_id, worker, result)
+
+
+def _write_with_patience(write: Callable[[], None]) -> None:
+    delay, deadline = 0.5, time.monotonic() + RESULT_WRITE_PATIENCE_S
+    while True:
+        try:
+            return write()
+        except OperationalError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(delay * 2, 15.0)

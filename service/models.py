@@ -1,0 +1,141 @@
+"""The database: experiments, the runs they share, and what each run produced.
+
+A run is identified by ``Run.key``, the content hash of everything that
+determines its result; the UNIQUE constraint on it is what makes an identical
+run submitted twice (or by two experiments) computed once and shared.
+"""
+
+from __future__ import annotations
+
+import enum
+from datetime import datetime, timezone
+
+from sqlalchemy import (
+    JSON,
+    DateTime,
+    Enum,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+
+def utcnow() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class RunState(str, enum.Enum):
+    queued = "queued"
+    running = "running"
+    done = "done"
+    failed = "failed"
+    cancelled = "cancelled"
+
+
+FINAL_STATES = (RunState.done, RunState.failed, RunState.cancelled)
+
+
+class Experiment(Base):
+    __tablename__ = "experiments"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    spec: Mapped[dict] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    cancelled: Mapped[bool] = mapped_column(default=False)
+
+    members: Mapped[list[ExperimentRun]] = relationship(back_populates="experiment", cascade="all, delete-orphan")
+
+
+class Run(Base):
+    __tablename__ = "runs"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    key: Mapped[str] = mapped_column(String(64), unique=True)
+    pipeline: Mapped[str] = mapped_column(String(32))
+    #: the pipeline's full parameters (lo_core: the whole PipelineConfig)
+    params: Mapped[dict] = mapped_column(JSON)
+    #: hash of (pipeline, params): runs with equal config_key are one leaderboard entry
+    config_key: Mapped[str] = mapped_column(String(64), index=True)
+    sequence: Mapped[str] = mapped_column(String(200))
+    dataset: Mapped[str] = mapped_column(String(100))
+    sequence_digest: Mapped[str] = mapped_column(String(64))
+    scans: Mapped[int] = mapped_column(Integer)
+    algorithm_version: Mapped[str] = mapped_column(String(64))
+
+    state: Mapped[RunState] = mapped_column(Enum(RunState, name="run_state"), default=RunState.queued, index=True)
+    attempts: Mapped[int] = mapped_column(default=0)
+    #: bumped every time the run is (re)queued, so broker messages of older enqueues are recognised
+    enqueues: Mapped[int] = mapped_column(default=0)
+    worker: Mapped[str | None] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    scans_done: Mapped[int] = mapped_column(default=0)
+    failed_scans: Mapped[int | None] = mapped_column()
+    seconds: Mapped[float | None] = mapped_column(Float)
+    scan_median_ms: Mapped[float | None] = mapped_column(Float)
+    error: Mapped[str | None] = mapped_column(Text)
+    traceback: Mapped[str | None] = mapped_column(Text)
+
+    metrics: Mapped[list[Metric]] = relationship(cascade="all, delete-orphan")
+
+
+class ExperimentRun(Base):
+    """One grid point of an experiment on one sequence, and the (possibly shared) run computing it."""
+
+    __tablename__ = "experiment_runs"
+
+    experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id", ondelete="CASCADE"), primary_key=True)
+    variant: Mapped[str] = mapped_column(String(500), primary_key=True)
+    sequence: Mapped[str] = mapped_column(String(200), primary_key=True)
+    #: axis -> label of this grid point
+    point: Mapped[dict] = mapped_column(JSON)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), index=True)
+
+    experiment: Mapped[Experiment] = relationship(back_populates="members")
+    run: Mapped[Run] = relationship()
+
+
+class Metric(Base):
+    __tablename__ = "metrics"
+
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
+    #: e.g. ``ate_trans_m`` or ``rte_trans_m@10s``
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[float | None] = mapped_column(Float)
+
+    __table_args__ = (Index("ix_metrics_name_run", "name", "run_id", "value"),)
+
+
+class RunArtifacts(Base):
+    """The estimated trajectory and per-scan diagnostics, as compressed column arrays (npz)."""
+
+    __tablename__ = "run_artifacts"
+
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
+    header: Mapped[dict] = mapped_column(JSON)
+    trajectory: Mapped[bytes] = mapped_column(LargeBinary)
+    scans: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class ApiToken(Base):
+    __tablename__ = "api_tokens"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    #: sha256 of the token; the token itself is shown once and never stored
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    prefix: Mapped[str] = mapped_column(String(12))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
