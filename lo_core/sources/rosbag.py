@@ -328,6 +328,28 @@ def _scalar_field(cloud: np.ndarray, name: str, valid: np.ndarray, where: str) -
     return values.astype(values.dtype.newbyteorder("="))
 
 
+def _columns_from_azimuth(clouds: list[CloudArrays]) -> int:
+    """Columns of a sweep from the most common azimuth step between neighbours of a ring.
+
+    Counting points per ring would undercount: every dropped return is a
+    missing column. The median step is one column as long as most returns
+    are present.
+    """
+    steps = []
+    for c in clouds:
+        if len(c.points) < 2:
+            continue
+        azimuth = np.arctan2(c.points[:, 1], c.points[:, 0])
+        order = np.lexsort((azimuth, c.ring))
+        same_ring = np.diff(c.ring[order]) == 0
+        step = np.diff(azimuth[order])[same_ring]
+        steps.append(step[step > 1e-6])  # a second return shares its column
+    steps = np.concatenate(steps) if steps else np.zeros(0)
+    if not len(steps):
+        return max(int(np.bincount(c.ring).max()) for c in clouds if c.ring is not None and len(c.ring))
+    return int(round(2.0 * np.pi / float(np.median(steps))))
+
+
 # ------------------------------------------------------------------ transforms
 
 
@@ -476,8 +498,8 @@ class RosbagSequence(Sequence):
             columns = probe[0].width
             inferred.append(f"{columns} columns from the cloud width")
         else:
-            columns = int(max(np.bincount(r).max() for r in ring_seen))
-            inferred.append(f"{columns} columns from points per ring")
+            columns = _columns_from_azimuth(probe)
+            inferred.append(f"{columns} columns from the azimuth step between neighbours in a ring")
         inferred.append(f"ranges {DEFAULT_MIN_RANGE:g}..{DEFAULT_MAX_RANGE:g} m assumed")
         self._notes["lidar_params"] = "inferred: " + ", ".join(inferred)
         return LidarParams(rows=rows, columns=columns, min_range=DEFAULT_MIN_RANGE, max_range=DEFAULT_MAX_RANGE,
@@ -736,7 +758,8 @@ def _summarise_cloud(reader, connections, label, topic, clouds, rate) -> dict:
 # ------------------------------------------------------------------ writing
 
 
-def _typestore(storage: str):
+def bag_typestore(storage: str):
+    """The type store write_bag serialises with: ROS 2 Humble, or ROS 1 Noetic plus tf2_msgs."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     if storage != "ros1":
@@ -755,7 +778,7 @@ class _BagWriter:
         from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
 
         self.storage = storage
-        self.store = _typestore(storage)
+        self.store = bag_typestore(storage)
         self.types = self.store.types
         if storage == "ros1":
             self.writer = Writer1(path)
