@@ -104,6 +104,146 @@ def print_leaderboard(console: Console, board: dict) -> None:
     console.print(table)
 
 
+@app.command()
+def serve(
+    host: str = typer.Option("127.0.0.1", help="Address to listen on (0.0.0.0 in a container)."),
+    port: int = typer.Option(8000, help="Port."),
+    migrate: bool = typer.Option(True, "--migrate/--no-migrate", help="Upgrade the database schema first."),
+) -> None:
+    """Serve the HTTP API (OpenAPI docs at /docs). Settings come from LOBENCH_* variables."""
+    import uvicorn
+
+    from service.core.db import upgrade
+
+    if migrate:
+        upgrade()
+    uvicorn.run("service.main:app", host=host, port=port, log_level="info")
+
+
+@app.command()
+def worker(
+    concurrency: int = typer.Option(1, "--concurrency", "-c", min=1, help="Runs computed at once by this worker."),
+    beat: bool = typer.Option(False, "--beat", help="Also run the reconciler's schedule (run exactly one of these)."),
+    loglevel: str = typer.Option("INFO", help="Celery log level."),
+) -> None:
+    """Start a Celery worker that computes runs from the queue (broker: LOBENCH_BROKER_URL)."""
+    from worker.celery_app import QUEUE, celery_app
+
+    argv = ["worker", f"--concurrency={concurrency}", f"--loglevel={loglevel}", "-Q", QUEUE, "--without-gossip",
+            "--without-mingle"]
+    if beat:
+        argv.append("--beat")
+    celery_app.worker_main(argv)
+
+
+@app.command()
+def submit(
+    spec_file: Path = typer.Argument(..., help="Ablation spec (YAML or JSON)."),
+    url: str = typer.Option(..., "--url", envvar="LOBENCH_URL", help="Base URL of the service, e.g. http://127.0.0.1:8000."),
+    token: str = typer.Option(..., "--token", envvar="LOBENCH_TOKEN", help="API token (lobench token create)."),
+    wait: bool = typer.Option(False, "--wait", help="Follow progress until every run has finished."),
+) -> None:
+    """Submit an ablation spec to a running service."""
+    import time
+
+    import httpx
+
+    spec = load_spec_file(spec_file)
+    base = url.rstrip("/") + "/api/v1"
+    headers = {"Authorization": f"Bearer {token}"}
+    try:
+        response = httpx.post(f"{base}/experiments", json=spec.model_dump(mode="json"), headers=headers, timeout=60)
+    except httpx.HTTPError as e:
+        fail(f"{url}: {e}")
+    if response.status_code != 201:
+        body = response.json() if response.headers.get("content-type", "").startswith("application/json") else {}
+        fail(f"{url} refused the spec ({response.status_code}): {body.get('field') or ''} {body.get('message', response.text)}")
+    created = response.json()
+    typer.echo(f"experiment {created['id']}: {created['runs']} runs ({created['already_known']} already known)")
+    if not wait:
+        return
+    from rich.progress import Progress
+
+    with Progress() as progress:
+        task = progress.add_task(f"experiment {created['id']}", total=created["runs"])
+        while True:
+            state = httpx.get(f"{base}/experiments/{created['id']}", headers=headers, timeout=30).json()["progress"]
+            finished = state["done"] + state["failed"] + state["cancelled"]
+            progress.update(task, completed=finished)
+            if finished >= state["total"]:
+                break
+            time.sleep(2)
+    typer.echo(json.dumps(state))
+    if state["failed"]:
+        raise typer.Exit(1)
+
+
+token_app = typer.Typer(help="API tokens: create (shown once), list, revoke.", no_args_is_help=True)
+app.add_typer(token_app, name="token")
+
+
+@token_app.command("create")
+def token_create(name: str = typer.Argument(..., help="Who or what the token is for.")) -> None:
+    """Create a token and print it once; only its hash is stored."""
+    from service.core.db import session_factory, upgrade
+    from service.core.security import create_token
+
+    upgrade()
+    with session_factory()() as session:
+        row, token = create_token(session, name)
+    typer.echo(token)
+    typer.echo(f"token {row.id} ({name}); store it now, it cannot be shown again", err=True)
+
+
+@token_app.command("list")
+def token_list() -> None:
+    """List tokens (ids, names, prefixes, state); never the tokens themselves."""
+    from sqlalchemy import select
+
+    from service.core.db import session_factory
+    from service.models import ApiToken
+
+    table = Table()
+    for col in ("id", "name", "prefix", "created", "revoked"):
+        table.add_column(col)
+    with session_factory()() as session:
+        for t in session.scalars(select(ApiToken).order_by(ApiToken.id)):
+            table.add_row(str(t.id), t.name, t.prefix + "...", str(t.created_at)[:19], str(t.revoked_at or "")[:19])
+    Console().print(table)
+
+
+@token_app.command("revoke")
+def token_revoke(token_id: int = typer.Argument(..., help="Id from 'lobench token list'.")) -> None:
+    """Revoke a token: requests carrying it are refused from now on."""
+    from service.core.db import session_factory
+    from service.core.security import revoke_token
+
+    with session_factory()() as session:
+        if not revoke_token(session, token_id):
+            fail(f"no active token {token_id}")
+    typer.echo(f"revoked token {token_id}")
+
+
+db_app = typer.Typer(help="The results database schema (Alembic migrations).", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+
+
+@db_app.command("upgrade")
+def db_upgrade(revision: str = typer.Argument("head")) -> None:
+    """Migrate the database (LOBENCH_DATABASE_URL) up to REVISION."""
+    from service.core.db import upgrade
+
+    upgrade(revision=revision)
+
+
+@db_app.command("downgrade")
+def db_downgrade(revision: str = typer.Argument(..., help="Target revision, e.g. base.")) -> None:
+    """Migrate the database down to REVISION."""
+    from service.core.db import downgrade
+
+    downgrade(revision=revision)
+
+
 def main() -> None:
     app()
 

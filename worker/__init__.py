@@ -1,1 +1,1 @@
-"""Celery workers that run lo-bench jobs."""
+

@@ -1,0 +1,86 @@
+"""/experiments: submit an ablation spec, follow it, cancel it, read its ablation table."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, BackgroundTasks, Body, HTTPException, Query
+from sqlalchemy import func, select
+
+from service import crud, queue
+from service.ablation import expand, parse_spec
+from service.analysis import ablation
+from service.api.deps import ReadAccess, SessionDep, SettingsDep, WriteToken
+from service.models import Experiment, ExperimentRun, Run
+from service.schemas import CancelOut, ExperimentDetail, ExperimentOut, ExperimentPage, ExperimentRunOut, SubmissionOut
+
+router = APIRouter(prefix="/experiments", tags=["experiments"])
+
+
+def _experiment_or_404(session, experiment_id: int) -> Experiment:
+    experiment = session.get(Experiment, experiment_id)
+    if experiment is None:
+        raise HTTPException(404, f"no experiment {experiment_id}")
+    return experiment
+
+
+def _summary(session, experiment: Experiment) -> dict:
+    return {"id": experiment.id, "name": experiment.name, "created_at": experiment.created_at,
+            "cancelled": experiment.cancelled, "progress": crud.progress_counts(session, experiment.id)}
+
+
+@router.post("", response_model=SubmissionOut, status_code=201)
+def submit(session: SessionDep, settings: SettingsDep, _token: WriteToken, background: BackgroundTasks,
+           spec: dict[str, Any] = Body(..., description="an ablation spec; see examples/ and GET /config-schema")):
+    """Validate, expand and deduplicate the spec; its new runs are queued after the answer is sent."""
+    parsed = parse_spec(spec)
+    planned = expand(parsed, settings.max_runs)
+    submission = crud.submit_experiment(session, parsed, planned)
+    # a 10,000-run spec answers at once; the reconciler resends anything this misses
+    background.add_task(queue.enqueue, submission.to_enqueue)
+    return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known)
+
+
+@router.get("", response_model=ExperimentPage, dependencies=[ReadAccess])
+def list_experiments(session: SessionDep, limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0)):
+    total = session.scalar(select(func.count()).select_from(Experiment))
+    rows = session.scalars(select(Experiment).order_by(Experiment.id.desc()).limit(limit).offset(offset)).all()
+    return {"total": total, "items": [_summary(session, e) for e in rows]}
+
+
+@router.get("/{experiment_id}", response_model=ExperimentDetail, dependencies=[ReadAccess])
+def get_experiment(session: SessionDep, experiment_id: int):
+    experiment = _experiment_or_404(session, experiment_id)
+    rows = session.execute(
+        select(ExperimentRun.variant, ExperimentRun.sequence, Run)
+        .join(Run, Run.id == ExperimentRun.run_id)
+        .where(ExperimentRun.experiment_id == experiment_id)
+        .order_by(ExperimentRun.variant, ExperimentRun.sequence)
+    ).all()
+    runs = [ExperimentRunOut(run_id=r.id, variant=v, sequence=s, state=r.state.value, scans_done=r.scans_done,
+                             scans=r.scans, attempts=r.attempts, error=r.error) for v, s, r in rows]
+    return {**_summary(session, experiment), "spec": experiment.spec, "runs": runs}
+
+
+@router.post("/{experiment_id}/cancel", response_model=CancelOut)
+def cancel(session: SessionDep, experiment_id: int, _token: WriteToken):
+    """Queued runs never start; running ones stop at their next heartbeat. Runs another
+    experiment still needs go on."""
+    experiment = _experiment_or_404(session, experiment_id)
+    return CancelOut(id=experiment_id, cancelled_runs=crud.cancel_experiment(session, experiment))
+
+
+@router.get("/{experiment_id}/ablation", dependencies=[ReadAccess])
+def get_ablation(session: SessionDep, experiment_id: int,
+                 metric: str | None = Query(None, description="e.g. rte_trans_m@10s; default: the spec's first")):
+    """Per sequence and variant: the metric and its percent change against the baseline; per dataset:
+    the median change with a bootstrap 95% interval and how many sequences improved or worsened."""
+    from lo_core.metrics import metric_name, parse_metric
+
+    experiment = _experiment_or_404(session, experiment_id)
+    if metric is not None:
+        try:
+            metric = metric_name(*parse_metric(metric))
+        except ValueError as e:
+            raise HTTPException(422, str(e)) from None
+    return ablation(session, experiment, metric)

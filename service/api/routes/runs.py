@@ -1,0 +1,69 @@
+"""/runs: one run, its trajectory (evalio CSV or TUM) and its per-scan diagnostics."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import PlainTextResponse
+
+from lo_core.trajectory_files import write_trajectory
+from lo_core.types import Trajectory
+from service.api.deps import ReadAccess, SessionDep
+from service.jobs import unpack_arrays
+from service.models import Run, RunArtifacts
+from service.schemas import RunOut
+
+router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[ReadAccess])
+
+
+def _run_or_404(session, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise HTTPException(404, f"no run {run_id}")
+    return run
+
+
+def _artifacts_or_404(session, run_id: int) -> RunArtifacts:
+    run = _run_or_404(session, run_id)
+    artifacts = session.get(RunArtifacts, run_id)
+    if artifacts is None:
+        raise HTTPException(404, f"run {run_id} has no results yet (state {run.state.value})")
+    return artifacts
+
+
+@router.get("/{run_id}", response_model=RunOut)
+def get_run(session: SessionDep, run_id: int):
+    run = _run_or_404(session, run_id)
+    return {**{c.name: getattr(run, c.name) for c in Run.__table__.columns}, "state": run.state.value,
+            "metrics": {m.name: m.value for m in run.metrics}}
+
+
+def stored_trajectory(artifacts: RunArtifacts) -> Trajectory:
+    arrays = unpack_arrays(artifacts.trajectory)
+    poses = np.tile(np.eye(4), (len(arrays["stamps_ns"]), 1, 1))
+    poses[:, :3, :] = arrays["poses"].reshape(-1, 3, 4)
+    return Trajectory(arrays["stamps_ns"], poses, dict(artifacts.header))
+
+
+@router.get("/{run_id}/trajectory", response_class=PlainTextResponse)
+def get_trajectory(session: SessionDep, run_id: int,
+                   format: str = Query("evalio", pattern="^(evalio|tum)$", description="evalio CSV or TUM")):
+    """The estimated trajectory (world_T_imu at scan stamps), as evalio and evo read it."""
+    trajectory = stored_trajectory(_artifacts_or_404(session, run_id))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"run-{run_id}.{'csv' if format == 'evalio' else 'txt'}"
+        write_trajectory(trajectory, path, format=format)
+        text = path.read_text()
+    return PlainTextResponse(text, media_type="text/csv" if format == "evalio" else "text/plain",
+                             headers={"Content-Disposition": f'attachment; filename="{path.name}"'})
+
+
+@router.get("/{run_id}/scans")
+def get_scans(session: SessionDep, run_id: int):
+    """Per-scan diagnostics as columns: stamp_ns, ok, iterations, condition, ms, correspondences_<kind>."""
+    columns = unpack_arrays(_artifacts_or_404(session, run_id).scans)
+    return {name: [None if isinstance(v, float) and not np.isfinite(v) else v for v in values.tolist()]
+            for name, values in columns.items()}

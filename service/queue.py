@@ -1,0 +1,61 @@
+"""Putting runs on the Celery queue, and seeing what the broker holds.
+
+Each message's task id is ``run-<id>-<enqueue number>``: the reconciler can
+tell which queued runs the broker still knows about without decoding bodies.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+RUN_TASK = "lobench.run"
+TASK_ID = re.compile(r"^run-(\d+)-(\d+)$")
+
+
+def task_id(run_id: int, enqueues: int) -> str:
+    return f"run-{run_id}-{enqueues}"
+
+
+def enqueue(runs: list[tuple[int, int]]) -> None:
+    """Send one task per (run id, enqueue number), over one broker connection."""
+    if not runs:
+        return
+    from worker.celery_app import celery_app
+
+    with celery_app.producer_or_acquire() as producer:
+        for run_id, enqueues in runs:
+            celery_app.send_task(RUN_TASK, args=[run_id], task_id=task_id(run_id, enqueues), producer=producer)
+
+
+def broker_run_ids() -> set[int]:
+    """Run ids with a message waiting in, or reserved from, the Redis queue."""
+    from worker.celery_app import QUEUE, celery_app
+
+    with celery_app.connection_for_write() as connection:
+        client = connection.default_channel.client
+        raw = client.lrange(QUEUE, 0, -1) + list(client.hvals("unacked"))
+    ids = set()
+    for item in raw:
+        try:
+            message = json.loads(item)
+            if isinstance(message, list):  # unacked entries are [message, exchange, routing_key]
+                message = message[0]
+            found = TASK_ID.match(message["headers"]["id"])
+        except (ValueError, KeyError, TypeError, IndexError):
+            continue
+        if found:
+            ids.add(int(found.group(1)))
+    return ids
+
+
+def broker_reachable() -> bool:
+    from worker.celery_app import celery_app
+
+    try:
+        with celery_app.connection_for_write() as connection:
+            connection.ensure_connection(max_retries=1, timeout=2)
+            connection.default_channel.client.ping()
+        return True
+    except Exception:
+        return False

@@ -1,0 +1,26 @@
+"""The Celery application: Redis broker, results in SQL (no result backend)."""
+
+from __future__ import annotations
+
+from celery import Celery
+
+from service.core.config import get_settings
+
+QUEUE = "lobench"
+
+settings = get_settings()
+celery_app = Celery("lobench", broker=settings.broker_url, include=["worker.tasks"])
+celery_app.conf.update(
+    task_default_queue=QUEUE,
+    # a task is acknowledged when it finishes, and given back if its worker dies: runs survive crashes
+    task_acks_late=True,
+    task_reject_on_worker_lost=True,
+    worker_prefetch_multiplier=1,
+    broker_transport_options={"visibility_timeout": settings.visibility_timeout_s},
+    task_ignore_result=True,
+    task_serializer="json",
+    accept_content=["json"],
+    broker_connection_retry_on_startup=True,
+    worker_hijack_root_logger=False,
+    beat_schedule={"reconcile": {"task": "lobench.reconcile", "schedule": settings.reconcile_every_s}},
+)
