@@ -90,6 +90,8 @@ STAMP_UNITS = (("s", 1e8, 1e11, NS_PER_S), ("ms", 1e11, 1e14, 1_000_000), ("us",
 DEFAULT_RATE_HZ = 10.0
 #: gaps in sorted elevation this many times wider than the next narrower one separate beams
 BEAM_GAP_RATIO = 4.0
+#: gaps narrower than this (in elevation sine, ~0.0006 degrees) are rounding, not structure
+BEAM_GAP_FLOOR = 1e-5
 #: beams are counted from points at least this far (horizontally): near points smear the elevations
 BEAM_COUNT_MIN_RANGE = 1.0
 
@@ -439,7 +441,10 @@ def count_beams(points: np.ndarray) -> int:
     Elevation sines of points beyond ``BEAM_COUNT_MIN_RANGE`` are sorted; the
     gaps between beams are far wider than any gap inside a beam, so the beam
     count is where the sorted gap widths drop the most (by at least
-    ``BEAM_GAP_RATIO``). 0 when there is no such drop (no rings: e.g. Livox).
+    ``BEAM_GAP_RATIO``; gaps under ``BEAM_GAP_FLOOR`` count as that floor, so
+    float rounding inside a beam makes no drop). 0 when there is no such
+    drop (no rings: e.g. Livox). Beams without returns in this sweep are not
+    counted.
     """
     points = np.asarray(points, dtype=np.float64)
     horizontal = np.hypot(points[:, 0], points[:, 1])
@@ -451,7 +456,7 @@ def count_beams(points: np.ndarray) -> int:
     gaps = gaps[: 1024 + 1]  # no sensor has more beams
     if len(gaps) < 2 or gaps[0] <= 0:
         return 1 if len(sine) else 0
-    drops = gaps[:-1] / np.maximum(gaps[1:], np.finfo(float).tiny)
+    drops = gaps[:-1] / np.maximum(gaps[1:], BEAM_GAP_FLOOR)
     k = int(np.argmax(drops))
     return k + 2 if drops[k] >= BEAM_GAP_RATIO else 0
 
