@@ -11,9 +11,12 @@ module finds their files (:func:`availability`), opens them as sequences
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from functools import partial
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from lo_core.datasets import (
     botanic_garden,
@@ -38,13 +41,46 @@ from lo_core.datasets.base import (
     locate,
 )
 from lo_core.sequence import Sequence
-from lo_core.types import NS_PER_S
+from lo_core.sources.rosbag import RosbagSequence, bag_paths, open_reader
+from lo_core.types import NS_PER_S, Scan
 
 __all__ = [
-    "DATASETS", "DatasetDefinition", "DatasetFilesMissing", "DatasetFormatError", "Location", "SensorSetup",
+    "DATASETS", "DatasetBagSequence", "DatasetDefinition", "DatasetFilesMissing", "DatasetFormatError", "Location", "SensorSetup",
     "SequenceFiles", "UnknownPublicSequence", "availability", "check", "data_roots", "describe", "lookup",
     "open_public", "public_sequence_names", "public_sequences",
 ]
+
+class DatasetBagSequence(RosbagSequence):
+    """A RosbagSequence read the way the dataset definition says.
+
+    * ``imu_T_lidar`` is the definition's: RosbagSequence prefers a bag's
+      ``/tf_static`` to a given extrinsic, but for the public datasets the
+      definition's calibration (the one evalio and the paper use) must win.
+    * ``times_from_sweep_start``: the clouds are stamped at the end of the sweep
+      but their per-point times count from its start (Multi-Campus). RosbagSequence
+      takes times as offsets from the stamp and moves them forward one sweep with
+      it; that move is undone.
+    """
+
+    def __init__(self, paths, *, imu_T_lidar: np.ndarray, times_from_sweep_start: bool = False, **options):
+        super().__init__(paths, imu_T_lidar=imu_T_lidar, **options)
+        self.imu_T_lidar = np.array(imu_T_lidar, dtype=np.float64)
+        self.times_from_sweep_start = times_from_sweep_start and self.stamp_at == "end"
+
+    def scans(self, limit: int | None = None) -> Iterator[Scan]:
+        shift = round(self.lidar.sweep_seconds * NS_PER_S) / NS_PER_S
+        for scan in super().scans(limit):
+            if self.times_from_sweep_start:
+                scan.t = scan.t - shift
+            yield scan
+
+    def source_notes(self) -> dict[str, str]:
+        notes = {**super().source_notes(), "extrinsic": f"{self.dataset} dataset definition"}
+        if self.times_from_sweep_start:
+            notes["point_time"] = notes.get("point_time", "per-point field") + \
+                ", counting from the sweep start though the stamp marks its end"
+        return notes
+
 
 #: the datasets of the paper's Table I, in its order
 DATASETS: dict[str, DatasetDefinition] = {
@@ -145,10 +181,8 @@ def open_public(name: str) -> Sequence:
     ground_truth = definition.ground_truth(sequence, location.folder)
     if definition.source == "helipr":
         return helipr.HeliprSequence(location.folder, name, ground_truth)
-    from lo_core.sources.rosbag import RosbagSequence
-
     setup = definition.setup_for(sequence)
-    return RosbagSequence(
+    return DatasetBagSequence(
         _bag_paths(definition.sequences[sequence], location.folder),
         name=name,
         dataset=definition.name,
@@ -159,6 +193,7 @@ def open_public(name: str) -> Sequence:
         lidar=setup.lidar,
         imu_noise=setup.imu_noise,
         stamp_at=definition.stamp_at,
+        times_from_sweep_start=definition.point_times_from == "start",
     )
 
 
@@ -211,17 +246,11 @@ def check(name: str) -> dict[str, Any]:
 
 def _bag_topic_counts(paths: list[Path], required: tuple[str, ...]) -> tuple[dict[str, int], tuple[int, int]]:
     """Message count of every topic in the bags (from their indexes) and the bags' time span."""
-    from rosbags.highlevel import AnyReader
-
+    paths = bag_paths(paths)
+    with open_reader(paths) as reader:
+        counts = {topic: info.msgcount for topic, info in reader.topics.items()}
+        span = (reader.start_time, reader.end_time)
     where = ", ".join(str(p) for p in paths)
-    try:
-        with AnyReader(paths) as reader:
-            counts: dict[str, int] = {}
-            for connection in reader.connections:
-                counts[connection.topic] = counts.get(connection.topic, 0) + connection.msgcount
-            span = (reader.start_time, reader.end_time)
-    except Exception as error:  # rosbags raises its own error types for unreadable bags
-        raise DatasetFormatError(f"{where}: cannot read the bag: {error}") from None
     for topic in required:
         if counts.get(topic, 0) == 0:
             present = ", ".join(f"{t} ({n})" for t, n in sorted(counts.items())) or "none"

@@ -135,10 +135,15 @@ class DatasetDefinition:
     how_to_obtain: str
     #: "bag" (opened as a RosbagSequence) or a dataset-specific reader
     source: str = "bag"
+    #: what the per-point time field counts from: "stamp" (the header stamp, whichever end of
+    #: the sweep it marks) or "start" (the sweep start, though the stamp marks its end)
+    point_times_from: str = "stamp"
 
     def __post_init__(self) -> None:
         if self.stamp_at not in STAMP_CONVENTIONS:
             raise ValueError(f"{self.name}: stamp_at must be one of {STAMP_CONVENTIONS}, got {self.stamp_at!r}")
+        if self.point_times_from not in ("stamp", "start"):
+            raise ValueError(f"{self.name}: point_times_from must be 'stamp' or 'start', got {self.point_times_from!r}")
 
     def setup_for(self, sequence: str) -> SensorSetup:
         return self.sequences[sequence].setup or self.setup

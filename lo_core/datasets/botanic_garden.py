@@ -2,7 +2,8 @@
 
 Facts from the dataset's calibration (robot-pesg/BotanicGarden calib/) as
 evalio (contagon/evalio) records it. The body frame is the Xsens MTi-680G.
-The Velodyne driver stamps a sweep at its end. The ground truth is of the
+The Velodyne driver stamps a sweep at its end and times its points from
+that stamp (negative offsets; evalio: stamp End, point stamps End). The ground truth is of the
 LiDAR frame (the dataset's evaluation notes), so it is moved onto the IMU.
 """
 

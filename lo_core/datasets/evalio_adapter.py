@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from lo_core.datasets.base import EVALIO_ENV
+from lo_core.se3 import poses_from_tq
 from lo_core.sequence import Sequence
 from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory
 
@@ -106,8 +107,15 @@ def open_evalio(name: str) -> EvalioSequence:
     return EvalioSequence(seq)
 
 
+def _tq(se3: Any) -> list[float]:
+    q = se3.rot
+    return [*np.asarray(se3.trans, dtype=np.float64).tolist(), q.qx, q.qy, q.qz, q.qw]
+
+
 def _mat(se3: Any) -> np.ndarray:
-    return np.array(se3.to_mat(), dtype=np.float64)
+    # evalio keeps quaternions as printed (norms off 1 by up to ~1e-6) and its to_mat does not
+    # normalise; building from the unit quaternion keeps rotations orthonormal.
+    return poses_from_tq(np.array([_tq(se3)], dtype=np.float64))[0]
 
 
 def lidar_measurement_to_scan(measurement: Any) -> Scan:
@@ -155,7 +163,7 @@ class EvalioSequence(Sequence):
         if gt is None:
             raise FileNotFoundError(f"{self._seq.folder}: evalio has no ground truth for {self._seq.full_name}")
         stamps = np.array([s.to_nsec() for s in gt.stamps], dtype=np.int64)
-        poses = np.array([_mat(p) for p in gt.poses]).reshape(-1, 4, 4)
+        poses = poses_from_tq(np.array([_tq(p) for p in gt.poses], dtype=np.float64).reshape(-1, 7))
         return Trajectory(stamps, poses, {"type": "ground_truth", "sequence": self.name})
 
     def ground_truth(self) -> Trajectory:

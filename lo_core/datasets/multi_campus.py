@@ -4,7 +4,9 @@ Facts from the dataset's calibration files (https://mcdviral.github.io/Download.
 as evalio (contagon/evalio) records them. The body frame is the VectorNav IMU
 (a VN-100 on the ATV, a VN-200 on the handheld rig); ``pose_inW.csv`` is
 already ``W_T_B`` of that IMU. Each sequence has two ROS 1 bags, one for the
-IMU and one for the LiDAR. The Ouster driver here stamps a sweep at its end.
+IMU and one for the LiDAR. The clouds are stamped at the end of the sweep,
+but the Ouster's per-point ``t`` still counts from its start (evalio reads
+them so: stamp End, point stamps Start).
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ DATASET = DatasetDefinition(
     platform="ATV (NTU) and handheld (KTH, TUHH)",
     setup=ATV,
     stamp_at="end",
+    point_times_from="start",
     sequences=SEQUENCES,
     # header "num,t,x,y,z,qx,qy,qz,qw", then comma-separated rows, t in decimal seconds
     read_ground_truth=partial(read_pose_columns, columns=("skip", "sec", "x", "y", "z", "qx", "qy", "qz", "qw"),
