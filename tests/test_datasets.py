@@ -512,3 +512,46 @@ def test_truncated_helipr_sweep_is_named(helipr_fake, tmp_path):
     broken.write_bytes(source.read_bytes()[:-7])
     with pytest.raises(DatasetFormatError, match=rf"{broken}: .* not a whole number of 26-byte Ouster points"):
         helipr.read_ouster_bin(broken, int(source.stem))
+
+
+@pytest.fixture(scope="module")
+def botanic_garden_fake(tmp_path_factory):
+    """botanic_garden/b1005_00: Velodyne clouds stamped at the END, point times negative from that stamp."""
+    sim = rendered("synthetic_short/forest_trail_atv_vlp16", 2)
+    folder = tmp_path_factory.mktemp("bg") / "botanic_garden" / "b1005_00"
+    folder.mkdir(parents=True)
+    # the velodyne driver's point: rings counted from the lowest beam, time in float32 seconds
+    velodyne = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
+                         "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+                         "offsets": [0, 4, 8, 16, 20, 24], "itemsize": 32})
+    sweep_ns = NS_PER_S // 10
+    imu = sim.imu()
+    with _BagWriter(folder / "1005_00.bag", "ros1") as bag:
+        clouds, imus = bag.connection("/velodyne_points", POINTCLOUD2), bag.connection("/imu/data", IMU)
+        for stamp, gyro, accel in zip(imu.stamps_ns.tolist(), imu.gyro, imu.accel):
+            if stamp <= sim.scans().__next__().stamp_ns + 2 * sweep_ns:
+                bag.write(imus, stamp, imu_message(bag, stamp, gyro, accel, sim.imu_noise))
+        for scan in sim.scans():
+            cloud = np.zeros(len(scan), dtype=velodyne)
+            for axis, key in enumerate("xyz"):
+                cloud[key] = scan.points[:, axis]
+            cloud["intensity"], cloud["ring"] = scan.intensity, sim.lidar.rows - 1 - scan.row
+            cloud["time"] = scan.t - 0.1
+            end = scan.stamp_ns + sweep_ns
+            bag.write(clouds, end, pointcloud2_message(bag, end, "velodyne", cloud, 1, len(scan)))
+    imu_T_lidar = DATASETS["botanic_garden"].setup.imu_T_lidar
+    write_native("botanic_garden", folder / "1005_00_GT_output.txt", sim.ground_truth().right_multiplied(imu_T_lidar))
+    return folder.parent.parent, sim
+
+
+def test_end_stamped_botanic_garden_sequence_reads_as_start_stamped(botanic_garden_fake, roots, monkeypatch):
+    root, sim = botanic_garden_fake
+    monkeypatch.setenv("LOBENCH_DATA", str(root))
+    seq = open_sequence("botanic_garden/b1005_00")
+    for got, expected in zip(seq.scans(), sim.scans(), strict=True):
+        assert got.stamp_ns == expected.stamp_ns and np.array_equal(got.row, expected.row)
+        assert np.array_equal(got.points, expected.points.astype(np.float32).astype(np.float64))
+        assert np.abs(got.t - expected.t).max() < 1e-7  # float32 seconds
+    assert "point_time" in seq.source_notes() and "sweep start though" not in seq.source_notes()["point_time"]
+    assert np.abs(seq.ground_truth().poses - sim.ground_truth().poses).max() < 1e-9
+    assert check("botanic_garden/b1005_00")["topics"]["/velodyne_points"] == 2
