@@ -96,3 +96,127 @@ def test_config_file_is_read(tmp_path):
     cfg.write_text("registration: [1, 2]\n")
     result = runner.invoke(app, ["odometry", SHORT, "--out", str(tmp_path / "u.csv"), "--config", str(cfg)])
     assert result.exit_code == 2 and "registration" in result.output
+
+
+# ------------------------------------------------------------------ other sources: bags
+
+
+BAG_SOURCE = "synthetic_short/campus_handheld_os1_64"  # its ranges are the bag reader's defaults
+
+
+def _quantised_like_the_bag(seq):
+    """``seq`` with float32 points and whole-nanosecond times, as the Ouster layout stores them."""
+    from dataclasses import replace
+
+    class Quantised(type(seq)):
+        def __init__(self):
+            self.__dict__.update(seq.__dict__)
+            self._scans = [replace(s, points=s.points.astype(np.float32).astype(np.float64),
+                                   t=np.round(s.t * 1e9) / 1e9) for s in seq._scans]
+
+    return Quantised()
+
+
+def test_odometry_on_a_simulated_bag_matches_the_in_memory_sequence(tmp_path):
+    from lo_core.sources.rosbag import RosbagSequence, write_bag
+
+    seq = rendered(BAG_SOURCE, 20)
+    bag = write_bag(seq, tmp_path / "bag", storage="mcap")
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(bag), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    traj = read_trajectory(out)
+    direct = run_odometry(seq, LidarOdometry(PipelineConfig(), seq)).trajectory
+    np.testing.assert_array_equal(traj.stamps_ns, direct.stamps_ns)
+    np.testing.assert_allclose(traj.poses, direct.poses, atol=1e-3)  # float32 points move poses by ~1e-4 m
+    quantised = _quantised_like_the_bag(seq)
+    same_data = run_odometry(quantised, LidarOdometry(PipelineConfig(), quantised)).trajectory
+    np.testing.assert_allclose(traj.poses, same_data.poses, atol=1e-8)  # nothing else is lost
+    lobench = traj.metadata["pipeline_params"]["lobench"]
+    assert lobench["sequence_digest"] == RosbagSequence(bag).digest()
+    assert lobench["source_notes"]["extrinsic"] == "from /tf_static (os_imu -> os_lidar)"
+
+
+def _bad_bag(tmp_path, problem):
+    """A small VLP-16 bag with one problem, and a ground-truth file for it."""
+    from test_rosbag import RawBag, packed, xyz
+
+    from lo_core.trajectory_files import write_trajectory
+
+    source = rendered("synthetic_short/forest_trail_atv_vlp16", 2)
+    scans = list(source.scans())
+    gt = tmp_path / "gt.csv"
+    write_trajectory(source.source.ground_truth(), gt, format="evalio")
+    stamps = [0, 100, 200, 300, 400, 500, 450, 600] if problem == "backwards" else [0, 100, 200]
+    with RawBag(tmp_path / "bag", "sqlite3") as bag:
+        for k, ms in enumerate(stamps):
+            scan = scans[k % 2]
+            fields = xyz(scan)[:2] if problem == "no_z" else xyz(scan)
+            cloud = packed(scan, [*fields, ("ring", "u2", scan.row), ("t", "u4", np.round(scan.t * 1e9))])
+            start = scans[0].stamp_ns
+            bag.cloud("/points", start + ms * 1_000_000, cloud, 1, len(cloud), record_ns=start + k * 100_000_000)
+    return bag.path, gt
+
+
+@pytest.mark.parametrize(
+    "problem, args, message",
+    [
+        ("backwards", [], r"bag: topic /points, message 6: stamp \d+ ns is not after the previous"),
+        ("no_z", [], "bag: topic /points, message 0: PointCloud2 has no z field; fields present: x, y, ring, t"),
+        ("none", ["--lidar-topic", "/os/points"], "no topic '/os/points'; topics present: /points "
+                                                  r"\(sensor_msgs/msg/PointCloud2, 3 messages\)"),
+        ("none", ["--imu-T-lidar", "1,2,3"], "expected 16 numbers"),
+        ("none", ["--imu-T-lidar", "0,0,0,0,0,0,2"], "quaternion qx,qy,qz,qw has norm 2"),
+        ("none", ["--stamp-at", "middle"], "--stamp-at must be 'start' or 'end'"),
+        ("no_gt", [], "bag: no ground truth: give a trajectory file"),
+    ],
+)
+def test_bad_bags_fail_with_one_clear_error_and_write_nothing(tmp_path, problem, args, message):
+    import re
+
+    bag, gt = _bad_bag(tmp_path, problem)
+    out = tmp_path / "run" / "traj.csv"
+    gt_args = [] if problem == "no_gt" else ["--gt", str(gt)]
+    result = runner.invoke(app, ["odometry", str(bag), "--out", str(out), *gt_args, *args])
+    assert result.exit_code == 2, result.output
+    assert re.search(message, result.output), result.output
+    assert result.output.count("error:") == 1
+    assert not out.exists()
+
+
+def test_truncated_bag_names_the_file(tmp_path):
+    from lo_core.sources.rosbag import write_bag
+
+    bag = write_bag(rendered(BAG_SOURCE, 20), tmp_path / "bag", storage="ros1", limit=2)
+    data = bag / "recording.bag"
+    with open(data, "r+b") as f:
+        f.truncate(data.stat().st_size - 1000)
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(bag), "--out", str(out)])
+    assert result.exit_code == 2 and f"error: {data}: cannot read the bag" in result.output
+    assert not out.exists()
+
+
+def test_options_that_do_not_apply_to_a_catalogue_name(tmp_path):
+    result = runner.invoke(app, ["odometry", SHORT, "--out", str(tmp_path / "t.csv"), "--lidar-topic", "/points"])
+    assert result.exit_code == 2 and "--lidar-topic do(es) not apply to a catalogue sequence" in result.output
+    result = runner.invoke(app, ["odometry", str(tmp_path / "missing.bag"), "--out", str(tmp_path / "t.csv")])
+    assert result.exit_code == 2 and "missing.bag: no such file or directory" in result.output
+
+
+@pytest.mark.parametrize("kind", ["lobench folder", "folder of scans"])
+def test_odometry_on_folders(tmp_path, kind):
+    from lo_core.sources.lobench_folder import write_folder
+    from lo_core.sources.scan_folder import write_scan_folder
+
+    seq = rendered(BAG_SOURCE, 20)
+    folder = (write_folder(seq, tmp_path / "f", limit=3) if kind == "lobench folder"
+              else write_scan_folder(seq, tmp_path / "f", format="pcd", limit=3))
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(folder), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    traj = read_trajectory(out)
+    np.testing.assert_array_equal(traj.stamps_ns, seq.ground_truth().stamps_ns[:3])
+    if kind == "folder of scans":
+        result = runner.invoke(app, ["odometry", str(folder), "--out", str(out), "--lidar-topic", "/x"])
+        assert result.exit_code == 2 and "--lidar-topic do(es) not apply to a folder of scans" in result.output

@@ -99,3 +99,27 @@ def test_every_command_has_help(args):
     result = runner.invoke(app, args)
     assert result.exit_code == 0
     assert "Usage" in result.output
+
+
+@pytest.mark.parametrize("storage", ["mcap", "ros1"])
+def test_simulate_to_a_bag(tmp_path, storage):
+    from lo_core.sources.rosbag import RosbagSequence
+
+    out = tmp_path / "bag"
+    result = runner.invoke(app, ["simulate", SHORT, "--out", str(out), "--seconds", "0.2", "--format", "bag",
+                                 "--storage", storage])
+    assert result.exit_code == 0, result.output
+    assert "as a " + ("ROS 1 bag" if storage == "ros1" else "ROS 2 (mcap) bag") in result.output
+    seq = RosbagSequence(out)
+    assert seq.scan_count() == 2 and (out / "ground_truth.csv").is_file()
+    source = open_sequence(SHORT)
+    assert (seq.lidar.rows, seq.lidar.columns) == (source.lidar.rows, source.lidar.columns)
+    np.testing.assert_allclose(seq.imu_T_lidar, source.imu_T_lidar, atol=1e-12)
+
+
+@pytest.mark.parametrize("args, message", [(["--format", "csv"], "--format must be 'folder' or 'bag'"),
+                                           (["--format", "bag", "--storage", "zip"], "--storage must be one of")])
+def test_simulate_bad_format_writes_nothing(tmp_path, args, message):
+    result = runner.invoke(app, ["simulate", SHORT, "--out", str(tmp_path / "x"), "--seconds", "0.2", *args])
+    assert result.exit_code == 2 and message in result.output
+    assert list(tmp_path.iterdir()) == []

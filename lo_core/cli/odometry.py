@@ -8,27 +8,21 @@ import typer
 import yaml
 from pydantic import ValidationError
 
-from lo_core.catalogue import UnknownSequenceError, open_sequence
 from lo_core.cli import app, echo_json, fail, scan_progress
 from lo_core.config import PipelineConfig
 from lo_core.run import PIPELINES, RunSpec, run_and_write
 from lo_core.sequence import Sequence
+from lo_core.sources import open_source, source_errors
 
 
-def open_source(source: str) -> Sequence:
-    """A catalogue name, or a folder written by ``lobench simulate``."""
-    path = Path(source)
-    if path.is_dir():
-        from lo_core.sources.lobench_folder import FolderFormatError, FolderSequence
-
-        try:
-            return FolderSequence(path)
-        except FolderFormatError as e:
-            fail(str(e))
+def open_checked(source: str, **options) -> Sequence:
+    """The sequence SOURCE names, with its ground truth (evaluation and the pipeline's alignment need it)."""
     try:
-        return open_sequence(source)
-    except UnknownSequenceError as e:
+        sequence = open_source(source, **options)
+        sequence.ground_truth()
+    except source_errors() as e:
         fail(str(e))
+    return sequence
 
 
 def load_config(config_file: Path | None, assignments: list[str]) -> PipelineConfig:
@@ -57,7 +51,8 @@ def load_config(config_file: Path | None, assignments: list[str]) -> PipelineCon
 
 @app.command()
 def odometry(
-    source: str = typer.Argument(..., help="Catalogue name (e.g. synthetic/campus_atv_os1_128) or a lobench folder."),
+    source: str = typer.Argument(..., help="Catalogue name (e.g. synthetic/campus_atv_os1_128), a ROS bag "
+                                 "(.bag, .mcap, .db3, ROS 2 bag directory), a folder of scans or a lobench folder."),
     out: Path = typer.Option(..., "--out", help="Trajectory file to write (evalio CSV)."),
     pipeline: str = typer.Option("lo_core", help=f"One of: {', '.join(PIPELINES)}."),
     config: Path = typer.Option(None, "--config", help="YAML/JSON file with a (partial) lo_core configuration."),
@@ -66,16 +61,30 @@ def odometry(
     threads: int = typer.Option(1, "--threads", min=1, help="Threads for the pipeline."),
     deskew: bool = typer.Option(False, "--deskew/--no-deskew", help="kiss-icp only: its own deskewing."),
     as_json: bool = typer.Option(False, "--json", help="Print timing and metrics as JSON."),
+    lidar_topic: str = typer.Option(None, "--lidar-topic", help="Bag: the PointCloud2 topic (needed if several)."),
+    imu_topic: str = typer.Option(None, "--imu-topic", help="Bag: the Imu topic (needed if several)."),
+    gt: Path = typer.Option(None, "--gt", help="Bag: ground-truth trajectory (evalio CSV, TUM, KITTI); "
+                            "folder of scans: its poses file. Default: ground_truth.csv beside the bag."),
+    imu_t_lidar: str = typer.Option(None, "--imu-T-lidar", help="Bag or folder of scans: extrinsic as 16 numbers "
+                                    "(4x4 row-major) or 'x,y,z,qx,qy,qz,qw'. A bag's /tf_static takes precedence."),
+    stamp_at: str = typer.Option(None, "--stamp-at", help="Bag or folder of scans: cloud stamps mark the 'start' "
+                                 "(default) or 'end' of the sweep."),
 ) -> None:
     """Estimate a trajectory and write it in the ground truth's body frame at scan stamps."""
     if pipeline not in PIPELINES:
         fail(f"--pipeline must be one of {', '.join(PIPELINES)}, not {pipeline!r}")
+    if stamp_at not in (None, "start", "end"):
+        fail(f"--stamp-at must be 'start' or 'end', not {stamp_at!r}")
     cfg = load_config(config, set_)
-    sequence = open_source(source)
+    sequence = open_checked(source, lidar_topic=lidar_topic, imu_topic=imu_topic, ground_truth=gt,
+                            imu_T_lidar=imu_t_lidar, stamp_at=stamp_at)
     spec = RunSpec(pipeline=pipeline, config=cfg, scans=scans, threads=threads, kiss_deskew=deskew)
     total = sequence.scan_count() if scans is None else min(scans, sequence.scan_count())
     with scan_progress(f"{pipeline} on {sequence.name}", total, disable=as_json) as advance:
-        run, metrics = run_and_write(sequence, spec, out, progress=advance)
+        try:
+            run, metrics = run_and_write(sequence, spec, out, progress=advance)
+        except source_errors() as e:  # a bad scan deep in a recording: the trajectory file is not written
+            fail(str(e))
     summary = {"out": str(out), **run.timing(), "failed_scans": run.failed_scans, **metrics}
     if as_json:
         echo_json(summary)
