@@ -24,7 +24,7 @@ from lo_core.sources.scan_folder import (
     summarise_folder,
     write_scan_folder,
 )
-from lo_core.trajectory_files import write_trajectory
+from lo_core.trajectory_files import read_trajectory, write_trajectory
 from lo_core.types import NS_PER_S, Trajectory
 
 NAME = "synthetic_short/forest_trail_atv_vlp16"  # 16 x 1825: the cheapest sensor to render
@@ -110,11 +110,12 @@ def test_given_lidar_params_are_used_as_they_are(source, folders):
     assert seq.lidar == source.lidar and seq.source_notes()["lidar_params"] == "given"
 
 
-def test_beam_count_of_every_simulated_sensor_kind():
-    for name in ("synthetic_short/indoor_handheld_xt32", NAME):
-        scan = rendered(name, 1).source.render(0)
-        assert count_beams(scan.points) == rendered(name, 1).lidar.rows
-        assert count_beams(scan.points.astype(np.float32)) == rendered(name, 1).lidar.rows
+def test_beam_count_of_simulated_sensors():
+    for name in ("synthetic_short/indoor_handheld_xt32", NAME):  # Hesai with per-beam delays, Velodyne
+        seq = rendered(name, 1)
+        scan = next(seq.scans())
+        assert count_beams(scan.points) == seq.lidar.rows
+        assert count_beams(scan.points.astype(np.float32)) == seq.lidar.rows
     cloud = np.random.default_rng(0).normal(size=(20000, 3)) * 10
     assert count_beams(cloud) == 0  # no beams: the sensor must be described
 
@@ -452,3 +453,14 @@ def test_cli_odometry_on_a_bad_folder_exits_non_zero(folders, tmp_path):
     empty.mkdir()
     result = runner.invoke(app, ["odometry", str(empty), "--out", str(out)])
     assert result.exit_code != 0 and not out.exists()
+
+
+def test_cli_odometry_runs_on_a_kitti_style_folder_and_records_what_was_derived(source, folders, tmp_path):
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(folders["bin"]), "--out", str(out), "--json"])
+    assert result.exit_code == 0, result.output
+    trajectory = read_trajectory(out)
+    np.testing.assert_array_equal(trajectory.stamps_ns, [s.stamp_ns for s in source.scans()])
+    notes = trajectory.metadata["pipeline_params"]["lobench"]["source_notes"]
+    assert notes["point_time"] == "from azimuth" and notes["ring"].startswith("recovered from elevation")
+    assert notes["imu"].startswith("none")
