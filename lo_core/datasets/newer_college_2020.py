@@ -24,7 +24,8 @@ SETUP = SensorSetup(
     lidar_topic="/os1_cloud_node/points",
     imu_topic="/os1_cloud_node/imu",
     lidar=LidarParams(rows=64, columns=1024, min_range=0.1, max_range=120.0, rate_hz=10.0, model="OS1-64"),
-    # ICM-20948 data sheet densities, as evalio uses them
+    # evalio's values, which the paper used. The accel pair is 10x below the ICM-20948 data
+    # sheet (230 ug/sqrt(Hz) = 2.26e-3 m/s^2/sqrt(Hz), as in newer_college_2021): kept to reproduce.
     imu_noise=ImuNoise(gyro_noise=2.61799e-4, accel_noise=2.30e-4, gyro_bias_walk=2.61799e-5,
                        accel_bias_walk=2.30e-5, rate_hz=100.0, grade="consumer"),
     imu_model="TDK ICM-20948",
