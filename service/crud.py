@@ -52,11 +52,14 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
         }
         for key, p in keys if key not in existing
     ]
+    new_ids: list[int] = []
     for chunk in _chunks(rows, 2000):
-        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly
-        session.execute(_insert(session, Run).values(chunk).on_conflict_do_nothing(index_elements=["key"]))
+        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly, and
+        # RETURNING names only the rows this submission created, so each run is enqueued once
+        new_ids += session.scalars(
+            _insert(session, Run).values(chunk).on_conflict_do_nothing(index_elements=["key"]).returning(Run.id)
+        ).all()
     ids = _ids_by_key(session, [k for k, _ in keys])
-    new_ids = [ids[k] for k, _ in keys if k not in existing]
     retry = session.execute(
         update(Run).where(Run.id.in_(list(existing.values())), Run.state.in_([RunState.failed, RunState.cancelled]))
         .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,

@@ -53,3 +53,50 @@ def _private_cache(tmp_path_factory):
         os.environ.pop("LOBENCH_CACHE_DIR", None)
     else:
         os.environ["LOBENCH_CACHE_DIR"] = old
+
+
+# --------------------------------------------------------------------------- real services
+# PostgreSQL (trust auth) and Redis run on this machine; `.ci/run` starts them if they are down.
+
+POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+REDIS_TEST_URL = "redis://127.0.0.1:6379/15"
+
+
+def _admin_execute(sql: str) -> None:
+    import psycopg
+
+    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as conn:
+        conn.execute(sql)
+
+
+@pytest.fixture
+def postgres_url():
+    """A fresh, empty PostgreSQL database for one test, dropped afterwards."""
+    import uuid
+
+    from sqlalchemy.engine import make_url
+
+    name = f"lobench_test_{uuid.uuid4().hex[:10]}"
+    _admin_execute(f'CREATE DATABASE "{name}"')
+    url = make_url(POSTGRES_ADMIN).set(database=name).render_as_string(hide_password=False)
+    yield url
+    from service.core.db import engine_for
+
+    engine_for(url).dispose()
+    _admin_execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture
+def sqlite_url(tmp_path):
+    return f"sqlite:///{tmp_path / 'lobench.db'}"
+
+
+@pytest.fixture
+def redis_url():
+    """Redis database 15, emptied before and after the test."""
+    import redis
+
+    client = redis.Redis.from_url(REDIS_TEST_URL)
+    client.flushdb()
+    yield REDIS_TEST_URL
+    client.flushdb()

@@ -1,0 +1,13 @@
+# Paper conclusion on edges: planar + edge against planar only, per environment
+# (structured campus and indoor twins against the unstructured forest and road twins).
+name: paper-edges
+sequences: [synthetic/*]
+scans: 3000
+base:
+  dewarp: {method: imu}
+grid:
+  features.types:
+    planar: [planar]
+    planar_edge: [planar, edge]
+baseline: {features.types: planar}
+metrics: [rte_trans_m@10s]

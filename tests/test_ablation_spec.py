@@ -1,0 +1,121 @@
+"""Ablation specs: validation with field paths, cartesian expansion, named variants, run keys."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from service.ablation import SpecError, baseline_point, expand, parse_spec, variant_label
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+SHORT = "synthetic_short/campus_handheld_os1_64"
+
+
+def spec(**fields):
+    return parse_spec({"name": "t", "sequences": [SHORT], **fields})
+
+
+def test_grid_is_the_cartesian_product_over_sequences():
+    s = spec(sequences=["synthetic_short/*"], grid={"dewarp.method": ["none", "imu"],
+                                                     "registration.epsilon": [0.0, 0.1, 0.5]})
+    planned = expand(s, max_runs=10_000)
+    assert len(planned) == 7 * 2 * 3
+    assert len({p.key for p in planned}) == 42
+    assert {p.variant for p in planned} == {f"dewarp.method={d},registration.epsilon={e}"
+                                            for d in ("none", "imu") for e in ("0.0", "0.1", "0.5")}
+    run = next(p for p in planned if p.point == {"dewarp.method": "imu", "registration.epsilon": "0.5"})
+    assert run.definition.params["dewarp"]["method"] == "imu"
+    assert run.definition.params["registration"]["epsilon"] == 0.5
+
+
+def test_empty_grid_is_one_run_per_sequence_of_the_base():
+    planned = expand(spec(base={"features": {"curvature": "nn_eigen"}}), 100)
+    assert len(planned) == 1 and planned[0].variant == "base"
+    assert planned[0].definition.params["features"]["curvature"] == "nn_eigen"
+
+
+def test_named_variants_of_a_field_and_of_a_non_field_axis():
+    s = spec(grid={
+        "features.types": {"planar": ["planar"], "planar_edge": ["planar", "edge"]},
+        "residual": {"p2plane": {"registration.planar_residual": "point_to_plane"},
+                     "pseudo_0.1": {"registration.planar_residual": "pseudo_point_to_plane",
+                                    "registration.epsilon": 0.1}},
+    })
+    planned = {p.variant: p for p in expand(s, 100)}
+    assert set(planned) == {f"features.types={f},residual={r}" for f in ("planar", "planar_edge")
+                            for r in ("p2plane", "pseudo_0.1")}
+    p = planned["features.types=planar,residual=pseudo_0.1"].definition.params
+    assert p["features"]["types"] == ["planar"]
+    assert p["registration"]["planar_residual"] == "pseudo_point_to_plane" and p["registration"]["epsilon"] == 0.1
+
+
+def test_identical_runs_share_a_key_and_kiss_icp_ignores_lo_core_axes():
+    s = spec(grid={"pipeline": ["lo_core", "kiss_icp"], "dewarp.method": ["none", "imu"]})
+    planned = expand(s, 100)
+    kiss = [p for p in planned if p.definition.pipeline == "kiss_icp"]
+    assert len(kiss) == 2 and len({p.key for p in kiss}) == 1  # one computation, two grid points
+    again = expand(spec(grid={"dewarp.method": ["imu", "none"]}), 100)
+    assert {p.key for p in planned if p.definition.pipeline == "lo_core"} == {p.key for p in again}
+
+
+def test_run_key_changes_with_scans_and_sequence():
+    a = expand(spec(scans=10), 10)[0].key
+    assert a != expand(spec(scans=11), 10)[0].key
+    assert a != expand(spec(scans=10, sequences=["synthetic_short/campus_atv_os1_128"]), 10)[0].key
+    assert a == expand(spec(scans=10), 10)[0].key
+
+
+def test_scans_are_capped_by_the_sequence_length():
+    assert expand(spec(scans=10**6), 10)[0].scans == expand(spec(), 10)[0].scans == 150
+
+
+def test_baseline_point_replaces_only_the_baseline_axes():
+    s = spec(grid={"features.types": {"planar": ["planar"], "point": ["point"]},
+                   "initialization.method": ["identity", "constant_velocity"]},
+             baseline={"initialization.method": "identity"})
+    point = {"features.types": "point", "initialization.method": "constant_velocity"}
+    assert variant_label(baseline_point(s, point)) == "features.types=point,initialization.method=identity"
+
+
+@pytest.mark.parametrize("fields, field, words", [
+    ({"grid": {"registration.epsilon": [2.0]}}, "registration.epsilon", "less than or equal to 1"),
+    ({"grid": {"registration.nonsense": [1]}}, "grid.registration.nonsense", "not a configuration field"),
+    ({"grid": {"dewarp.method": []}}, "grid.dewarp.method", "zero runs"),
+    ({"grid": {"dewarp.method": ["sideways"]}}, "dewarp.method", "none"),
+    ({"base": {"features": {"sectors": "many"}}}, "base.features.sectors", "integer"),
+    ({"baseline": {"dewarp.method": "none"}}, "baseline.dewarp.method", "not a grid axis"),
+    ({"grid": {"dewarp.method": ["none"]}, "baseline": {"dewarp.method": "imu"}}, "baseline.dewarp.method", "not one of"),
+    ({"metrics": ["rte_trans_m"]}, "metrics", "needs a window"),
+    ({"metrics": ["speed"]}, "metrics", "unknown metric"),
+    ({"sequences": ["nowhere/*"]}, "sequences.0", "matches no catalogue sequence"),
+    ({"sequences": ["nowhere/x"]}, "sequences.0", "unknown sequence"),
+    ({"pipeline": "loam"}, "pipeline", "must be one of"),
+    ({"colour": "red"}, "colour", "Extra inputs"),
+    ({"scans": 0}, "scans", "greater than or equal to 1"),
+    ({"grid": {"kiss_icp.voxel": {"a": 1}, "pipeline": ["kiss_icp"]}}, "grid.kiss_icp.voxel", "kiss_icp fields"),
+])
+def test_bad_specs_name_the_field(fields, field, words):
+    with pytest.raises(SpecError) as err:
+        expand(spec(**fields), 10_000)
+    assert err.value.field == field
+    assert words in err.value.message
+
+
+def test_spec_past_the_run_limit_is_refused_with_the_count():
+    s = spec(sequences=["synthetic_short/*"], grid={"registration.max_iterations": list(range(1, 101)),
+                                                     "features.sectors": list(range(1, 16))})
+    with pytest.raises(SpecError, match="10500 runs, more than the limit of 10000"):
+        expand(s, 10_000)
+
+
+def test_not_a_mapping():
+    with pytest.raises(SpecError, match="must be a mapping"):
+        parse_spec(["a", "list"])
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.rglob("*.yaml")), ids=lambda p: p.name)
+def test_every_example_spec_expands(path):
+    planned = expand(parse_spec(yaml.safe_load(path.read_text())), 10_000)
+    assert planned

@@ -1,0 +1,149 @@
+"""The job function against a real database: claims once, completes once, records failures,
+stops on cancel; submission deduplicates, also under concurrent submissions."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from sqlalchemy import func, select
+
+from lo_core.catalogue import open_sequence
+from lo_core.metrics import evaluate_metrics
+from lo_core.run import run_and_write
+from service import crud
+from service.ablation import expand, parse_spec
+from service.core.config import Settings
+from service.core.db import session_factory, upgrade
+from service.jobs import execute_run, unpack_arrays
+from service.models import Experiment, Metric, Run, RunArtifacts, RunState
+
+SEQ = "synthetic_short/forest_trail_atv_vlp16"
+SPEC = {"name": "jobs", "sequences": [SEQ], "scans": 6, "metrics": ["ate_trans_m"],
+        "grid": {"features.curvature": ["loam", "nn_eigen"]}}
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db(request):
+    url = request.getfixturevalue("sqlite_url" if request.param == "sqlite" else "postgres_url")
+    upgrade(url)
+    return url
+
+
+def submit(url, data=SPEC):
+    spec = parse_spec(data)
+    with session_factory(url)() as session:
+        return crud.submit_experiment(session, spec, expand(spec, 100))
+
+
+def settings(url, **kw):
+    return Settings(database_url=url, heartbeat_s=0.001, **kw)
+
+
+def test_run_is_computed_stored_and_equal_to_a_direct_run(db):
+    sub = submit(db)
+    run_id = sub.to_enqueue[0][0]
+    assert execute_run(run_id, session_factory(db), settings(db)) == "done"
+    with session_factory(db)() as s:
+        run = s.get(Run, run_id)
+        assert run.state == RunState.done and run.scans_done == 6 and run.attempts == 1
+        stored = {m.name: m.value for m in run.metrics}
+        artifacts = s.get(RunArtifacts, run_id)
+        definition_spec = expand(parse_spec(SPEC), 100)[0].definition.run_spec(scans=6)
+    sequence = open_sequence(SEQ)
+    direct, _ = run_and_write(sequence, definition_spec)
+    expected = evaluate_metrics(direct.trajectory, sequence.ground_truth())
+    assert stored.keys() == expected.keys()
+    for name, value in expected.items():
+        assert (stored[name] is None and np.isnan(value)) or stored[name] == pytest.approx(value, rel=1e-9), name
+    trajectory = unpack_arrays(artifacts.trajectory)
+    np.testing.assert_array_equal(trajectory["stamps_ns"], direct.trajectory.stamps_ns)
+    np.testing.assert_allclose(trajectory["poses"].reshape(-1, 3, 4), direct.trajectory.poses[:, :3, :], atol=1e-12)
+    assert artifacts.header["sequence"] == SEQ
+    assert len(unpack_arrays(artifacts.scans)["iterations"]) == 6
+
+
+def test_second_delivery_and_second_completion_change_nothing(db):
+    sub = submit(db)
+    run_id = sub.to_enqueue[0][0]
+    sessions = session_factory(db)
+    assert execute_run(run_id, sessions, settings(db)) == "done"
+    assert execute_run(run_id, sessions, settings(db)) == "skipped"
+    with sessions() as s:
+        run = s.get(Run, run_id)
+        count = s.scalar(select(func.count()).select_from(Metric).where(Metric.run_id == run_id))
+        # a late duplicate completion, as from a worker presumed dead: refused
+        late = {"metrics": {"ate_trans_m": 9.9}, "header": {}, "trajectory": b"", "scan_table": b"", "scans": 6,
+                "failed_scans": 0, "seconds": 1.0, "scan_median_ms": 1.0}
+        assert not crud.complete_run(s, run_id, run.worker, late)
+        assert s.scalar(select(func.count()).select_from(Metric).where(Metric.run_id == run_id)) == count
+        assert s.get(Run, run_id).attempts == 1
+
+
+def test_a_failing_run_is_recorded_and_its_neighbour_finishes(db):
+    sub = submit(db)
+    (bad, _), (good, _) = sub.to_enqueue
+    sessions = session_factory(db)
+    with sessions() as s:  # the data changed under the run: its recorded digest no longer matches
+        s.get(Run, bad).sequence_digest = "0" * 64
+        s.commit()
+    assert execute_run(bad, sessions, settings(db)) == "failed"
+    assert execute_run(good, sessions, settings(db)) == "done"
+    with sessions() as s:
+        failed = s.get(Run, bad)
+        assert failed.state == RunState.failed and "data changed" in failed.error and failed.traceback
+        assert s.get(Run, good).state == RunState.done
+
+
+def test_cancel_stops_queued_and_running_runs(db):
+    sub = submit(db)
+    (first, _), (second, _) = sub.to_enqueue
+    sessions = session_factory(db)
+
+    def cancel_midway(done, total):
+        if done == 2:
+            with sessions() as s:
+                crud.cancel_experiment(s, s.get(Experiment, sub.experiment.id))
+
+    assert execute_run(first, sessions, settings(db), on_progress=cancel_midway) == "cancelled"
+    assert execute_run(second, sessions, settings(db)) == "skipped"  # queued when cancelled: never starts
+    with sessions() as s:
+        assert s.get(Run, first).state == RunState.cancelled and s.get(Run, first).scans_done < 6
+        assert s.get(Run, second).state == RunState.cancelled and s.get(Run, second).attempts == 0
+
+
+def test_resubmission_shares_runs_and_requeues_failures(db):
+    first = submit(db)
+    sessions = session_factory(db)
+    with sessions() as s:
+        run = s.get(Run, first.to_enqueue[0][0])
+        run.state, run.error = RunState.failed, "boom"
+        s.commit()
+    again = submit(db)
+    assert (again.runs, again.already_known) == (2, 2)
+    assert [rid for rid, _ in again.to_enqueue] == [first.to_enqueue[0][0]]  # only the failed one goes back
+    with sessions() as s:
+        assert s.scalar(select(func.count()).select_from(Run)) == 2
+        assert s.get(Run, first.to_enqueue[0][0]).state == RunState.queued
+
+
+def test_concurrent_submissions_make_one_set_of_runs(postgres_url):
+    upgrade(postgres_url)
+    barrier = threading.Barrier(4)
+    results = []
+
+    def client():
+        barrier.wait()
+        results.append(submit(postgres_url, {**SPEC, "grid": {"registration.max_iterations": list(range(1, 41))}}))
+
+    threads = [threading.Thread(target=client) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    with session_factory(postgres_url)() as s:
+        assert s.scalar(select(func.count()).select_from(Run)) == 40
+        assert s.scalar(select(func.count()).select_from(Experiment)) == 4
+    assert sorted(len(r.to_enqueue) for r in results)[-1] <= 40
+    assert sum(len(r.to_enqueue) for r in results) == 40  # every run is enqueued by exactly one submitter
