@@ -123,7 +123,8 @@ def _same_pose(ours, theirs):
     q = np.array([theirs.rot.qx, theirs.rot.qy, theirs.rot.qz, theirs.rot.qw])
     q /= np.linalg.norm(q)
     mine = quat_from_rotation(np.ascontiguousarray(ours[:3, :3]))
-    return min(np.abs(mine - q).max(), np.abs(mine + q).max()) < 1e-9 and np.abs(ours[:3, 3] - theirs.trans).max() < 1e-12
+    same_rotation = min(np.abs(mine - q).max(), np.abs(mine + q).max()) < 1e-9
+    return same_rotation and np.abs(ours[:3, 3] - theirs.trans).max() < 1e-12
 
 
 def test_definitions_agree_with_evalio():
@@ -159,7 +160,8 @@ def _sec(stamp_ns):
 
 def write_native(dataset: str, path, traj: Trajectory) -> None:
     """``traj`` (poses of the ground-truth frame) in the dataset's published format."""
-    rows = [(int(s), " ".join(map(repr, r)), ",".join(map(repr, r))) for s, r in zip(traj.stamps_ns.tolist(), _tq(traj).tolist())]
+    rows = [(s, " ".join(map(repr, r)), ",".join(map(repr, r)))
+            for s, r in zip(traj.stamps_ns.tolist(), _tq(traj).tolist())]
     if dataset in ("newer_college_2020", "newer_college_2021"):
         lines = ["#sec,nsec,x,y,z,qx,qy,qz,qw"] + [f"{s // NS_PER_S},{s % NS_PER_S},{c}" for s, _, c in rows]
     elif dataset == "multi_campus":
@@ -368,7 +370,7 @@ def test_fake_newer_college_sequence_opens_from_evalio_data(newer_college_2021_f
     assert availability("newer_college_2021/quad_easy")["root"] == "EVALIO_DATA"
     seq = open_sequence("newer_college_2021/quad_easy")
     assert (seq.name, seq.dataset, seq.scan_count()) == ("newer_college_2021/quad_easy", "newer_college_2021", 3)
-    assert seq.imu_T_lidar is not None and np.array_equal(seq.imu_T_lidar, DATASETS["newer_college_2021"].setup.imu_T_lidar)
+    assert np.array_equal(seq.imu_T_lidar, DATASETS["newer_college_2021"].setup.imu_T_lidar)
     assert seq.source_notes()["extrinsic"] == "newer_college_2021 dataset definition"
     for got, expected in zip(seq.scans(), sim.scans(), strict=True):
         _assert_scans_equal(got, expected)

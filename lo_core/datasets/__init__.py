@@ -45,10 +45,11 @@ from lo_core.sources.rosbag import RosbagSequence, bag_paths, open_reader
 from lo_core.types import NS_PER_S, Scan
 
 __all__ = [
-    "DATASETS", "DatasetBagSequence", "DatasetDefinition", "DatasetFilesMissing", "DatasetFormatError", "Location", "SensorSetup",
-    "SequenceFiles", "UnknownPublicSequence", "availability", "check", "data_roots", "describe", "lookup",
-    "open_public", "public_sequence_names", "public_sequences",
+    "DATASETS", "DatasetBagSequence", "DatasetDefinition", "DatasetFilesMissing", "DatasetFormatError",
+    "Location", "SensorSetup", "SequenceFiles", "UnknownPublicSequence", "availability", "check", "data_roots",
+    "describe", "lookup", "open_public", "public_sequence_names", "public_sequences",
 ]
+
 
 class DatasetBagSequence(RosbagSequence):
     """A RosbagSequence read the way the dataset definition says.

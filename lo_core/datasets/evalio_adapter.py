@@ -197,7 +197,8 @@ class EvalioSequence(Sequence):
         h = hashlib.sha256(f"evalio/{evalio.__version__}/{self._seq.full_name}".encode())
         for f in self._seq.files():
             path = Path(f) if isinstance(f, Path) else self._seq.folder / f
-            sizes = [p.stat().st_size for p in sorted(path.rglob("*")) if p.is_file()] if path.is_dir() else [path.stat().st_size]
+            files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+            sizes = [p.stat().st_size for p in files]
             h.update(f"{f}:{sizes};".encode())
         return h.hexdigest()
 
