@@ -32,10 +32,19 @@ MAX_POINTS_AT_ONE_INSTANT = 512
 MIN_SPAN_FRACTION = 0.01
 #: Elevation histogram resolution used to find the gaps between beams.
 ELEVATION_BINS = 1 << 16
+#: A gap between beams is at least this fraction of the median gap (Hesai's and Velodyne's
+#: densest beams are 0.125-0.33 deg apart where the median spacing is about the same).
+MIN_GAP_RATIO = 0.25
 #: Beam centres are found from points at least this far away (metres, horizontally):
 #: the beam origins sit millimetres off the sensor axis, which smears the elevation
 #: of very near points towards the neighbouring beams.
 RING_FIT_MIN_RANGE = 1.0
+#: Beam-origin fit (see :func:`recover_rings`): at most this many rounds, done when a
+#: round moves the origin less than the tolerance; an offset beyond the maximum is no beam origin.
+MAX_ORIGIN_FITS = 10
+ORIGIN_TOLERANCE = 2e-4  # metres
+MAX_ORIGIN_OFFSET = 0.3  # metres
+ORIGIN_FIT_STRIDE = 4
 
 
 class ScanLayoutError(ValueError):
@@ -148,17 +157,21 @@ def _offset_seconds(values: np.ndarray, unit_ns: int, origin_ns: int) -> np.ndar
 
 
 @njit(cache=True)
-def elevation_sines(points):
-    """Sine of each point's elevation angle (monotonic in the angle, and cheaper
-    than arctan2) and its horizontal range."""
+def elevation_sines(points, origin_z, origin_radius):
+    """Sine of each point's elevation angle seen from a beam origin ``origin_z``
+    above the sensor origin and ``origin_radius`` out from the axis towards the
+    point (the sine is monotonic in the angle and cheaper than arctan2), and the
+    point's distance from that origin."""
     n = points.shape[0]
     sine = np.empty(n)
-    horizontal = np.empty(n)
+    distance = np.empty(n)
     for i in range(n):
-        xy2 = points[i, 0] ** 2 + points[i, 1] ** 2
-        horizontal[i] = np.sqrt(xy2)
-        sine[i] = points[i, 2] / np.sqrt(xy2 + points[i, 2] ** 2)
-    return sine, horizontal
+        horizontal = np.sqrt(points[i, 0] ** 2 + points[i, 1] ** 2) - origin_radius
+        up = points[i, 2] - origin_z
+        d = np.sqrt(horizontal * horizontal + up * up)
+        distance[i] = d
+        sine[i] = up / d if d > 0.0 else 0.0
+    return sine, distance
 
 
 @njit(cache=True)
@@ -173,29 +186,49 @@ def elevation_histogram(sine, use, lo, hi, bins):
 
 
 @njit(cache=True)
-def beam_lookup(counts, rows):
+def beam_lookup(counts, rows, min_gap_ratio):
     """Ring of every histogram bin, 0 = highest beam.
 
-    The ``rows - 1`` widest runs of empty bins are the gaps between beams and
-    each gap's middle a boundary. Beams with few points are kept (one point
-    makes a bin) and spacing may be anything (Hesai and Ouster tables are not
-    uniform). With fewer occupied runs than rows, the beams present are
+    The ``rows - 1`` widest runs of empty bins (equal widths: lower bins first)
+    are the gaps between beams, less those narrower than ``min_gap_ratio``
+    times their median width: beams are tight, so such a run lies inside one
+    beam, and choosing it would split a beam to make up for an empty one. Each
+    gap's middle is a boundary. Beams with few points are kept (one point
+    makes a bin) and spacing may otherwise be anything (Hesai and Ouster tables
+    are not uniform). With fewer gaps than ``rows - 1``, the beams present are
     numbered 0.. from the top.
     """
     bins = counts.shape[0]
     occupied = np.flatnonzero(counts)
     lut = np.zeros(bins, dtype=np.int32)
-    if occupied.shape[0] < 2:
+    if occupied.shape[0] < 2 or rows < 2:
         return lut
     gaps = occupied[1:] - occupied[:-1] - 1
-    # widest first; equal widths in bin order, so ties resolve the same way every time
-    order = np.argsort(-gaps, kind="mergesort")
-    chosen = np.sort(order[: min(rows - 1, gaps.shape[0])])
-    ring = chosen.shape[0]  # the bottom bins belong to the lowest beam found
+    wanted = min(rows - 1, gaps.shape[0])
+    # the wanted-th widest width by selection, not a full sort: a smeared cloud
+    # occupies a bin per point, so there are as many gaps as points
+    cutoff = np.partition(gaps, gaps.shape[0] - wanted)[gaps.shape[0] - wanted]
+    wider = 0
+    for g in range(gaps.shape[0]):
+        if gaps[g] > cutoff:
+            wider += 1
+    ties = wanted - wider
+    chosen = np.empty(wanted, dtype=np.int64)
+    k = 0
+    for g in range(gaps.shape[0]):
+        if gaps[g] > cutoff or (gaps[g] == cutoff and ties > 0):
+            if gaps[g] == cutoff:
+                ties -= 1
+            chosen[k] = g
+            k += 1
+    median = np.median(gaps[chosen].astype(np.float64))
+    chosen = chosen[gaps[chosen] >= min_gap_ratio * median]
+    found = chosen.shape[0]
+    ring = found  # the bottom bins belong to the lowest beam found
     b = 0
-    for k in range(chosen.shape[0] + 1):
+    for k in range(found + 1):
         # a bin whose centre lies below the middle of the gap, b + 1/2 < (first + last + 1) / 2, is below it
-        stop = bins if k == chosen.shape[0] else (occupied[chosen[k]] + occupied[chosen[k] + 1] + 1) // 2
+        stop = bins if k == found else (occupied[chosen[k]] + occupied[chosen[k] + 1] + 1) // 2
         while b < stop:
             lut[b] = ring
             b += 1
@@ -211,8 +244,65 @@ def rings_from_lookup(sine, lo, hi, lut):
     scale = (bins - 1) / (hi - lo)
     ring = np.empty(n, dtype=np.int32)
     for i in range(n):
-        ring[i] = lut[int((sine[i] - lo) * scale)]
+        ring[i] = lut[min(max(int((sine[i] - lo) * scale), 0), bins - 1)]
     return ring
+
+
+@njit(cache=True)
+def beam_origin_step(sine, distance, ring, use, beams, stride):
+    """Least-squares correction (dz, dr) of the beam origin, from every
+    ``stride``-th used point (two parameters need no more than a fraction of a scan).
+
+    A beam with elevation e fired from dz above and dr out from the assumed
+    origin is seen, at distance d, at elevation e + (dz cos e - dr sin e) / d
+    to first order, so its sine moves by cos e times that. Each beam's own mean
+    sine and mean 1/d are removed, leaving a 2-parameter linear fit shared by
+    all beams. (0, 0) when the distances do not vary enough to tell.
+    """
+    count = np.zeros(beams)
+    mean_s = np.zeros(beams)
+    mean_w = np.zeros(beams)
+    for i in range(0, sine.shape[0], stride):
+        if use[i]:
+            k = ring[i]
+            count[k] += 1.0
+            mean_s[k] += sine[i]
+            mean_w[k] += 1.0 / distance[i]
+    cos_e = np.zeros(beams)
+    for k in range(beams):
+        if count[k] > 0:
+            mean_s[k] /= count[k]
+            mean_w[k] /= count[k]
+            cos_e[k] = np.sqrt(max(0.0, 1.0 - mean_s[k] ** 2))
+    a00 = a01 = a11 = b0 = b1 = 0.0
+    spread = scale = 0.0
+    for i in range(0, sine.shape[0], stride):
+        if use[i]:
+            k = ring[i]
+            dw = 1.0 / distance[i] - mean_w[k]
+            spread += dw * dw
+            scale += mean_w[k] * mean_w[k]
+            u = cos_e[k] * cos_e[k] * dw
+            v = -cos_e[k] * mean_s[k] * dw
+            y = sine[i] - mean_s[k]
+            a00 += u * u
+            a01 += u * v
+            a11 += v * v
+            b0 += u * y
+            b1 += v * y
+    det = a00 * a11 - a01 * a01
+    if not (spread > 1e-9 * scale and det > 1e-9 * (a00 * a11)):
+        return 0.0, 0.0
+    return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
+
+
+def _rings_of(sine, use, rows):
+    """Rings by :func:`beam_lookup` on the ``use`` points, and how many beams it found."""
+    lo, hi = float(sine.min()), float(sine.max())
+    if not lo < hi:
+        return np.zeros(len(sine), dtype=np.int32), 1
+    lut = beam_lookup(elevation_histogram(sine, use, lo, hi, ELEVATION_BINS), rows, MIN_GAP_RATIO)
+    return rings_from_lookup(sine, lo, hi, lut), int(lut[0]) + 1
 
 
 def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
@@ -222,26 +312,50 @@ def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
     histogram (``ELEVATION_BINS`` bins) of elevation sines, whose ``rows - 1``
     widest empty runs separate the beams (:func:`beam_lookup`). Exact whenever
     each beam's elevations are tighter than the gaps between beams, whatever
-    the beam table, and a beam with a single point still counts. The gaps are
-    found among points at least ``RING_FIT_MIN_RANGE`` away (all points when
-    those show fewer beams), then every point takes the ring of its bin.
-    If fewer than ``rows`` beams have points (sky), the beams present are
-    numbered 0.. from the top. int32.
+    the beam table, and a beam with a single point still counts.
+
+    Real beams fire from origins off the sensor origin (Ouster: 15.8 mm out
+    from the axis; clouds in Ouster's ``os_sensor`` frame: 36 mm below), which
+    smears the elevations of near points across neighbouring beams. So the
+    beams are first found among far points (beyond the mean distance), the
+    offset of the beam origin is fitted to how each beam's elevation drifts
+    with 1/distance (:func:`beam_origin_step`), and the fit is repeated with
+    ever nearer points (the distance threshold halves) on elevations seen from
+    the corrected origin. Without an offset (simulated scans) the first fit
+    finds none and this costs one pass.
+
+    Finally every point at least ``RING_FIT_MIN_RANGE`` away takes part in the
+    gaps (all points, when those show fewer beams). If fewer than ``rows`` beams
+    have points (sky), the beams present are numbered 0.. from the top. int32.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int32)
-    sine, horizontal = elevation_sines(points)
-    lo, hi = float(sine.min()), float(sine.max())
-    if not lo < hi:
-        return np.zeros(len(points), dtype=np.int32)
-    far = horizontal >= RING_FIT_MIN_RANGE
-    lut = beam_lookup(elevation_histogram(sine, far, lo, hi, ELEVATION_BINS), rows)
-    if lut[0] < rows - 1 and not far.all():
-        everything = beam_lookup(elevation_histogram(sine, np.ones_like(far), lo, hi, ELEVATION_BINS), rows)
-        if everything[0] > lut[0]:
-            lut = everything
-    return rings_from_lookup(sine, lo, hi, lut)
+    origin_z = origin_radius = 0.0
+    sine, distance = elevation_sines(points, origin_z, origin_radius)
+    threshold = max(RING_FIT_MIN_RANGE, float(distance.mean()))
+    for _ in range(MAX_ORIGIN_FITS):
+        fit = distance >= threshold
+        ring, beams = _rings_of(sine, fit, rows)
+        dz, dr = beam_origin_step(sine, distance, ring, fit, beams, ORIGIN_FIT_STRIDE)
+        settled = max(abs(dz), abs(dr)) < ORIGIN_TOLERANCE
+        if settled and (threshold == RING_FIT_MIN_RANGE or origin_z == origin_radius == 0.0):
+            break
+        if not settled:
+            origin_z, origin_radius = origin_z + dz, origin_radius + dr
+        # once settled among far points, near points are already well corrected
+        threshold = RING_FIT_MIN_RANGE if settled else max(RING_FIT_MIN_RANGE, threshold / 2)
+        sine, distance = elevation_sines(points, origin_z, origin_radius)
+    if max(abs(origin_z), abs(origin_radius)) > MAX_ORIGIN_OFFSET:  # not a beam origin: the fit failed
+        origin_z = origin_radius = 0.0
+        sine, distance = elevation_sines(points, origin_z, origin_radius)
+    far = distance >= RING_FIT_MIN_RANGE
+    ring, beams = _rings_of(sine, far, rows)
+    if beams < rows and not far.all():
+        everything, more = _rings_of(sine, np.ones_like(far), rows)
+        if more > beams:
+            ring = everything
+    return ring
 
 
 # ------------------------------------------------------------------ azimuth
@@ -418,15 +532,15 @@ def _rows_from_ring_labels(ring: np.ndarray, points: np.ndarray, rows: int) -> t
     ring = _checked_labels(ring, rows, "ring", "rows")
     if len(ring) == 0:
         return ring, ""
-    elevation, _ = elevation_sines(points)
+    sine, _ = elevation_sines(points, 0.0, 0.0)
     counts = np.bincount(ring, minlength=rows)
     present = np.flatnonzero(counts)
-    mean_elevation = np.bincount(ring, weights=elevation, minlength=rows)[present] / counts[present]
-    steps = np.diff(mean_elevation)
+    mean_sine = np.bincount(ring, weights=sine, minlength=rows)[present] / counts[present]
+    steps = np.diff(mean_sine)
     if np.all(steps < 0):
         return ring, ""
     if np.all(steps > 0):
         return (rows - 1 - ring).astype(np.int32), "flipped: ring 0 is the lowest beam in the data"
     rank = np.zeros(rows, dtype=np.int32)
-    rank[present[np.argsort(-mean_elevation, kind="stable")]] = np.arange(len(present), dtype=np.int32)
+    rank[present[np.argsort(-mean_sine, kind="stable")]] = np.arange(len(present), dtype=np.int32)
     return rank[ring], "reordered by beam elevation: ring labels do not follow elevation (laser ids)"
