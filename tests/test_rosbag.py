@@ -34,7 +34,7 @@ from lo_core.types import NS_PER_S, LidarParams
 VLP16 = "synthetic_short/forest_trail_atv_vlp16"  # 16 x 1825, per-row firing delays
 OS1 = "synthetic_short/campus_handheld_os1_64"
 STORAGES = ("sqlite3", "mcap", "ros1")
-FIELD_CODES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
+FIELD_CODES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8, "i8": 9, "u8": 10}
 
 
 # ------------------------------------------------------------------ a tiny bag writer on rosbags
@@ -130,7 +130,7 @@ def xyz(scan):
 # ------------------------------------------------------------------ time-field conventions
 
 # (field name, dtype, unit ns, absolute, tolerance s): Ouster, Velodyne, Hesai, Livox and others.
-# PointField has no 64-bit integers, so absolute times come as float64.
+# PointField has no 64-bit integers: absolute times come as float64, or as PCL's UINT64 (datatype 10).
 CONVENTIONS = [
     ("t", "u4", 1, False, 0.5e-9),
     ("time", "f4", NS_PER_S, False, 4e-9),
@@ -140,6 +140,7 @@ CONVENTIONS = [
     ("timeOffset", "f8", 1_000_000, False, 1e-12),
     ("timestamp", "f8", 1, True, 3e-7),  # Livox ROS 2 driver: epoch ns in a float64 (256 ns steps)
     ("stamp", "f8", 1_000, True, 3e-7),  # epoch us in a float64 (0.25 us steps)
+    ("t", "u8", 1, True, 0.5e-9),  # epoch ns through pcl_conversions
 ]
 
 

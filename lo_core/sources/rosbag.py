@@ -71,9 +71,11 @@ OUSTER_SENSOR_FRAME, OUSTER_LIDAR_FRAME, OUSTER_IMU_FRAME = "os_sensor", "os_lid
 ROS1_BAG_NAME = "recording.bag"
 GROUND_TRUTH_NAME = "ground_truth.csv"
 
-#: PointField datatype -> numpy type (sensor_msgs/PointField constants 1..8)
-_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-_FIELD_TYPE_NAMES = {1: "int8", 2: "uint8", 3: "int16", 4: "uint16", 5: "int32", 6: "uint32", 7: "float32", 8: "float64"}
+#: PointField datatype -> numpy type: sensor_msgs/PointField's 1..8, and PCL's INT64/UINT64 (9, 10, since
+#: PCL 1.12), which clouds converted with pcl_conversions carry for 64-bit fields such as epoch-ns times
+_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8", 9: "i8", 10: "u8"}
+_FIELD_TYPE_NAMES = {1: "int8", 2: "uint8", 3: "int16", 4: "uint16", 5: "int32", 6: "uint32", 7: "float32", 8: "float64",
+                     9: "int64", 10: "uint64"}
 
 #: The Ouster driver's point (ouster_ros ``Point``): PCL's padded xyz, 48 bytes a point.
 OUSTER_FIELDS = (
