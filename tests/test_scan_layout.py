@@ -312,6 +312,20 @@ def test_assemble_stamped_at_the_end_moves_the_stamp_to_the_start(derived_time):
     assert "stamp" in notes and ("point_time" in notes) == derived_time
 
 
+def test_stamp_at_auto_tells_end_stamped_times_and_start_refuses_them():
+    seq, scan = moving_scan(OS1_64)
+    sweep_ns = int(round(seq.lidar.sweep_seconds * 1e9))
+    fields = dict(ring=scan.row, col=scan.col, intensity=scan.intensity)
+    got, notes = assemble_scan(scan.stamp_ns + sweep_ns, scan.points, seq.lidar, t=scan.t - seq.lidar.sweep_seconds,
+                               stamp_at="auto", **fields)
+    assert got.stamp_ns == scan.stamp_ns and "stamp" in notes
+    np.testing.assert_allclose(got.t, scan.t, atol=1e-12)
+    got, notes = assemble_scan(scan.stamp_ns, scan.points, seq.lidar, t=scan.t, stamp_at="auto", **fields)
+    assert got.stamp_ns == scan.stamp_ns and notes == {}
+    with pytest.raises(ScanLayoutError, match=r"^t: point times run from -0\.1 to .* mostly before the stamp"):
+        assemble_scan(scan.stamp_ns, scan.points, seq.lidar, t=scan.t - seq.lidar.sweep_seconds, **fields)
+
+
 def test_ring_labels_counted_from_the_bottom_or_by_laser_id_are_put_in_row_order():
     seq, scan = moving_scan(VLP16)
     from_bottom = seq.lidar.rows - 1 - scan.row
@@ -326,6 +340,11 @@ def test_ring_labels_counted_from_the_bottom_or_by_laser_id_are_put_in_row_order
                                col=scan.col, intensity=scan.intensity)
     assert notes["ring"].startswith("reordered by beam elevation")
     assert_same_scan(got, scan)
+
+    one_beam = scan.row == 3
+    got, notes = assemble_scan(scan.stamp_ns, scan.points[one_beam], seq.lidar, t=scan.t[one_beam],
+                               ring=scan.row[one_beam], col=scan.col[one_beam], intensity=scan.intensity[one_beam])
+    assert notes == {} and np.all(got.row == 3)
 
 
 def test_assemble_rejects_bad_arrays_naming_them():
@@ -343,7 +362,7 @@ def test_assemble_rejects_bad_arrays_naming_them():
         assemble_scan(STAMP_NS, points, lidar, col=np.full(20, 0.5))
     with pytest.raises(ScanLayoutError, match=r"^t: 1 of 20 valid points have a non-finite time"):
         assemble_scan(STAMP_NS, points, lidar, t=np.r_[np.zeros(19), np.nan])
-    with pytest.raises(ScanLayoutError, match=r"^stamp_at: must be 'start' or 'end'"):
+    with pytest.raises(ScanLayoutError, match=r"^stamp_at: must be 'start', 'end' or 'auto'"):
         assemble_scan(STAMP_NS, points, lidar, stamp_at="middle")
 
 

@@ -35,9 +35,8 @@ ELEVATION_BINS = 1 << 16
 #: A gap between beams is at least this fraction of the median gap (Hesai's and Velodyne's
 #: densest beams are 0.125-0.33 deg apart where the median spacing is about the same).
 MIN_GAP_RATIO = 0.25
-#: Beam centres are found from points at least this far away (metres, horizontally):
-#: the beam origins sit millimetres off the sensor axis, which smears the elevation
-#: of very near points towards the neighbouring beams.
+#: The gaps between beams are found among points at least this far away (metres): what
+#: is left of the smear of near points' elevations after the beam-origin fit is largest there.
 RING_FIT_MIN_RANGE = 1.0
 #: Beam-origin fit (see :func:`recover_rings`): at most this many rounds, done when a
 #: round moves the origin less than the tolerance; an offset beyond the maximum is no beam origin.
@@ -45,6 +44,9 @@ MAX_ORIGIN_FITS = 10
 ORIGIN_TOLERANCE = 2e-4  # metres
 MAX_ORIGIN_OFFSET = 0.3  # metres
 ORIGIN_FIT_STRIDE = 4
+#: Ring labels are taken as counted from the top (or the bottom) when this share of
+#: neighbouring labels' mean elevations step down (or up); otherwise ranked by elevation.
+LABEL_ORDER_AGREEMENT = 0.9
 
 
 class ScanLayoutError(ValueError):
@@ -314,9 +316,9 @@ def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
     each beam's elevations are tighter than the gaps between beams, whatever
     the beam table, and a beam with a single point still counts.
 
-    Real beams fire from origins off the sensor origin (Ouster: 15.8 mm out
-    from the axis; clouds in Ouster's ``os_sensor`` frame: 36 mm below), which
-    smears the elevations of near points across neighbouring beams. So the
+    Real beams fire from origins off the frame's origin (Ouster: 15.8 mm out
+    from the axis, and in Ouster's ``os_sensor`` frame another 36 mm up),
+    which smears the elevations of near points across neighbouring beams. So the
     beams are first found among far points (beyond the mean distance), the
     offset of the beam origin is fitted to how each beam's elevation drifts
     with 1/distance (:func:`beam_origin_step`), and the fit is repeated with
@@ -326,7 +328,9 @@ def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
 
     Finally every point at least ``RING_FIT_MIN_RANGE`` away takes part in the
     gaps (all points, when those show fewer beams). If fewer than ``rows`` beams
-    have points (sky), the beams present are numbered 0.. from the top. int32.
+    have points (sky), the beams present are numbered 0.. from the top, and no
+    beam is split to make up the count (gaps under ``MIN_GAP_RATIO`` of the
+    median are not gaps between beams). int32.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.shape[0] == 0:
@@ -338,13 +342,14 @@ def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
         fit = distance >= threshold
         ring, beams = _rings_of(sine, fit, rows)
         dz, dr = beam_origin_step(sine, distance, ring, fit, beams, ORIGIN_FIT_STRIDE)
-        settled = max(abs(dz), abs(dr)) < ORIGIN_TOLERANCE
-        if settled and (threshold == RING_FIT_MIN_RANGE or origin_z == origin_radius == 0.0):
-            break
-        if not settled:
-            origin_z, origin_radius = origin_z + dz, origin_radius + dr
-        # once settled among far points, near points are already well corrected
-        threshold = RING_FIT_MIN_RANGE if settled else max(RING_FIT_MIN_RANGE, threshold / 2)
+        if max(abs(dz), abs(dr)) < ORIGIN_TOLERANCE:
+            if threshold == RING_FIT_MIN_RANGE or origin_z == origin_radius == 0.0:
+                break
+            # settled among far points: near points are already well corrected, check them all at once
+            threshold = RING_FIT_MIN_RANGE
+            continue
+        origin_z, origin_radius = origin_z + dz, origin_radius + dr
+        threshold = max(RING_FIT_MIN_RANGE, threshold / 2)
         sine, distance = elevation_sines(points, origin_z, origin_radius)
     if max(abs(origin_z), abs(origin_radius)) > MAX_ORIGIN_OFFSET:  # not a beam origin: the fit failed
         origin_z = origin_radius = 0.0
@@ -445,13 +450,17 @@ def assemble_scan(
       (seconds since the given stamp, so mostly in [-sweep, 0]) move forward
       by the same amount and so stay >= 0 up to a sweep that ran long; derived
       times already count from the sweep start and are not shifted.
+      ``stamp_at="auto"``: "end" when the given times mostly precede the stamp
+      (median below -sweep/4), else "start". With ``stamp_at="start"``, such
+      times raise :class:`ScanLayoutError` rather than give a scan whose points
+      fired before its stamp.
     * Sorted row-major: row, then column, then time.
 
     Notes have one entry per derived thing, e.g. ``{"ring": "recovered from
     elevation angles (64 beams)", "point_time": "from azimuth"}``.
     """
-    if stamp_at not in ("start", "end"):
-        raise ScanLayoutError(f"stamp_at: must be 'start' or 'end', got {stamp_at!r}")
+    if stamp_at not in ("start", "end", "auto"):
+        raise ScanLayoutError(f"stamp_at: must be 'start', 'end' or 'auto', got {stamp_at!r}")
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ScanLayoutError(f"points: must be (N, 3), got shape {points.shape}")
@@ -493,6 +502,14 @@ def assemble_scan(
     sweep_s = lidar.sweep_seconds
     sweep_ns = int(round(sweep_s * NS_PER_S))
     stamp_ns = int(stamp_ns)
+    before_stamp = t is not None and len(t) > 0 and float(np.median(t)) < -0.25 * sweep_s
+    if stamp_at == "auto":
+        stamp_at = "end" if before_stamp else "start"
+    elif stamp_at == "start" and before_stamp:
+        raise ScanLayoutError(
+            f"t: point times run from {t.min():.6g} to {t.max():.6g} s, mostly before the stamp: "
+            f"it marks the end of the sweep (stamp_at='end' or 'auto')"
+        )
     if stamp_at == "end":
         stamp_ns -= sweep_ns
         notes["stamp"] = "moved from the end of the sweep to its start (one sweep earlier)"
@@ -536,10 +553,11 @@ def _rows_from_ring_labels(ring: np.ndarray, points: np.ndarray, rows: int) -> t
     counts = np.bincount(ring, minlength=rows)
     present = np.flatnonzero(counts)
     mean_sine = np.bincount(ring, weights=sine, minlength=rows)[present] / counts[present]
+    # near points smeared across beams may swap two neighbouring means: judge by the bulk
     steps = np.diff(mean_sine)
-    if np.all(steps < 0):
+    if len(steps) == 0 or np.mean(steps < 0) >= LABEL_ORDER_AGREEMENT:
         return ring, ""
-    if np.all(steps > 0):
+    if np.mean(steps > 0) >= LABEL_ORDER_AGREEMENT:
         return (rows - 1 - ring).astype(np.int32), "flipped: ring 0 is the lowest beam in the data"
     rank = np.zeros(rows, dtype=np.int32)
     rank[present[np.argsort(-mean_sine, kind="stable")]] = np.arange(len(present), dtype=np.int32)
