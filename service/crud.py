@@ -90,6 +90,17 @@ def claim_run(session: Session, run_id: int, worker: str) -> Run | None:
     return session.get(Run, run_id, populate_existing=True) if claimed else None
 
 
+def requested_windows(session: Session, run_id: int) -> list[str]:
+    """RTE windows the experiments sharing this run asked for, beyond the standard ones."""
+    from lo_core.metrics import STANDARD_WINDOWS, parse_metric
+
+    specs = session.scalars(
+        select(Experiment.spec).join(ExperimentRun).where(ExperimentRun.run_id == run_id)
+    ).all()
+    windows = {parse_metric(m)[1] for spec in specs for m in spec.get("metrics", [])}
+    return sorted(w for w in windows if w is not None and w not in STANDARD_WINDOWS)
+
+
 def heartbeat(session: Session, run_id: int, worker: str, scans_done: int) -> bool:
     """Record progress; False when the run should stop (cancelled, or taken over after a presumed loss)."""
     alive = session.execute(

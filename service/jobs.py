@@ -20,7 +20,7 @@ import numpy as np
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
-from lo_core.metrics import evaluate_metrics
+from lo_core.metrics import STANDARD_WINDOWS, evaluate_metrics
 from lo_core.odometry import OdometryRun
 from lo_core.run import run_and_write
 from lo_core.sequence import Sequence
@@ -49,6 +49,7 @@ def execute_run(
     worker = worker_name()
     with sessions() as session:
         run = crud.claim_run(session, run_id, worker)
+        windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id)) if run else ()
     if run is None:
         return "skipped"  # done, cancelled, or claimed by another worker: a duplicate delivery
     try:
@@ -62,7 +63,7 @@ def execute_run(
             with sessions() as session:
                 crud.finish_cancelled(session, run_id, worker, len(odometry.reports))
             return "cancelled"
-        result = result_record(odometry, sequence)
+        result = result_record(odometry, sequence, windows)
     except OperationalError:
         raise
     except Exception as e:  # the run failed, not the service: record it and let the neighbours go on
@@ -73,10 +74,10 @@ def execute_run(
     return "done"
 
 
-def result_record(odometry: OdometryRun, sequence: Sequence) -> dict:
+def result_record(odometry: OdometryRun, sequence: Sequence, windows: tuple[str, ...] = STANDARD_WINDOWS) -> dict:
     timing = odometry.timing()
     return {
-        "metrics": evaluate_metrics(odometry.trajectory, sequence.ground_truth()),
+        "metrics": evaluate_metrics(odometry.trajectory, sequence.ground_truth(), windows),
         "header": odometry.trajectory.metadata,
         "trajectory": pack_arrays(stamps_ns=odometry.trajectory.stamps_ns,
                                   poses=odometry.trajectory.poses[:, :3, :].reshape(-1, 12)),

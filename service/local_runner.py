@@ -38,8 +38,9 @@ def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_p
         submission = crud.submit_experiment(session, spec, planned)
         experiment_id = submission.experiment.id
         pending = _pending_runs(session, experiment_id)
-    _warm_numba_cache()
-    _execute(pending, settings, workers, sessions, show_progress)
+    if pending:
+        _warm_numba_cache()
+        _execute(pending, settings, workers, sessions, show_progress)
     with sessions() as session:
         states = crud.progress_counts(session, experiment_id)
     return LocalResult(experiment_id, submission.runs, submission.already_known, states)

@@ -1,0 +1,96 @@
+"""Percent change, bootstrap intervals and the leaderboard, on stored results in a real database."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service import crud
+from service.ablation import expand, parse_spec
+from service.analysis import ablation, bootstrap_median_interval, leaderboard
+from service.core.db import session_factory, upgrade
+from service.models import Metric, Run, RunState
+
+SEQS = ["synthetic_short/campus_handheld_os1_64", "synthetic_short/campus_atv_os1_128",
+        "synthetic_short/forest_trail_atv_vlp16"]
+SPEC = {"name": "a", "sequences": SEQS, "scans": 5, "metrics": ["rte_trans_m@10s"],
+        "grid": {"dewarp.method": ["none", "constant_velocity", "imu"], "pipeline": ["lo_core", "kiss_icp"]},
+        "baseline": {"dewarp.method": "none"}}
+#: invented results: (variant dewarp, pipeline) -> value per sequence
+VALUES = {("none", "lo_core"): [1.0, 2.0, 4.0], ("constant_velocity", "lo_core"): [0.5, 2.2, 3.0],
+          ("imu", "lo_core"): [0.25, 1.0, 2.0], ("none", "kiss_icp"): [1.5, 1.5, 1.5]}
+
+
+def slow_bootstrap(values, samples=2000, seed=0):
+    rng = np.random.default_rng(seed)
+    medians = []
+    for _ in range(samples):
+        medians.append(np.median(rng.choice(values, size=len(values), replace=True)))
+    return np.percentile(medians, 2.5), np.percentile(medians, 97.5)
+
+
+def test_bootstrap_interval_matches_the_obvious_loop():
+    values = np.random.default_rng(1).normal(size=9)
+    assert bootstrap_median_interval(values) == pytest.approx(slow_bootstrap(values))
+    low, high = bootstrap_median_interval(values)
+    assert low <= np.median(values) <= high
+    assert bootstrap_median_interval(np.array([3.0])) == (3.0, 3.0)
+
+
+@pytest.fixture
+def stored(sqlite_url):
+    """The spec submitted, and its runs marked done with the invented values."""
+    upgrade(sqlite_url)
+    spec = parse_spec(SPEC)
+    sessions = session_factory(sqlite_url)
+    with sessions() as s:
+        sub = crud.submit_experiment(s, spec, expand(spec, 100))
+        for run in s.query(Run).all():
+            dewarp = run.params.get("dewarp", {}).get("method", "none") if run.pipeline == "lo_core" else "none"
+            value = VALUES[(dewarp, run.pipeline)][SEQS.index(run.sequence)]
+            run.state = RunState.done
+            s.add(Metric(run_id=run.id, name="rte_trans_m@10s", value=value))
+        s.commit()
+    return sessions, sub.experiment.id
+
+
+def test_ablation_percent_change_against_the_baseline(stored):
+    sessions, experiment_id = stored
+    with sessions() as s:
+        from service.models import Experiment
+
+        table = ablation(s, s.get(Experiment, experiment_id))
+    by = {(e["variant"], e["sequence"]): e for e in table["entries"]}
+    imu = by[("dewarp.method=imu,pipeline=lo_core", SEQS[0])]
+    assert imu["baseline_variant"] == "dewarp.method=none,pipeline=lo_core"
+    assert imu["percent_change"] == pytest.approx(-75.0)
+    assert by[("dewarp.method=none,pipeline=lo_core", SEQS[0])]["is_baseline"]
+    # kiss-icp ignores the dewarp axis: its grid points share one run, compared with its own "none"
+    kiss = by[("dewarp.method=imu,pipeline=kiss_icp", SEQS[1])]
+    assert kiss["run_id"] == by[("dewarp.method=none,pipeline=kiss_icp", SEQS[1])]["run_id"]
+    assert kiss["percent_change"] == pytest.approx(0.0)
+    summary = {(x["dataset"], x["variant"]): x for x in table["summary"]}
+    cv = summary[("synthetic_short", "dewarp.method=constant_velocity,pipeline=lo_core")]
+    changes = [-50.0, 10.0, -25.0]
+    assert cv["median_change"] == pytest.approx(np.median(changes))
+    assert (cv["improved"], cv["worsened"], cv["sequences"]) == (2, 1, 3)
+    assert cv["interval_95"] == pytest.approx(list(slow_bootstrap(np.array(changes))))
+    assert summary[("all", "dewarp.method=imu,pipeline=lo_core")]["improved"] == 3
+
+
+def test_leaderboard_ranks_configurations_and_kiss_icp(stored):
+    sessions, _ = stored
+    with sessions() as s:
+        board = leaderboard(s, "rte_trans_m@10s")
+        page = leaderboard(s, "rte_trans_m@10s", limit=2, offset=1)
+        other = leaderboard(s, "rte_trans_m@10s", dataset="synthetic")
+    assert board["datasets"] == ["synthetic_short"] and board["total"] == 4
+    labels = [e["label"] for e in board["entries"]]
+    means = [e["datasets"]["synthetic_short"]["mean"] for e in board["entries"]]
+    assert means == sorted(means)
+    assert means[0] == pytest.approx(np.mean(VALUES[("imu", "lo_core")]))
+    assert labels[0] == "lo_core dewarp.method=imu"
+    assert "kiss-icp (deskew off)" in labels and "lo_core (paper base case)" in labels
+    assert [e["position"] for e in page["entries"]] == [2, 3]
+    assert [e["label"] for e in page["entries"]] == labels[1:3]
+    assert other["entries"] == []

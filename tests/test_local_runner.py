@@ -1,0 +1,65 @@
+"""``lobench run``: a spec on local processes into SQLite, resumable, equal to direct runs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+from sqlalchemy import select
+
+from lo_core.catalogue import open_sequence
+from lo_core.metrics import evaluate_metrics
+from lo_core.run import run_and_write
+from service.ablation import expand, parse_spec
+from service.core.db import session_factory
+from service.models import Metric, Run, RunState
+
+SPEC = {"name": "local", "sequences": ["synthetic_short/forest_trail_atv_vlp16"], "scans": 8,
+        "metrics": ["ate_trans_m"], "grid": {"initialization.method": ["ground_truth", "constant_velocity"]},
+        "baseline": {"initialization.method": "ground_truth"}}
+
+
+def lobench(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "200", **(env or {})}, timeout=600)
+
+
+def test_run_spec_locally_then_resume(tmp_path):
+    spec_file = tmp_path / "spec.yaml"
+    spec_file.write_text(yaml.safe_dump(SPEC))
+    url = f"sqlite:///{tmp_path / 'results' / 'lobench.db'}"
+    first = lobench("run", str(spec_file), "--workers", "2", "--database", url, "--quiet")
+    assert first.returncode == 0, first.stderr
+    assert "2 runs (0 already known)" in first.stdout
+    assert "percent change in ate_trans_m" in first.stdout and "leaderboard" in first.stdout
+
+    with session_factory(url)() as s:
+        runs = s.scalars(select(Run).order_by(Run.id)).all()
+        assert [r.state for r in runs] == [RunState.done, RunState.done]
+        stored = {r.params["initialization"]["method"]: s.scalar(
+            select(Metric.value).where(Metric.run_id == r.id, Metric.name == "ate_trans_m")) for r in runs}
+        finished = [r.finished_at for r in runs]
+    sequence = open_sequence(SPEC["sequences"][0])
+    for planned in expand(parse_spec(SPEC), 10):
+        direct, _ = run_and_write(sequence, planned.definition.run_spec(scans=8))
+        expected = evaluate_metrics(direct.trajectory, sequence.ground_truth())["ate_trans_m"]
+        assert stored[planned.point["initialization.method"]] == pytest.approx(expected, rel=1e-9)
+
+    again = lobench("run", str(spec_file), "--database", url, "--quiet")
+    assert again.returncode == 0, again.stderr
+    assert "2 runs (2 already known)" in again.stdout
+    with session_factory(url)() as s:
+        assert [r.finished_at for r in s.scalars(select(Run).order_by(Run.id))] == finished  # nothing recomputed
+
+
+def test_bad_spec_fails_clearly_and_creates_nothing(tmp_path):
+    spec_file = tmp_path / "bad.yaml"
+    spec_file.write_text(yaml.safe_dump({**SPEC, "grid": {"registration.epsilon": [0.0, 7.0]}}))
+    db = tmp_path / "results" / "lobench.db"
+    result = lobench("run", str(spec_file), "--database", f"sqlite:///{db}")
+    assert result.returncode != 0
+    assert "bad.yaml" in result.stderr and "registration.epsilon" in result.stderr
+    assert not db.exists()
