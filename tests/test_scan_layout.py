@@ -25,6 +25,7 @@ from lo_core.sources.scan_layout import (
     elevation_sines,
     point_times_seconds,
     recover_rings,
+    ring_elevation_sums,
     rings_from_lookup,
     row_major_order,
     valid_returns,
@@ -494,3 +495,15 @@ def test_valid_returns_kernel_matches_numpy():
     points[30:35] = 0.0
     points[40:45, :2] = 0.0  # on the axis, not missing
     np.testing.assert_array_equal(valid_returns(points), np.isfinite(points).all(axis=1) & (points != 0).any(axis=1))
+
+
+def test_ring_elevation_sums_kernel_matches_numpy():
+    rng = np.random.default_rng(6)
+    points = random_points(rng, 3000)
+    ring = rng.integers(0, 20, 3000).astype(np.int32)
+    counts, sums = ring_elevation_sums(points, ring, 24)
+    distance = np.linalg.norm(points, axis=1)
+    seen = distance > 0  # the origin has no elevation
+    np.testing.assert_array_equal(counts, np.bincount(ring[seen], minlength=24))
+    np.testing.assert_allclose(sums, np.bincount(ring[seen], weights=points[seen, 2] / distance[seen], minlength=24),
+                               rtol=1e-12, atol=1e-12)

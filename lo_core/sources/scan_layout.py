@@ -473,9 +473,10 @@ def assemble_scan(
     keep = valid_returns(points)
     if t is not None:
         t = np.asarray(t, dtype=np.float64)
-        bad = ~np.isfinite(t[keep])
-        if bad.any():
-            raise ScanLayoutError(f"t: {int(bad.sum())} of {int(keep.sum())} valid points have a non-finite time")
+        if not np.isfinite(t).all():
+            bad = ~np.isfinite(t[keep])
+            if bad.any():
+                raise ScanLayoutError(f"t: {int(bad.sum())} of {int(keep.sum())} valid points have a non-finite time")
     if not keep.all():
         points = points[keep]
         given = {name: None if v is None else np.asarray(v)[keep] for name, v in given.items()}
@@ -535,6 +536,19 @@ def assemble_scan(
     return scan, notes
 
 
+@njit(cache=True)
+def ring_elevation_sums(points, ring, rows):
+    """Per ring label: how many points carry it and the sum of their elevation sines."""
+    counts = np.zeros(rows, dtype=np.int64)
+    sums = np.zeros(rows)
+    for i in range(points.shape[0]):
+        d = np.sqrt(points[i, 0] ** 2 + points[i, 1] ** 2 + points[i, 2] ** 2)
+        if d > 0.0:
+            counts[ring[i]] += 1
+            sums[ring[i]] += points[i, 2] / d
+    return counts, sums
+
+
 def _checked_labels(values: np.ndarray, count: int, name: str, what: str) -> np.ndarray:
     if values.dtype.kind not in "ui":
         if values.dtype.kind != "f" or not np.all(values == np.round(values)):
@@ -549,10 +563,9 @@ def _rows_from_ring_labels(ring: np.ndarray, points: np.ndarray, rows: int) -> t
     ring = _checked_labels(ring, rows, "ring", "rows")
     if len(ring) == 0:
         return ring, ""
-    sine, _ = elevation_sines(points, 0.0, 0.0)
-    counts = np.bincount(ring, minlength=rows)
+    counts, sine_sums = ring_elevation_sums(points, ring, rows)
     present = np.flatnonzero(counts)
-    mean_sine = np.bincount(ring, weights=sine, minlength=rows)[present] / counts[present]
+    mean_sine = sine_sums[present] / counts[present]
     # near points smeared across beams may swap two neighbouring means: judge by the bulk
     steps = np.diff(mean_sine)
     if len(steps) == 0 or np.mean(steps < 0) >= LABEL_ORDER_AGREEMENT:
