@@ -102,7 +102,7 @@ class RawBag:
                     rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))))
         self.write("/tf_static", "tf2_msgs/msg/TFMessage", stamp_ns, T["tf2_msgs/msg/TFMessage"](transforms=items))
 
-    def imu(self, topic, stamp_ns, gyro, accel, frame="imu"):
+    def imu(self, topic, stamp_ns, gyro, accel, frame="imu", record_ns=None):
         T = self.T
         v = T["geometry_msgs/msg/Vector3"]
         msg = T["sensor_msgs/msg/Imu"](
@@ -110,7 +110,7 @@ class RawBag:
             orientation_covariance=np.zeros(9), angular_velocity=v(x=gyro[0], y=gyro[1], z=gyro[2]),
             angular_velocity_covariance=np.zeros(9), linear_acceleration=v(x=accel[0], y=accel[1], z=accel[2]),
             linear_acceleration_covariance=np.zeros(9))
-        self.write(topic, "sensor_msgs/msg/Imu", stamp_ns, msg)
+        self.write(topic, "sensor_msgs/msg/Imu", stamp_ns if record_ns is None else record_ns, msg)
 
 
 def packed(scan, fields, order="<"):
@@ -478,3 +478,31 @@ def test_summary_of_a_bag(tmp_path):
     assert (c["height"], c["width"], c["point_step"], c["rings"]) == (64, 1024, 48, 64)
     assert c["time"] == "field 't': uint32 ns relative to the scan stamp"
     assert 0 <= c["time_range_s"][0] < c["time_range_s"][1] < 0.1
+
+
+def test_imu_stamps_going_backwards_are_found_when_the_imu_is_read(tmp_path):
+    scan = next(rendered(VLP16, 2).scans())
+    with RawBag(tmp_path / "bag", "mcap") as bag:
+        cloud = packed(scan, [*xyz(scan), ("ring", "u2", scan.row)])
+        bag.cloud("/points", scan.stamp_ns, cloud, 1, len(cloud))
+        stamps_ms = [5 * k for k in range(80)]
+        stamps_ms[70] = 340  # message 70 goes back, past the samples read at opening
+        for k, ms in enumerate(stamps_ms):
+            bag.imu("/imu", scan.stamp_ns + ms * 1_000_000, [0, 0, 0], [0, 0, 9.8], record_ns=scan.stamp_ns + k * 5_000_000)
+    seq = RosbagSequence(bag.path)
+    assert seq.imu_noise.rate_hz == 200.0
+    with pytest.raises(BagFormatError, match=r"bag: topic /imu, message 70: stamp .* is not after the previous"):
+        seq.imu()
+
+
+def test_transform_option_formats():
+    from lo_core.sources import SourceError, parse_transform
+
+    T = _pose(0.1, -0.2, 0.3, 0.4, 0.1, -0.2)
+    q = quat_from_rotation(np.ascontiguousarray(T[:3, :3]))
+    np.testing.assert_allclose(parse_transform(",".join(repr(float(v)) for v in [*T[:3, 3], *q])), T, atol=1e-12)
+    np.testing.assert_array_equal(parse_transform(" ".join(repr(float(v)) for v in T.ravel())), T)
+    with pytest.raises(SourceError, match="not a rigid transform"):
+        parse_transform(" ".join(["1"] * 16))
+    with pytest.raises(SourceError, match="not numbers"):
+        parse_transform("1,2,x")

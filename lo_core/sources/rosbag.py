@@ -60,8 +60,9 @@ INTENSITY_FIELDS = ("intensity", "reflectivity", "signal")
 DEFAULT_MIN_RANGE = 0.1
 DEFAULT_MAX_RANGE = 120.0
 DEFAULT_RATE_HZ = 10.0
-#: clouds decoded at opening to infer the sensor layout
+#: clouds decoded at opening to infer the sensor layout, IMU samples read to find the IMU's frame and rate
 PROBE_CLOUDS = 5
+PROBE_IMU_SAMPLES = 50
 
 STORAGES = ("sqlite3", "mcap", "ros1")
 #: topics and frames written by :func:`write_bag`, as the Ouster ROS driver names them
@@ -166,15 +167,40 @@ def open_reader(paths: list[Path]):
         raise BagFormatError(f"{_culprit(paths)}: cannot read the bag: {_reason(e)}") from None
     try:
         yield reader
-    except BagFormatError:
-        raise
-    except errors as e:
-        raise BagFormatError(f"{_label(paths)}: cannot read the bag (truncated or corrupt?): {_reason(e)}") from None
     finally:
         try:
             reader.close()
         except errors:
             pass
+
+
+def read_messages(reader, topic: str, label: str, deserialise: bool = True) -> Iterator[tuple[int, int, object]]:
+    """(index, record stamp ns, message) of one topic; a reader failure becomes a :class:`BagFormatError`.
+
+    With ``deserialise=False`` the message is the raw bytes.
+    """
+    errors = _reader_errors()
+    connections = [c for c in reader.connections if c.topic == topic]
+    if not connections:  # an empty filter would mean every topic
+        return
+    messages = reader.messages(connections=connections)
+    k = 0
+    while True:
+        try:
+            connection, record_ns, raw = next(messages)
+        except StopIteration:
+            return
+        except errors as e:
+            raise BagFormatError(f"{label}: topic {topic}, message {k}: cannot read the bag (truncated or corrupt?): "
+                                 f"{_reason(e)}") from None
+        if deserialise:
+            try:
+                raw = reader.deserialize(raw, connection.msgtype)
+            except errors as e:
+                raise BagFormatError(f"{label}: topic {topic}, message {k}: cannot deserialise "
+                                     f"{connection.msgtype}: {_reason(e)}") from None
+        yield k, record_ns, raw
+        k += 1
 
 
 def _culprit(paths: list[Path]) -> str:
@@ -300,7 +326,7 @@ def decode_cloud(msg, where: str) -> CloudArrays:
     intensity_field = _first_field(names, INTENSITY_FIELDS)
     ring = col = ring_source = None
     if ring_field is not None:
-        ring, ring_source = _scalar_field(cloud, ring_field, valid, where), f"field {ring_field!r}"
+        ring, ring_source = _ring_labels(_scalar_field(cloud, ring_field, valid, where)), f"field {ring_field!r}"
     if height > 1:
         index = np.flatnonzero(valid)
         if ring is None:
@@ -328,6 +354,13 @@ def _scalar_field(cloud: np.ndarray, name: str, valid: np.ndarray, where: str) -
     if values.ndim != 1:
         raise BagFormatError(f"{where}: field {name!r} has {values.shape[1]} values a point, expected 1")
     return values.astype(values.dtype.newbyteorder("="))
+
+
+def _ring_labels(values: np.ndarray) -> np.ndarray:
+    """Ring labels as integers: some drivers store them as floats."""
+    if values.dtype.kind == "f" and np.all(np.isfinite(values)) and np.all(values == np.round(values)):
+        return values.astype(np.int32)
+    return values
 
 
 def _columns_from_azimuth(clouds: list[CloudArrays]) -> int:
@@ -430,12 +463,12 @@ class RosbagSequence(Sequence):
             if self._scan_count == 0:
                 raise BagFormatError(f"{self.label}: topic {self.lidar_topic} has no messages")
             probe = self._probe(reader)
-            self._imu = self._read_imu(reader)
+            imu_probe = self._probe_imu(reader)
             tf_edges = self._read_tf_static(reader)
 
         self._notes["topics"] = f"lidar {self.lidar_topic}" + (f", imu {self.imu_topic}" if self.imu_topic else ", no IMU topic")
         self.lidar = self._lidar_params(probe, lidar)
-        self.imu_noise = self._imu_noise(imu_noise)
+        self.imu_noise = self._imu_noise(imu_noise, imu_probe)
         self.imu_T_lidar = self._extrinsic(tf_edges, probe[0].frame_id, imu_T_lidar)
         self._ground_truth, self._gt_source = self._load_ground_truth(ground_truth)
         # assemble the probe clouds once: it validates them and records what had to be derived
@@ -444,14 +477,10 @@ class RosbagSequence(Sequence):
 
     # ----------------------------------------------------------- opening
 
-    def _cloud_connections(self, reader, topic):
-        return [c for c in reader.connections if c.topic == topic]
-
     def _messages(self, reader, topic: str) -> Iterator[tuple[int, object]]:
         """(index, deserialised message) of a topic, stamps checked to go forward."""
         previous = None
-        for k, (connection, _, raw) in enumerate(reader.messages(connections=self._cloud_connections(reader, topic))):
-            msg = reader.deserialize(raw, connection.msgtype)
+        for k, _, msg in read_messages(reader, topic, self.label):
             stamp = _stamp_ns(msg.header)
             if previous is not None and stamp <= previous:
                 raise BagFormatError(
@@ -507,35 +536,44 @@ class RosbagSequence(Sequence):
         return LidarParams(rows=rows, columns=columns, min_range=DEFAULT_MIN_RANGE, max_range=DEFAULT_MAX_RANGE,
                            rate_hz=rate, model=f"from {self.lidar_topic}")
 
-    def _read_imu(self, reader) -> ImuMeasurements:
-        if self.imu_topic is None:
-            self._imu_frame = None
-            self._notes["imu"] = "none in the bag"
-            return ImuMeasurements(np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+    def _imu_samples(self, reader, limit: int | None = None) -> ImuMeasurements:
         stamps, gyro, accel = [], [], []
-        self._imu_frame = None
-        for k, msg in self._messages(reader, self.imu_topic):
-            if self._imu_frame is None:
-                self._imu_frame = str(msg.header.frame_id).lstrip("/")
-            stamps.append(_stamp_ns(msg.header))
-            w, a = msg.angular_velocity, msg.linear_acceleration
-            gyro.append((w.x, w.y, w.z))
-            accel.append((a.x, a.y, a.z))
+        if self.imu_topic is not None:
+            for k, msg in self._messages(reader, self.imu_topic):
+                if self._imu_frame is None:
+                    self._imu_frame = str(msg.header.frame_id).lstrip("/")
+                stamps.append(_stamp_ns(msg.header))
+                w, a = msg.angular_velocity, msg.linear_acceleration
+                gyro.append((w.x, w.y, w.z))
+                accel.append((a.x, a.y, a.z))
+                if limit is not None and k + 1 >= limit:
+                    break
         return ImuMeasurements(np.array(stamps, dtype=np.int64), np.array(gyro, dtype=np.float64).reshape(-1, 3),
                                np.array(accel, dtype=np.float64).reshape(-1, 3))
 
+    def _probe_imu(self, reader) -> ImuMeasurements:
+        """The first IMU samples: their frame and rate. The rest is read when asked for (LiDAR-only runs never do)."""
+        self._imu_frame = None
+        if self.imu_topic is None:
+            self._notes["imu"] = "none in the bag"
+        return self._imu_samples(reader, PROBE_IMU_SAMPLES)
+
+    @cached_property
+    def _imu(self) -> ImuMeasurements:
+        with open_reader(self.paths) as reader:
+            return self._imu_samples(reader)
+
     def _read_tf_static(self, reader) -> dict[tuple[str, str], np.ndarray]:
         edges = {}
-        connections = [c for c in reader.connections if c.topic.lstrip("/") == "tf_static" and c.msgtype == TF_MESSAGE]
-        if not connections:
-            return edges
-        for connection, _, raw in reader.messages(connections=connections):
-            for tf in reader.deserialize(raw, connection.msgtype).transforms:
-                parent, child = str(tf.header.frame_id).lstrip("/"), str(tf.child_frame_id).lstrip("/")
-                edges[(parent, child)] = _transform_matrix(tf.transform)
+        topics = {c.topic for c in reader.connections if c.topic.lstrip("/") == "tf_static" and c.msgtype == TF_MESSAGE}
+        for topic in sorted(topics):
+            for _, _, msg in read_messages(reader, topic, self.label):
+                for tf in msg.transforms:
+                    parent, child = str(tf.header.frame_id).lstrip("/"), str(tf.child_frame_id).lstrip("/")
+                    edges[(parent, child)] = _transform_matrix(tf.transform)
         return edges
 
-    def _imu_noise(self, given: ImuNoise | None) -> ImuNoise:
+    def _imu_noise(self, given: ImuNoise | None, probe: ImuMeasurements) -> ImuNoise:
         if given is not None:
             self._notes["imu_noise"] = "given"
             return given
@@ -543,8 +581,8 @@ class RosbagSequence(Sequence):
 
         default = IMU_GRADES["consumer"]
         rate = default.rate_hz
-        if len(self._imu) > 1:
-            rate = round(NS_PER_S / float(np.median(np.diff(self._imu.stamps_ns))), 3)
+        if len(probe) > 1:
+            rate = round(NS_PER_S / float(np.median(np.diff(probe.stamps_ns))), 3)
         self._notes["imu_noise"] = f"assumed consumer-grade MEMS densities, rate {rate:g} Hz from IMU stamps"
         return replace(default, rate_hz=rate)
 
@@ -696,16 +734,15 @@ def summarise_bag(paths, rate_messages: int = 100, clouds: int = 3) -> dict:
         out["start_ns"] = reader.start_time if reader.message_count else None
         topics = []
         for name, info in sorted(reader.topics.items()):
-            connections = [c for c in reader.connections if c.topic == name]
             stamps = []
-            for _, stamp, _ in reader.messages(connections=connections):
+            for _, stamp, _ in read_messages(reader, name, label, deserialise=False):
                 stamps.append(stamp)
                 if len(stamps) >= rate_messages:
                     break
             rate = (len(stamps) - 1) * NS_PER_S / (stamps[-1] - stamps[0]) if len(stamps) > 1 and stamps[-1] > stamps[0] else None
             entry = {"topic": name, "type": info.msgtype, "messages": info.msgcount, "rate_hz": rate}
             if info.msgtype == POINTCLOUD2 and info.msgcount:
-                entry["cloud"] = _summarise_cloud(reader, connections, label, name, clouds, rate)
+                entry["cloud"] = _summarise_cloud(reader, label, name, clouds, rate)
             topics.append(entry)
         out["topics"] = topics
     return out
@@ -718,10 +755,9 @@ def _storage_of(reader) -> str:
     return "mcap" if "mcap" in kind else "sqlite3" if "sqlite" in kind else kind
 
 
-def _summarise_cloud(reader, connections, label, topic, clouds, rate) -> dict:
+def _summarise_cloud(reader, label, topic, clouds, rate) -> dict:
     decoded, fields, first = [], None, None
-    for k, (connection, _, raw) in enumerate(reader.messages(connections=connections)):
-        msg = reader.deserialize(raw, connection.msgtype)
+    for k, _, msg in read_messages(reader, topic, label):
         if first is None:
             first = msg
             fields = [{"name": f.name, "offset": int(f.offset), "datatype": _FIELD_TYPE_NAMES.get(f.datatype, str(f.datatype)),
