@@ -5,10 +5,14 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 
-import pytest
+# Before anything reads the service's settings: this process's Celery client talks to the
+# Redis database the tests own, never to a user's queue.
+os.environ["LOBENCH_BROKER_URL"] = "redis://127.0.0.1:6379/15"
 
-from lo_core.catalogue import open_sequence
-from lo_core.sequence import Sequence
+import pytest  # noqa: E402
+
+from lo_core.catalogue import open_sequence  # noqa: E402
+from lo_core.sequence import Sequence  # noqa: E402
 
 
 class RenderedSequence(Sequence):
@@ -59,7 +63,7 @@ def _private_cache(tmp_path_factory):
 # PostgreSQL (trust auth) and Redis run on this machine; `.ci/run` starts them if they are down.
 
 POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-REDIS_TEST_URL = "redis://127.0.0.1:6379/15"
+REDIS_TEST_URL = os.environ["LOBENCH_BROKER_URL"]
 
 
 def _admin_execute(sql: str) -> None:

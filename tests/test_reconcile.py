@@ -1,0 +1,68 @@
+"""The reconciler against real Redis: lost workers' runs are queued again (or failed after
+N attempts), and queued runs the broker forgot are sent again."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+
+import pytest
+
+from service import crud, queue
+from service.ablation import expand, parse_spec
+from service.core.config import Settings
+from service.core.db import session_factory, upgrade
+from service.models import Run, RunState, utcnow
+from service.reconcile import reconcile
+
+SPEC = {"name": "r", "sequences": ["synthetic_short/campus_handheld_os1_64"], "scans": 5,
+        "grid": {"features.sectors": [4, 6, 8]}}
+
+
+@pytest.fixture
+def setup(sqlite_url, redis_url):
+    upgrade(sqlite_url)
+    spec = parse_spec(SPEC)
+    sessions = session_factory(sqlite_url)
+    with sessions() as s:
+        sub = crud.submit_experiment(s, spec, expand(spec, 10))
+    settings = Settings(database_url=sqlite_url, broker_url=redis_url, heartbeat_timeout_s=60, max_attempts=2)
+    return sessions, settings, [rid for rid, _ in sub.to_enqueue]
+
+
+def age(sessions, run_id, **fields):
+    with sessions() as s:
+        run = s.get(Run, run_id)
+        for k, v in fields.items():
+            setattr(run, k, v)
+        s.commit()
+
+
+def test_queued_runs_the_broker_forgot_are_sent_again(setup):
+    sessions, settings, ids = setup
+    assert queue.broker_run_ids() == set()  # as after a Redis restart: nothing was ever sent
+    assert reconcile(sessions, settings)["resent_forgotten"] == 0  # too young: may still be on its way
+    for rid in ids:
+        age(sessions, rid, created_at=utcnow() - timedelta(minutes=5))
+    assert reconcile(sessions, settings)["resent_forgotten"] == 3
+    assert queue.broker_run_ids() == set(ids)
+    assert reconcile(sessions, settings)["resent_forgotten"] == 0  # what the broker holds is not sent twice
+
+
+def test_runs_of_lost_workers_are_requeued_then_failed(setup):
+    sessions, settings, ids = setup
+    queue.enqueue([(rid, 1) for rid in ids])
+    stale = utcnow() - timedelta(minutes=10)
+    age(sessions, ids[0], state=RunState.running, attempts=1, heartbeat_at=stale, worker="gone:1")
+    age(sessions, ids[1], state=RunState.running, attempts=2, heartbeat_at=stale, worker="gone:2")
+    age(sessions, ids[2], state=RunState.running, attempts=1, heartbeat_at=utcnow(), worker="alive:3")
+    result = reconcile(sessions, settings)
+    assert (result["requeued_lost"], result["failed_lost"]) == (1, 1)
+    with sessions() as s:
+        again, failed, alive = (s.get(Run, i) for i in ids)
+        assert again.state == RunState.queued and again.enqueues == 2 and again.worker is None
+        assert failed.state == RunState.failed and "worker lost 2 times" in failed.error
+        assert alive.state == RunState.running
+    # the requeued run's new message can be claimed; its old message would find it already running
+    with sessions() as s:
+        assert crud.claim_run(s, ids[0], "new:1") is not None
+        assert crud.claim_run(s, ids[0], "old:1") is None
