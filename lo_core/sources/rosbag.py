@@ -154,14 +154,14 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
 
 @contextmanager
 def open_reader(paths: list[Path]):
-    """An open ``AnyReader``; any failure of the bag itself becomes one :class:`BagFormatError`."""
+    """An open ``AnyReader``; a bag that cannot be opened raises one :class:`BagFormatError` naming the file."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     errors = _reader_errors()
-    # ROS 2 sqlite3 bags up to Humble hold no message definitions
-    reader = AnyReader(paths, default_typestore=get_typestore(Stores.ROS2_HUMBLE))
     try:
+        # ROS 2 sqlite3 bags up to Humble hold no message definitions
+        reader = AnyReader(paths, default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except errors as e:
         raise BagFormatError(f"{_culprit(paths)}: cannot read the bag: {_reason(e)}") from None
@@ -990,49 +990,39 @@ def _write_messages(seq: Sequence, bag_path: Path, storage: str, count: int, pro
         tf_conn = bag.connection(TF_STATIC_TOPIC, TF_MESSAGE, latched=True)
         cloud_conn = bag.connection(OUSTER_CLOUD_TOPIC, POINTCLOUD2)
         imu_conn = bag.connection(OUSTER_IMU_TOPIC, IMU) if len(imu) else None
+        imu_next = 0
 
-        scans = seq.scans(count)
-        first = next(scans, None)
-        if first is None:
-            raise ValueError(f"{seq.name}: no scans to write")
-        start_ns = min(first.stamp_ns, int(imu.stamps_ns[0]) if len(imu) else first.stamp_ns)
-        bag.write(tf_conn, start_ns, tf_static_message(bag, start_ns, [
-            (OUSTER_SENSOR_FRAME, OUSTER_IMU_FRAME, np.eye(4)),
-            (OUSTER_SENSOR_FRAME, OUSTER_LIDAR_FRAME, np.asarray(seq.imu_T_lidar, dtype=np.float64)),
-        ]))
+        def imu_until(stamp_ns: int) -> None:
+            nonlocal imu_next
+            while imu_conn is not None and imu_next < len(imu) and imu.stamps_ns[imu_next] <= stamp_ns:
+                s = int(imu.stamps_ns[imu_next])
+                bag.write(imu_conn, s, imu_message(bag, s, imu.gyro[imu_next], imu.accel[imu_next], seq.imu_noise))
+                imu_next += 1
 
         end_ns = None
-        imu_index = 0
-        written = 0
-        for scan in _chain(first, scans):
-            # recorded when the driver publishes it, at the end of the sweep; IMU samples up to then first
-            record_ns = scan.stamp_ns + sweep_ns
-            while imu_conn is not None and imu_index < len(imu) and imu.stamps_ns[imu_index] <= record_ns:
-                s = int(imu.stamps_ns[imu_index])
-                bag.write(imu_conn, s, imu_message(bag, s, imu.gyro[imu_index], imu.accel[imu_index], seq.imu_noise))
-                imu_index += 1
-            bag.write(cloud_conn, record_ns, pointcloud2_message(
+        for k, scan in enumerate(seq.scans(count)):
+            if k == 0:
+                start_ns = min(scan.stamp_ns, int(imu.stamps_ns[0]) if len(imu) else scan.stamp_ns)
+                bag.write(tf_conn, start_ns, tf_static_message(bag, start_ns, [
+                    (OUSTER_SENSOR_FRAME, OUSTER_IMU_FRAME, np.eye(4)),
+                    (OUSTER_SENSOR_FRAME, OUSTER_LIDAR_FRAME, np.asarray(seq.imu_T_lidar, dtype=np.float64)),
+                ]))
+            # recorded when the driver publishes it, at the end of the sweep, after the IMU samples up to then;
+            # the last sweep's end is also where the IMU stops, as in the lo-bench folder export
+            end_ns = scan.stamp_ns + sweep_ns
+            imu_until(end_ns)
+            bag.write(cloud_conn, end_ns, pointcloud2_message(
                 bag, scan.stamp_ns, OUSTER_LIDAR_FRAME, ouster_cloud(scan, lidar.rows, lidar.columns),
                 lidar.rows, lidar.columns))
-            end_ns = scan.stamp_ns + sweep_ns
-            written += 1
             if progress:
-                progress(written, count)
-        # IMU to the end of the last sweep, as the lo-bench folder export keeps
-        while imu_conn is not None and imu_index < len(imu) and imu.stamps_ns[imu_index] <= end_ns:
-            s = int(imu.stamps_ns[imu_index])
-            bag.write(imu_conn, s, imu_message(bag, s, imu.gyro[imu_index], imu.accel[imu_index], seq.imu_noise))
-            imu_index += 1
+                progress(k + 1, count)
+        if end_ns is None:
+            raise ValueError(f"{seq.name}: no scans to write")
 
     gt = seq.ground_truth()
     gt = gt.slice(0, int(np.searchsorted(gt.stamps_ns, end_ns, side="left")))
     gt.metadata = {"type": "ground_truth", "sequence": seq.name}
     write_trajectory(gt, staged / GROUND_TRUTH_NAME, format="evalio")
-
-
-def _chain(first, rest):
-    yield first
-    yield from rest
 
 
 def _swap_into_place(staged: Path, out: Path) -> None:
