@@ -1,0 +1,43 @@
+"""The rendered-scan cache: identical scans, rendered once, shared by processes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lo_core.catalogue import open_sequence
+from lo_core.sources.scan_cache import CachedScans
+
+NAME = "synthetic_short/forest_trail_atv_vlp16"
+
+
+class CountingSequence(type(open_sequence(NAME))):
+    renders = 0
+
+    def render(self, k, **kw):
+        type(self).renders += 1
+        return super().render(k, **kw)
+
+
+def test_cached_scans_equal_rendered_ones_and_are_rendered_once(tmp_path):
+    plain = open_sequence(NAME)
+    counting = CountingSequence(plain.spec, plain.dataset)
+    first = list(CachedScans(counting, tmp_path).scans(3))
+    assert CountingSequence.renders == 3
+    again = list(CachedScans(CountingSequence(plain.spec, plain.dataset), tmp_path).scans(4))
+    assert CountingSequence.renders == 4  # only the scan not cached yet
+    for a, b, c in zip(first, again, plain.scans(3)):
+        assert a.stamp_ns == b.stamp_ns == c.stamp_ns
+        for field in ("points", "t", "row", "col", "intensity"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(c, field))
+            np.testing.assert_array_equal(getattr(b, field), getattr(c, field))
+    cached = CachedScans(plain, tmp_path)
+    assert cached.digest() == plain.digest() and cached.scan_count() == plain.scan_count()
+
+
+def test_a_corrupt_cache_entry_is_rendered_again(tmp_path):
+    plain = open_sequence(NAME)
+    cache = CachedScans(plain, tmp_path)
+    list(cache.scans(1))
+    (cache.directory / "000000.npz").write_bytes(b"not an npz")
+    np.testing.assert_array_equal(cache.scan(0).points, next(plain.scans(1)).points)
+    assert not list(cache.directory.glob(".*"))  # no temporary files left behind
