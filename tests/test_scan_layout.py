@@ -372,19 +372,20 @@ def test_assembling_a_64x1024_cloud_takes_well_under_10_ms():
     o = shuffled(scan)
     points, intensity = np.ascontiguousarray(scan.points[o]), scan.intensity[o]
     given = dict(t=scan.t[o], ring=scan.row[o], col=scan.col[o], intensity=intensity)
-    timings = {}
+    cpu = {}
     for label, kwargs in [("derived", dict(intensity=intensity)), ("given", given)]:
         assemble_scan(scan.stamp_ns, points, seq.lidar, **kwargs)  # compile / load the kernels
-        runs = []
+        wall, used = [], []
         for _ in range(20):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             assemble_scan(scan.stamp_ns, points, seq.lidar, **kwargs)
-            runs.append(time.perf_counter() - start)
-        timings[label] = 1e3 * np.array([np.min(runs), np.median(runs)])
-    print(f"assemble_scan, {len(scan)} points, best / median of 20: "
-          + ", ".join(f"{k} {v[0]:.2f} / {v[1]:.2f} ms" for k, v in timings.items()))
-    # the best run: the machine is shared, and other processes only ever add time
-    assert max(v[0] for v in timings.values()) < 10.0
+            wall.append(time.perf_counter() - start)
+            used.append(time.process_time() - start_cpu)
+        cpu[label] = 1e3 * np.median(used)
+        print(f"assemble_scan, {len(scan)} points, {label}: median {1e3 * np.median(wall):.2f} ms wall "
+              f"(best {1e3 * np.min(wall):.2f}), {cpu[label]:.2f} ms CPU")
+    # CPU time: the machine is shared, and waiting for a core is no part of the cost
+    assert max(cpu.values()) < 10.0
 
 
 # ------------------------------------------------------------------ kernels vs numpy

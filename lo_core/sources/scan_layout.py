@@ -343,6 +343,8 @@ def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
         ring, beams = _rings_of(sine, fit, rows)
         dz, dr = beam_origin_step(sine, distance, ring, fit, beams, ORIGIN_FIT_STRIDE)
         if max(abs(dz), abs(dr)) < ORIGIN_TOLERANCE:
+            if beams == rows and origin_z == origin_radius == 0.0:
+                return ring  # no offset and every beam among far points: near ones cannot change that
             if threshold == RING_FIT_MIN_RANGE or origin_z == origin_radius == 0.0:
                 break
             # settled among far points: near points are already well corrected, check them all at once
