@@ -135,7 +135,9 @@ def point_times_seconds(raw: np.ndarray, stamp_ns: int, sweep_s: float, field: s
         )
     as_ns = (float(hi) - float(lo)) / NS_PER_S
     if as_ns > window:
-        raise ScanLayoutError(f"{values} span at least {as_ns:.6g} s (read as ns), far longer than a {sweep_s:.3g} s sweep")
+        raise ScanLayoutError(
+            f"{values} span at least {as_ns:.6g} s (read as ns), far longer than a {sweep_s:.3g} s sweep"
+        )
     raise ScanLayoutError(
         f"{values} for {raw.size} points span under {MIN_SPAN_FRACTION:.0%} of a sweep in every unit: "
         f"the field carries no per-point time"
