@@ -318,39 +318,40 @@ def decode_cloud(msg, where: str) -> CloudArrays:
     points = np.empty((n, 3))
     points[:, 0], points[:, 1], points[:, 2] = cloud["x"], cloud["y"], cloud["z"]
     # missing returns go before the time field is read: their times (often 0) would mislead unit detection
-    valid = valid_returns(points)
-    points = points[valid]
+    # integer takes: boolean indexing of an (N, 3) array is ~10x slower
+    keep = np.flatnonzero(valid_returns(points))
+    points = points.take(keep, axis=0)
 
     time_field = _first_field(names, TIME_FIELDS)
     ring_field = _first_field(names, RING_FIELDS)
     intensity_field = _first_field(names, INTENSITY_FIELDS)
     ring = col = ring_source = None
     if ring_field is not None:
-        ring, ring_source = _ring_labels(_scalar_field(cloud, ring_field, valid, where)), f"field {ring_field!r}"
+        ring, ring_source = _ring_labels(_scalar_field(cloud, ring_field, keep, where)), f"field {ring_field!r}"
     if height > 1:
-        index = np.flatnonzero(valid)
+        row = keep // width
         if ring is None:
-            ring, ring_source = (index // width).astype(np.int32), "row of the organised cloud"
-        col = (index % width).astype(np.int32)
+            ring, ring_source = row.astype(np.int32), "row of the organised cloud"
+        col = (keep - row * width).astype(np.int32)
     return CloudArrays(
         stamp_ns=_stamp_ns(msg.header),
         frame_id=str(msg.header.frame_id).lstrip("/"),
         height=height,
         width=width,
         points=points,
-        time_raw=None if time_field is None else _scalar_field(cloud, time_field, valid, where),
+        time_raw=None if time_field is None else _scalar_field(cloud, time_field, keep, where),
         time_field=time_field,
         ring=ring,
         ring_field=ring_field,
         ring_source=ring_source,
         col=col,
-        intensity=None if intensity_field is None else cloud[intensity_field][valid].astype(np.float32),
+        intensity=None if intensity_field is None else _scalar_field(cloud, intensity_field, keep, where).astype(np.float32),
         intensity_field=intensity_field,
     )
 
 
-def _scalar_field(cloud: np.ndarray, name: str, valid: np.ndarray, where: str) -> np.ndarray:
-    values = cloud[name][valid]
+def _scalar_field(cloud: np.ndarray, name: str, keep: np.ndarray, where: str) -> np.ndarray:
+    values = cloud[name].take(keep, axis=0)
     if values.ndim != 1:
         raise BagFormatError(f"{where}: field {name!r} has {values.shape[1]} values a point, expected 1")
     return values.astype(values.dtype.newbyteorder("="))
