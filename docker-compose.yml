@@ -89,11 +89,11 @@ services:
 
   scheduler:
     <<: *lobench
-    # celery beat alone: it only puts the reconciler on the queue every LOBENCH_RECONCILE_EVERY_S
-    # and computes no runs, so `--scale worker=N` means N computing workers. One is enough: a
-    # second would only send duplicate reconciles, which are harmless.
-    command: ["celery", "--app", "worker.celery_app:celery_app", "beat", "--loglevel", "INFO",
-              "--schedule", "/tmp/celerybeat-schedule"]
+    # beat plus a worker on the control queue only: it schedules the reconciler every
+    # LOBENCH_RECONCILE_EVERY_S and runs it at once (never behind queued runs), and computes no
+    # runs, so `--scale worker=N` means N computing workers. One is enough: a second would only
+    # reconcile twice, which is harmless.
+    command: ["lobench", "worker", "--beat", "--queues", "lobench.control", "--concurrency", "1"]
     deploy:
       replicas: 1
     depends_on:

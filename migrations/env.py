@@ -1,8 +1,6 @@
 """Alembic environment: the URL is the service's setting unless the caller set one."""
 
 from alembic import context
-from sqlalchemy import create_engine
-
 from service.core.config import get_settings
 from service.models import Base
 
@@ -19,8 +17,7 @@ def run_migrations_offline() -> None:
 def run_migrations_online() -> None:
     from service.core.db import engine_for
 
-    engine = engine_for(url) if url else create_engine(url)
-    with engine.connect() as connection:
+    with engine_for(url).connect() as connection:
         # batch mode: SQLite can only ALTER a table by copying it
         context.configure(connection=connection, target_metadata=Base.metadata, render_as_batch=True)
         with context.begin_transaction():

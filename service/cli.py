@@ -124,16 +124,29 @@ def serve(
 def worker(
     concurrency: int = typer.Option(1, "--concurrency", "-c", min=1, help="Runs computed at once by this worker."),
     beat: bool = typer.Option(False, "--beat", help="Also run the reconciler's schedule (run exactly one of these)."),
+    queues: str = typer.Option("lobench", "--queues", "-Q",
+                               help="Comma-separated queues: 'lobench' (runs), 'lobench.control' (the reconciler)."),
     loglevel: str = typer.Option("INFO", help="Celery log level."),
 ) -> None:
-    """Start a Celery worker that computes runs from the queue (broker: LOBENCH_BROKER_URL)."""
-    from worker.celery_app import QUEUE, celery_app
+    """Start a Celery worker that computes runs from the queue (broker: LOBENCH_BROKER_URL).
 
-    argv = ["worker", f"--concurrency={concurrency}", f"--loglevel={loglevel}", "-Q", QUEUE, "--without-gossip",
-            "--without-mingle"]
+    The scheduler is one `lobench worker --beat --queues lobench.control`: it schedules the
+    reconciler and runs it, never waiting behind queued runs.
+    """
+    from worker.celery_app import celery_app
+
+    argv = ["worker", f"--concurrency={concurrency}", f"--loglevel={loglevel}", "-Q", queues, "--without-gossip",
+            "--without-mingle", "--schedule", str(_beat_schedule_file())]
     if beat:
         argv.append("--beat")
     celery_app.worker_main(argv)
+
+
+def _beat_schedule_file() -> Path:
+    from lo_core.imu_graph import cache_dir
+
+    cache_dir().mkdir(parents=True, exist_ok=True)
+    return cache_dir() / "celerybeat-schedule"
 
 
 @app.command()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import importlib.resources
 import json
+import re
 import os
 import shlex
 import socket
@@ -415,26 +416,27 @@ def test_api_command_migrates_then_serves_a_healthy_api(compose, postgres_url, t
     assert subprocess.run(health, capture_output=True, timeout=30).returncode != 0  # and it notices a dead api
 
 
-def test_scheduler_command_puts_the_reconciler_on_the_worker_queue(compose, tmp_path):
-    from worker.celery_app import QUEUE
+def test_scheduler_command_schedules_and_runs_the_reconciler(compose, tmp_path):
+    from service.core.db import upgrade
 
-    scheduler = compose["services"]["scheduler"]["command"]
-    schedule_file = scheduler[scheduler.index("--schedule") + 1]
-    command = [str(tmp_path / "celerybeat-schedule") if part == schedule_file else part for part in scheduler]
-    env = service_environment(compose, "scheduler", LOBENCH_BROKER_URL=DEPLOY_REDIS_URL, LOBENCH_RECONCILE_EVERY_S="1")
+    database = f"sqlite:///{tmp_path / 'lobench.db'}"
+    upgrade(database)
+    command = compose["services"]["scheduler"]["command"]
+    env = service_environment(compose, "scheduler", LOBENCH_BROKER_URL=DEPLOY_REDIS_URL, LOBENCH_RECONCILE_EVERY_S="1",
+                              LOBENCH_DATABASE_URL=database, LOBENCH_CACHE_DIR=str(tmp_path / "cache"))
     client = redis.Redis.from_url(DEPLOY_REDIS_URL)
     client.flushdb()
-    log = tmp_path / "beat.log"
+    log = tmp_path / "scheduler.log"
     with log.open("w") as out:
-        process = subprocess.Popen(command, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(command, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                   start_new_session=True)
     try:
-        deadline = time.monotonic() + 60
-        tasks: list[str] = []
-        while "lobench.reconcile" not in tasks:
+        deadline = time.monotonic() + 90
+        while not re.search(r"Task lobench\.reconcile\[.*\] succeeded", log.read_text()):
             assert process.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, f"no reconcile on queue {QUEUE!r}: {tasks}"
-            tasks = [json.loads(m)["headers"]["task"] for m in client.lrange(QUEUE, 0, -1)]
+            assert time.monotonic() < deadline, f"the scheduler never ran the reconciler: {log.read_text()[-2000:]}"
             time.sleep(0.3)
+        assert "Task lobench.run[" not in log.read_text()  # it computes no runs
     finally:
         stop(process)
         client.flushdb()

@@ -7,11 +7,14 @@ from celery import Celery
 from service.core.config import get_settings
 
 QUEUE = "lobench"
+#: the reconciler's own queue, served by the scheduler process: never stuck behind thousands of runs
+CONTROL_QUEUE = "lobench.control"
 
 settings = get_settings()
 celery_app = Celery("lobench", broker=settings.broker_url, include=["worker.tasks"])
 celery_app.conf.update(
     task_default_queue=QUEUE,
+    task_routes={"lobench.reconcile": {"queue": CONTROL_QUEUE}},
     # a task is acknowledged when it finishes, and given back if its worker dies: runs survive crashes
     task_acks_late=True,
     task_reject_on_worker_lost=True,

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import fcntl
-
-from celery.signals import worker_process_init
 from redis.exceptions import ConnectionError as RedisConnectionError
 from sqlalchemy.exc import OperationalError
 
@@ -19,10 +17,15 @@ from worker.celery_app import celery_app
 TRANSIENT = (OperationalError, RedisConnectionError)
 
 
-@worker_process_init.connect
-def _warm_numba_cache(**_kwargs) -> None:
-    """Each pool process loads the kernels before its first task, one process at a time:
+_warm = False
+
+
+def _warm_numba_cache() -> None:
+    """Each pool process loads the kernels before its first run, one process at a time:
     concurrent compilation of the same kernel can corrupt the shared cache."""
+    global _warm
+    if _warm:
+        return
     from lo_core.imu_graph import cache_dir
     from lo_core.warmup import warm_up
 
@@ -31,11 +34,13 @@ def _warm_numba_cache(**_kwargs) -> None:
     with open(lock, "w") as f:
         fcntl.flock(f, fcntl.LOCK_EX)
         warm_up()
+    _warm = True
 
 
 @celery_app.task(name=RUN_TASK, autoretry_for=TRANSIENT, retry_backoff=True, retry_backoff_max=300,
                  retry_jitter=True, max_retries=10)
 def run_task(run_id: int) -> str:
+    _warm_numba_cache()
     return execute_run(run_id)
 
 
