@@ -1,6 +1,7 @@
 """Alembic environment: the URL is the service's setting unless the caller set one."""
 
 from alembic import context
+
 from service.core.config import get_settings
 from service.models import Base
 

@@ -14,7 +14,6 @@ import time
 import traceback as tb
 from collections.abc import Callable
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 from sqlalchemy.exc import OperationalError

@@ -83,7 +83,6 @@ def _execute(pending, settings: Settings, workers: int, sessions, show_progress:
                 finished, running = wait(running, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 _refresh(progress, bars, sessions)
                 for future in finished:
-                    rid = futures[future]
                     future.result()  # a run's own failure is stored; only a broken service raises here
                     progress.advance(overall)
             _refresh(progress, bars, sessions)

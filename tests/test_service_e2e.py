@@ -9,7 +9,6 @@ from __future__ import annotations
 import threading
 
 import httpx
-import numpy as np
 import pytest
 from sqlalchemy import func, select
 

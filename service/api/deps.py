@@ -35,5 +35,13 @@ def read_access(session: SessionDep, settings: SettingsDep,
         require_token(session, authorization)
 
 
+def get_or_404(session: Session, model, key: int, what: str):
+    """The row of ``model`` with primary key ``key``, or a 404 saying ``no <what> <key>``."""
+    row = session.get(model, key)
+    if row is None:
+        raise HTTPException(404, f"no {what} {key}")
+    return row
+
+
 WriteToken = Annotated[ApiToken, Depends(require_token)]
 ReadAccess = Depends(read_access)

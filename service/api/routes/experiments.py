@@ -10,18 +10,15 @@ from sqlalchemy import func, select
 from service import crud, queue
 from service.ablation import expand, parse_spec
 from service.analysis import ablation
-from service.api.deps import ReadAccess, SessionDep, SettingsDep, WriteToken
+from service.api.deps import ReadAccess, SessionDep, SettingsDep, WriteToken, get_or_404
 from service.models import Experiment, ExperimentRun, Run
-from service.schemas import CancelOut, ExperimentDetail, ExperimentOut, ExperimentPage, ExperimentRunOut, SubmissionOut
+from service.schemas import CancelOut, ExperimentDetail, ExperimentPage, ExperimentRunOut, SubmissionOut
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
 
 
 def _experiment_or_404(session, experiment_id: int) -> Experiment:
-    experiment = session.get(Experiment, experiment_id)
-    if experiment is None:
-        raise HTTPException(404, f"no experiment {experiment_id}")
-    return experiment
+    return get_or_404(session, Experiment, experiment_id, "experiment")
 
 
 def _summary(session, experiment: Experiment) -> dict:

@@ -11,7 +11,7 @@ from fastapi.responses import PlainTextResponse
 
 from lo_core.trajectory_files import write_trajectory
 from lo_core.types import Trajectory
-from service.api.deps import ReadAccess, SessionDep
+from service.api.deps import ReadAccess, SessionDep, get_or_404
 from service.jobs import unpack_arrays
 from service.models import Run, RunArtifacts
 from service.schemas import RunOut
@@ -20,10 +20,7 @@ router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[ReadAccess])
 
 
 def _run_or_404(session, run_id: int) -> Run:
-    run = session.get(Run, run_id)
-    if run is None:
-        raise HTTPException(404, f"no run {run_id}")
-    return run
+    return get_or_404(session, Run, run_id, "run")
 
 
 def _artifacts_or_404(session, run_id: int) -> RunArtifacts:
