@@ -94,7 +94,8 @@ def test_console_script_simulates_and_lists(tmp_path):
     assert (twin["rows"], twin["columns"], twin["twin_of"]) == (128, 1025, "helipr")
 
 
-@pytest.mark.parametrize("args", [["--help"], ["simulate", "--help"], ["datasets", "--help"], ["datasets", "list", "--help"], ["evaluate", "--help"]])
+@pytest.mark.parametrize("args", [["--help"], ["simulate", "--help"], ["datasets", "--help"], ["datasets", "list", "--help"],
+                                  ["evaluate", "--help"], ["inspect", "--help"], ["odometry", "--help"]])
 def test_every_command_has_help(args):
     result = runner.invoke(app, args)
     assert result.exit_code == 0
