@@ -165,7 +165,12 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
     bound = spec.run_count_bound(len(names))
     if bound > max_runs:
         raise SpecError("grid", f"the spec expands to {bound} runs, more than the limit of {max_runs}")
-    identities = [sequence_identity(n) for n in names]
+    identities = []
+    for name in names:
+        try:
+            identities.append(sequence_identity(name))
+        except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
+            raise SpecError("sequences", f"{name}: {e}") from None
     axes = [(axis, _axis_variants(axis, values)) for axis, values in spec.grid.items()]
     definitions = []
     for combo in itertools.product(*(list(variants.items()) for _, variants in axes)):

@@ -24,6 +24,8 @@ class SourceError(ValueError):
 def source_errors() -> tuple[type[BaseException], ...]:
     """Every error a source raises for bad input (while opening or reading), for callers that report them."""
     from lo_core.catalogue import UnknownSequenceError
+    from lo_core.datasets import DatasetFilesMissing, DatasetFormatError
+    from lo_core.datasets.evalio_adapter import EvalioNotInstalled, EvalioSequenceNotFound
     from lo_core.sources.lobench_folder import FolderFormatError
     from lo_core.sources.rosbag import BagFormatError
     from lo_core.sources.scan_folder import ScanFolderError
@@ -31,7 +33,7 @@ def source_errors() -> tuple[type[BaseException], ...]:
     from lo_core.trajectory_files import TrajectoryFileError
 
     return (SourceError, BagFormatError, FolderFormatError, ScanFolderError, ScanLayoutError, TrajectoryFileError,
-            UnknownSequenceError)
+            UnknownSequenceError, DatasetFilesMissing, DatasetFormatError, EvalioNotInstalled, EvalioSequenceNotFound)
 
 
 def parse_transform(text: str) -> np.ndarray:

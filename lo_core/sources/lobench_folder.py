@@ -16,9 +16,6 @@ end, so a failed or interrupted export leaves nothing behind.
 from __future__ import annotations
 
 import hashlib
-import os
-import shutil
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from functools import cached_property
@@ -28,6 +25,7 @@ import numpy as np
 import yaml
 
 from lo_core.sequence import Sequence
+from lo_core.sources.atomic import staged_directory
 from lo_core.trajectory_files import read_trajectory, write_trajectory
 from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory
 
@@ -52,12 +50,8 @@ def write_folder(
     swapped out only once the new folder is complete.
     """
     out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()) and not replace:
-        raise FileExistsError(f"{out_dir} exists and is not empty")
     count = seq.scan_count() if limit is None else min(limit, seq.scan_count())
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with staged_directory(out_dir, replace) as tmp:
         (tmp / "scans").mkdir()
         last_stamp = None
         for k, scan in enumerate(seq.scans(count)):
@@ -96,16 +90,6 @@ def write_folder(
             "imu_T_lidar": np.asarray(seq.imu_T_lidar).tolist(),
         }
         (tmp / "sequence.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old")
-            os.replace(out_dir, old)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir
 
 

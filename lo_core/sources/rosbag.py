@@ -26,11 +26,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
 import sqlite3
 import struct
-import tempfile
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -42,7 +39,17 @@ import numpy as np
 
 from lo_core.se3 import pose_from_tq, quat_from_rotation
 from lo_core.sequence import Sequence
-from lo_core.sources.scan_layout import ScanLayoutError, assemble_scan, point_times_seconds, valid_returns
+from lo_core.sources.atomic import staged_directory
+from lo_core.sources.scan_layout import (
+    INTENSITY_FIELDS,
+    RING_FIELDS,
+    TIME_FIELDS,
+    ScanLayoutError,
+    assemble_scan,
+    find_field,
+    point_times_seconds,
+    valid_returns,
+)
 from lo_core.trajectory_files import read_trajectory, write_trajectory
 from lo_core.types import NS_PER_S, ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory
 
@@ -52,9 +59,6 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 TF_STATIC_TOPIC = "/tf_static"
 
 #: per-point time field names, in order of preference (Ouster, Velodyne, Hesai, Livox, ...)
-TIME_FIELDS = ("t", "time", "timestamp", "time_offset", "timeOffset", "offset_time", "stamp")
-RING_FIELDS = ("ring", "channel", "row", "line")
-INTENSITY_FIELDS = ("intensity", "reflectivity", "signal")
 
 #: what a bag without sensor description is assumed to have
 DEFAULT_MIN_RANGE = 0.1
@@ -291,10 +295,6 @@ def cloud_dtype(fields, point_step: int, bigendian: bool, where: str) -> np.dtyp
     return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(point_step)})
 
 
-def _first_field(names, candidates) -> str | None:
-    return next((c for c in candidates if c in names), None)
-
-
 def decode_cloud(msg, where: str) -> CloudArrays:
     """Decode a deserialised PointCloud2 into arrays, dropping missing returns (zero or non-finite xyz)."""
     height, width, step = int(msg.height), int(msg.width), int(msg.point_step)
@@ -322,9 +322,9 @@ def decode_cloud(msg, where: str) -> CloudArrays:
     keep = np.flatnonzero(valid_returns(points))
     points = points.take(keep, axis=0)
 
-    time_field = _first_field(names, TIME_FIELDS)
-    ring_field = _first_field(names, RING_FIELDS)
-    intensity_field = _first_field(names, INTENSITY_FIELDS)
+    time_field = find_field(names, TIME_FIELDS)
+    ring_field = find_field(names, RING_FIELDS)
+    intensity_field = find_field(names, INTENSITY_FIELDS)
     ring = col = ring_source = None
     if ring_field is not None:
         ring, ring_source = _ring_labels(_scalar_field(cloud, ring_field, keep, where)), f"field {ring_field!r}"
@@ -964,22 +964,11 @@ def write_bag(
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {', '.join(STORAGES)}, not {storage!r}")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not replace:
-        raise FileExistsError(f"{out} exists and is not empty")
     count = seq.scan_count() if limit is None else min(limit, seq.scan_count())
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging_root = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        staged = staging_root / out.name
-        if storage == "ros1":
-            staged.mkdir()
-            bag_path = staged / ROS1_BAG_NAME
-        else:
-            bag_path = staged
+    # a ROS 2 bag directory must not exist before rosbags' writer creates it
+    with staged_directory(out, replace, create=storage == "ros1") as staged:
+        bag_path = staged / ROS1_BAG_NAME if storage == "ros1" else staged
         _write_messages(seq, bag_path, storage, count, progress, staged)
-        _swap_into_place(staged, out)
-    finally:
-        shutil.rmtree(staging_root, ignore_errors=True)
     return out
 
 
@@ -1024,15 +1013,3 @@ def _write_messages(seq: Sequence, bag_path: Path, storage: str, count: int, pro
     gt = gt.slice(0, int(np.searchsorted(gt.stamps_ns, end_ns, side="left")))
     gt.metadata = {"type": "ground_truth", "sequence": seq.name}
     write_trajectory(gt, staged / GROUND_TRUTH_NAME, format="evalio")
-
-
-def _swap_into_place(staged: Path, out: Path) -> None:
-    """Rename the finished ``staged`` directory to ``out``, replacing an old ``out`` only once complete."""
-    if out.exists():
-        old = out.with_name(f".{out.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(staged, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(staged, out)

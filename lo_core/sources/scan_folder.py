@@ -48,10 +48,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
-import shutil
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
@@ -63,9 +60,14 @@ import numpy as np
 import yaml
 
 from lo_core.sequence import Sequence
+from lo_core.sources.atomic import staged_directory
 from lo_core.sources.scan_layout import (
+    INTENSITY_FIELDS,
+    RING_FIELDS,
+    TIME_FIELDS,
     ScanLayoutError,
     assemble_scan,
+    find_field,
     point_times_seconds,
     recover_rings,
     valid_returns,
@@ -79,9 +81,6 @@ POSES_NAMES = ("poses.txt", "poses.csv", "ground_truth.csv", "groundtruth.txt")
 TIMES_NAMES = ("times.txt", "timestamps.txt")
 
 #: field names, in order of preference, matched case-insensitively (as in bags)
-TIME_FIELDS = ("t", "time", "timestamp", "time_offset", "timeoffset", "offset_time", "stamp")
-RING_FIELDS = ("ring", "channel", "row", "line")
-INTENSITY_FIELDS = ("intensity", "reflectivity", "reflectance", "signal", "scalar_intensity")
 
 #: epoch stamps in file names and times files: the unit is told by magnitude,
 #: each range covering the years 1973..5138 in its unit
@@ -176,7 +175,7 @@ class RawCloud:
         return len(next(iter(self.fields.values()))) if self.fields else 0
 
     def first(self, candidates: tuple[str, ...]) -> str | None:
-        return next((c for c in candidates if c in self.fields), None)
+        return find_field(self.fields, candidates)
 
 
 def read_cloud(path: Path | str) -> RawCloud:
@@ -876,12 +875,8 @@ def write_scan_folder(
     if pcd_encoding not in ("ascii", "binary", "binary_compressed"):
         raise ValueError(f"pcd_encoding must be ascii, binary or binary_compressed, not {pcd_encoding!r}")
     out = Path(out)
-    if out.exists() and any(out.iterdir()) and not replace:
-        raise FileExistsError(f"{out} exists and is not empty")
     count = seq.scan_count() if limit is None else min(limit, seq.scan_count())
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with staged_directory(out, replace) as tmp:
         (tmp / "scans").mkdir()
         stamps = []
         for k, scan in enumerate(seq.scans(count)):
@@ -895,16 +890,6 @@ def write_scan_folder(
             stamps_ns = np.array(stamps, dtype=np.int64)
             poses = seq.ground_truth_lidar().interpolate(stamps_ns)
             write_trajectory(Trajectory(stamps_ns, poses), tmp / "poses.txt", format="tum")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

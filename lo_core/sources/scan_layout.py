@@ -49,6 +49,18 @@ ORIGIN_FIT_STRIDE = 4
 LABEL_ORDER_AGREEMENT = 0.9
 
 
+#: per-point field names the drivers use, in order of preference; matched ignoring case
+TIME_FIELDS = ("t", "time", "timestamp", "time_offset", "timeoffset", "offset_time", "stamp")
+RING_FIELDS = ("ring", "channel", "row", "line")
+INTENSITY_FIELDS = ("intensity", "reflectivity", "reflectance", "signal", "scalar_intensity")
+
+
+def find_field(names, candidates: tuple[str, ...]) -> str | None:
+    """The first of ``candidates`` among ``names``, ignoring case, spelled as in ``names``."""
+    lower = {n.lower(): n for n in names}
+    return next((lower[c] for c in candidates if c in lower), None)
+
+
 class ScanLayoutError(ValueError):
     """Raw point arrays that cannot be a sweep (message names the field at fault)."""
 
