@@ -191,6 +191,59 @@ def submit(
         raise typer.Exit(1)
 
 
+@app.command()
+def report(
+    experiment: str = typer.Argument(..., help="An experiment id in the database, or a spec file (YAML/JSON), "
+                                               "which is then run locally first."),
+    out: Path = typer.Option(..., "--out", "-o", help="Directory to write the figures, report.html and summary.md to."),
+    metric: str = typer.Option(None, "--metric", help="Metric to compare, e.g. rte_trans_m@10s [default: the spec's first]."),
+    database: str = typer.Option(None, "--database", envvar="LOBENCH_DATABASE_URL",
+                                 help="SQLAlchemy URL of the results database [default: sqlite:///lobench-results/lobench.db]."),
+    workers: int = typer.Option(1, "--workers", "-w", min=1, help="Runs computed at once, when EXPERIMENT is a spec."),
+    force: bool = typer.Option(False, "--force", help="Replace DIR if it exists."),
+) -> None:
+    """Write an experiment's figures as the paper draws them (PNG and SVG), a self-contained
+    HTML page and a Markdown summary table.
+    """
+    from lo_core.metrics import parse_metric
+    from service.ablation import SpecError, expand
+    from service.core.config import Settings
+    from service.local_runner import run_locally
+    from service.report import ReportError, check_out, collect_from, write_report
+
+    settings = Settings(**({"database_url": database} if database else {}))
+    if metric is not None:
+        try:
+            parse_metric(metric)
+        except ValueError as e:
+            fail(f"--metric: {e}")
+    try:
+        check_out(out, force)
+    except ReportError as e:
+        fail(str(e))
+    spec_file = Path(experiment)
+    if spec_file.is_file():
+        from service.ablation import parse_spec
+
+        spec = load_spec_file(spec_file)
+        if metric is not None and metric not in spec.metrics:
+            spec = parse_spec({**spec.model_dump(mode="json"), "metrics": [*spec.metrics, metric]})
+        try:
+            expand(spec, settings.max_runs)
+        except SpecError as e:
+            fail(f"{spec_file}: {e}")
+        experiment_id = run_locally(spec, settings, workers=workers).experiment_id
+    elif experiment.isdigit():
+        experiment_id = int(experiment)
+    else:
+        fail(f"{experiment}: neither an experiment id nor a spec file")
+    try:
+        files = write_report(collect_from(settings.database_url, experiment_id, metric), out, replace=force)
+    except ReportError as e:
+        fail(str(e))
+    typer.echo(f"experiment {experiment_id}: {', '.join(p.name for p in files)} in {out}")
+
+
 token_app = typer.Typer(help="API tokens: create (shown once), list, revoke.", no_args_is_help=True)
 app.add_typer(token_app, name="token")
 
