@@ -107,13 +107,14 @@ def test_every_initialization_runs(method):
 @pytest.mark.parametrize("features, all_points", [(["point"], False), (["point"], True), (["planar", "edge", "point"], False)])
 def test_point_features_run(features, all_points):
     seq = rendered(INDOOR, 110)
-    result = run(seq, limit=6, features__types=features, features__all_points=all_points,
+    scans = 4 if all_points else 6  # every valid point as a feature: ~60k neighbour queries per iteration
+    result = run(seq, limit=scans, features__types=features, features__all_points=all_points,
                  initialization__method="constant_velocity", initialization__velocity_source="ground_truth")
     assert result.failed_scans == 0
     assert all(r.correspondences["point"] >= 100 for r in result.reports[1:])
     # point-to-point between differently sampled scans is the weakest residual (the paper's
     # finding too); it must still beat standing still
-    steps = np.linalg.norm(np.diff(seq.ground_truth().positions[:6], axis=0), axis=1)
+    steps = np.linalg.norm(np.diff(seq.ground_truth().positions[:scans], axis=0), axis=1)
     assert step_error(result.trajectory, seq) < 0.75 * np.sqrt(np.mean(steps**2))
 
 
