@@ -22,9 +22,6 @@ import html
 import io
 import itertools
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -299,8 +296,8 @@ def window_figure(data: ReportData):
             if v != variant:
                 continue
             xs, ys = zip(*points)
-            ax.plot(xs, ys, marker="o", markersize=3, linewidth=1.2, color=dataset_colour(sequence, dataset_of[sequence][0]),
-                    gid=f"window-{i}")
+            ax.plot(xs, ys, marker="o", markersize=3, linewidth=1.2,
+                    color=dataset_colour(sequence, dataset_of[sequence][0]), gid=f"window-{i}")
         ax.set_title(labels[variant].replace("\n", ", "), fontsize=9)
         ax.grid(color="#dddddd", linewidth=0.6)
         ax.set_xlabel(f"window [{data.window_unit}]")
@@ -421,14 +418,11 @@ def check_out(out: Path, replace: bool) -> None:
 
 def write_report(data: ReportData, out: Path, replace: bool = False) -> list[Path]:
     """All report files in ``out``, atomically; returns their paths."""
+    from lo_core.sources.atomic import staged_directory
+
     out = Path(out)
     check_out(out, replace)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would outlive the rename
+    with staged_directory(out, replace=replace) as tmp:
         svgs = {}
         if data.compared_variants:
             svgs["ablation"] = _render(ablation_figure(data), tmp / "ablation")
@@ -438,14 +432,4 @@ def write_report(data: ReportData, out: Path, replace: bool = False) -> list[Pat
         (tmp / "report.html").write_text(report_html(data, svgs))
         (tmp / "summary.md").write_text(summary_markdown(data))
         names = sorted(p.name for p in tmp.iterdir())
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return [out / n for n in names]
