@@ -13,6 +13,7 @@ from lo_core import __version__
 from service.ablation import SpecError
 from service.api.main import api_router
 from service.core.config import get_settings
+from service.web.routes import router as dashboard_router
 
 API_PREFIX = "/api/v1"
 
@@ -58,6 +59,7 @@ def create_app() -> FastAPI:
     app = FastAPI(title="lo-bench", version=__version__, openapi_url=f"{API_PREFIX}/openapi.json",
                   docs_url="/docs", description="Ablation benchmarks for LiDAR odometry building blocks.")
     app.include_router(api_router, prefix=API_PREFIX)
+    app.include_router(dashboard_router)
 
     @app.exception_handler(SpecError)
     async def _spec_error(_request: Request, exc: SpecError):

@@ -1,0 +1,1 @@
+"""The dashboard: HTML pages with Plotly charts (``routes``), and every figure lo-bench draws (``figures``)."""
