@@ -5,8 +5,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Debian packages the project needs (none yet beyond a C toolchain for any source builds).
+# Debian packages the project needs; the tests also need chromium (the dashboard's page tests drive it
+# through Playwright), which the runtime image goes without.
 APT_PACKAGES=()
+if [ "${1:-}" = "test" ]; then APT_PACKAGES+=(chromium); fi
 if [ "${#APT_PACKAGES[@]}" -gt 0 ]; then
   missing=()
   for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done

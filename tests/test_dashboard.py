@@ -1,0 +1,336 @@
+"""The dashboard in a real headless Chromium (Debian's package, driven by Playwright) against the real
+API server process, on a SQLite database filled through the service's own write path.
+
+The stored results are real metrics of invented estimates: each run's trajectory is its sequence's
+ground truth with a known drift, evaluated by lo_core.metrics, so every number a page shows can be
+recomputed here.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+
+import numpy as np
+import pytest
+from playwright.sync_api import Page, sync_playwright
+
+from lo_core.catalogue import open_sequence
+from lo_core.metrics import evaluate_metrics, percent_change
+from lo_core.types import Trajectory
+from service import crud
+from service.ablation import expand, parse_spec
+from service.core.db import session_factory, upgrade
+from service.core.security import create_token
+from service.jobs import pack_arrays
+from service.models import Experiment, ExperimentRun, Run
+from service.palette import PAPER_COLOURS
+from service.web.figures import symlog
+from service.web.routes import TOKEN_COOKIE
+from tests.service_processes import api_server, service_env
+
+SEQS = ["synthetic_short/campus_handheld_os1_64", "synthetic_short/campus_atv_os1_128",
+        "synthetic/forest_trail_atv_vlp16"]
+#: each sequence's Table I colour: the twins of Newer College 2020, Multi-Campus and Botanic Garden
+SEQ_COLOURS = {SEQS[0]: PAPER_COLOURS[0], SEQS[1]: PAPER_COLOURS[4], SEQS[2]: PAPER_COLOURS[6]}
+POSES = 150  # 15 s of scans: RTE exists for windows up to 10 s
+ABLATION = {"name": "dewarping", "sequences": SEQS, "scans": POSES, "metrics": ["rte_trans_m@10s", "ate_trans_m"],
+            "grid": {"dewarp.method": ["none", "constant_velocity", "imu"]}, "baseline": {"dewarp.method": "none"}}
+KISS = {"name": "kiss-icp", "sequences": SEQS, "scans": POSES, "pipeline": "kiss_icp"}
+LIVE = {"name": "live", "sequences": [SEQS[0]], "scans": POSES, "base": {"registration": {"robust": "huber"}},
+        "grid": {"dewarp.method": ["none", "imu"]}, "baseline": {"dewarp.method": "none"}}
+EMPTY = {"name": "empty", "sequences": [SEQS[0]]}
+#: drift of each run's estimate, per (pipeline, dewarp) and sequence; imu on the forest trail diverges (symlog axis)
+DRIFT = {("lo_core", "none"): [1.0, 2.0, 0.5], ("lo_core", "constant_velocity"): [0.6, 2.6, None],
+         ("lo_core", "imu"): [0.3, 1.0, 15.0], ("kiss_icp", "none"): [0.45, 1.5, 0.8]}
+FAILURE = "RuntimeError: registration diverged at scan 3"
+PLOTTED = 5  # two compared variants on three sequences, less the failed one
+
+
+def drifting(ground_truth: Trajectory, drift: float) -> Trajectory:
+    """Ground truth plus a forward drift and a slow yaw error growing with time, both scaled by ``drift``."""
+    poses = ground_truth.poses[:POSES].copy()
+    k = np.arange(len(poses))
+    poses[:, :3, 3] += drift * 0.002 * k[:, None] * np.array([1.0, 0.5, 0.1])
+    yaw = drift * 2e-4 * k
+    c, s = np.cos(yaw), np.sin(yaw)
+    spin = np.tile(np.eye(3), (len(k), 1, 1))
+    spin[:, 0, 0], spin[:, 0, 1], spin[:, 1, 0], spin[:, 1, 1] = c, -s, s, c
+    poses[:, :3, :3] = poses[:, :3, :3] @ spin
+    return Trajectory(ground_truth.stamps_ns[:POSES].copy(), poses)
+
+
+def result_of(estimate: Trajectory, ground_truth: Trajectory) -> dict:
+    n = len(estimate)
+    rng = np.random.default_rng(n)
+    scans = {"stamp_ns": estimate.stamps_ns, "ok": np.arange(n) != 7, "iterations": rng.integers(3, 12, n),
+             "condition": rng.uniform(1, 50, n), "ms": rng.uniform(5, 30, n),
+             "correspondences_planar": rng.integers(800, 1500, n), "correspondences_edge": rng.integers(50, 200, n)}
+    return {"metrics": evaluate_metrics(estimate, ground_truth), "header": {"status": "ok"},
+            "trajectory": pack_arrays(stamps_ns=estimate.stamps_ns, poses=estimate.poses[:, :3, :].reshape(-1, 12)),
+            "scan_table": pack_arrays(**scans), "scans": n, "failed_scans": 1, "seconds": 0.02 * n,
+            "scan_median_ms": 17.0}
+
+
+def submit(sessions, spec: dict) -> int:
+    parsed = parse_spec(spec)
+    with sessions() as s:
+        return crud.submit_experiment(s, parsed, expand(parsed, 100)).experiment.id
+
+
+def finish(sessions, run_id: int, result: dict | None) -> None:
+    with sessions() as s:
+        assert crud.claim_run(s, run_id, "test") is not None
+        if result is None:
+            crud.fail_run(s, run_id, "test", FAILURE)
+        else:
+            assert crud.complete_run(s, run_id, "test", result)
+
+
+def experiment_runs(sessions, experiment_id: int) -> list[Run]:
+    with sessions() as s:
+        return s.query(Run).join(ExperimentRun).filter(ExperimentRun.experiment_id == experiment_id).all()
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory):
+    """The database: a finished ablation with one failure, kiss-icp, a live experiment, an empty one."""
+    tmp = tmp_path_factory.mktemp("dashboard")
+    url = f"sqlite:///{tmp / 'lobench.db'}"
+    upgrade(url)
+    sessions = session_factory(url)
+    truths = {name: open_sequence(name).ground_truth() for name in SEQS}
+    ids = {"ablation": submit(sessions, ABLATION), "kiss": submit(sessions, KISS), "live": submit(sessions, LIVE)}
+    metrics = {}
+    for experiment in ("ablation", "kiss"):
+        for run in experiment_runs(sessions, ids[experiment]):
+            dewarp = run.params.get("dewarp", {}).get("method", "none") if run.pipeline == "lo_core" else "none"
+            drift = DRIFT[(run.pipeline, dewarp)][SEQS.index(run.sequence)]
+            result = None if drift is None else result_of(drifting(truths[run.sequence], drift), truths[run.sequence])
+            finish(sessions, run.id, result)
+            metrics[(run.pipeline, dewarp, run.sequence)] = result and result["metrics"]
+    live = experiment_runs(sessions, ids["live"])
+    with sessions() as s:
+        assert crud.claim_run(s, live[0].id, "test") is not None  # one running, one queued
+        ids["empty"] = Experiment(name="empty", spec=parse_spec(EMPTY).model_dump(mode="json"))
+        s.add(ids["empty"])
+        s.commit()
+        ids["empty"] = ids["empty"].id
+        _, token = create_token(s, "dashboard")
+    return {"url": url, "sessions": sessions, "ids": ids, "metrics": metrics, "truths": truths, "tmp": tmp,
+            "live": [r.id for r in live], "token": token}
+
+
+@pytest.fixture(scope="module")
+def server(stored):
+    """The API server; reads need a token, so every page below also proves the token reaches it."""
+    env = service_env(stored["url"], os.environ["LOBENCH_BROKER_URL"], stored["tmp"] / "cache",
+                      LOBENCH_READ_TOKEN_REQUIRED="true")
+    with api_server(env, stored["tmp"] / "api.log") as base:
+        yield base
+
+
+@pytest.fixture(scope="module")
+def browser():
+    executable = shutil.which("chromium")
+    assert executable, "Debian's chromium is not installed (scripts/install.sh test installs it)"
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=executable, headless=True)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture(scope="module")
+def signed_in(browser, server, stored):
+    """One browser context holding the token cookie, shared so Plotly's script is fetched and compiled once."""
+    context = browser.new_context()
+    context.add_cookies([{"name": TOKEN_COOKIE, "value": stored["token"], "url": server}])
+    yield context
+    context.close()
+
+
+class Watched:
+    """A page whose every request, console error and uncaught exception is recorded."""
+
+    def __init__(self, context, base: str):
+        self.base = base
+        self.page: Page = context.new_page()
+        self.requests: list[str] = []
+        self.errors: list[str] = []
+        self.page.on("request", lambda r: self.requests.append(r.url))
+        self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.on("requestfailed", lambda r: self.errors.append(f"{r.url}: {r.failure}"))
+
+    def open(self, path: str):
+        response = self.page.goto(self.base + path)
+        assert response is not None and response.status == 200, (path, response and response.status)
+        return response
+
+    def assert_clean(self):
+        assert self.errors == []
+        outside = [u for u in self.requests if not u.startswith(self.base + "/")]
+        assert self.requests and outside == []
+
+
+@pytest.fixture
+def watched(signed_in, server):
+    page = Watched(signed_in, server)
+    yield page
+    page.page.close()
+
+
+def chart_data(page: Page, chart: str) -> list[dict]:
+    page.wait_for_selector(f"#chart-{chart}.js-plotly-plot")
+    return page.evaluate(f"""() => document.getElementById('chart-{chart}').data.map(t => ({{
+        name: t.name, x: Array.from(t.x), y: Array.from(t.y), meta: t.meta || null,
+        colour: t.marker ? t.marker.color : null, customdata: t.customdata || null}}))""")
+
+
+def test_experiment_page_draws_one_dot_per_compared_sequence(stored, watched):
+    watched.open(f"/experiments/{stored['ids']['ablation']}")
+    traces = [t for t in chart_data(watched.page, "ablation") if t["meta"] == {"kind": "sequence"}]
+    assert sum(len(t["x"]) for t in traces) == PLOTTED
+
+    # each dot is where the percent change of its run against the baseline puts it, in the paper's colour
+    metrics = stored["metrics"]
+    for trace in traces:
+        for y, (sequence, _variant, change, *_rest) in zip(trace["y"], trace["customdata"]):
+            assert trace["colour"] == SEQ_COLOURS[sequence]
+            dewarp = _variant.split("=", 1)[1]
+            expected = percent_change(metrics[("lo_core", dewarp, sequence)]["rte_trans_m@10s"],
+                                      metrics[("lo_core", "none", sequence)]["rte_trans_m@10s"])
+            assert change == pytest.approx(expected)
+            assert y == pytest.approx(float(symlog(expected)))
+    assert max(t for trace in traces for t in trace["y"]) > 100  # the diverged run sits on the log part
+    assert chart_data(watched.page, "medians")
+
+    page = watched.page
+    assert page.locator("table.runs tbody tr").count() == 9
+    assert FAILURE in page.locator("ul.failures").inner_text()
+    page.select_option("select[name=metric]", "ate_trans_m")
+    page.wait_for_url("**metric=ate_trans_m")
+    assert "ate_trans_m" in page.evaluate("() => document.getElementById('chart-ablation').layout.title.text")
+    watched.assert_clean()
+
+
+def test_leaderboard_sorts_by_a_clicked_column_and_filters_by_dataset(watched):
+    watched.open("/leaderboard")
+    page = watched.page
+
+    def labels():
+        return page.locator("table.leaderboard tbody tr td:nth-child(2)").all_inner_texts()
+
+    ranked = labels()
+    assert "kiss-icp (deskew off)" in ranked and len(ranked) >= 4
+    assert ranked != sorted(ranked, key=str.lower)  # so sorting by name is a change the test can see
+    page.click("th:has-text('configuration')")
+    assert labels() == sorted(ranked, key=str.lower)
+    page.click("th:has-text('configuration')")
+    assert labels() == sorted(ranked, key=str.lower, reverse=True)
+
+    page.click("th[data-dataset='synthetic']")  # the dataset the failed constant-velocity runs lack
+    means = page.evaluate("""() => {
+        const column = [...document.querySelectorAll('table.leaderboard thead th')]
+            .findIndex(h => h.dataset.dataset === 'synthetic');
+        return [...document.querySelectorAll('table.leaderboard tbody tr')].map(row => {
+            const value = row.children[column].dataset.value;
+            return value === '' ? null : Number(value);
+        });
+    }""")
+    present = [m for m in means if m is not None]
+    assert len(present) < len(means) and present == sorted(present)
+    assert means[: len(present)] == present  # configurations without a value come last
+
+    page.select_option("select[name=dataset]", "synthetic")
+    page.wait_for_url("**dataset=synthetic**")
+    assert page.locator("th[data-dataset]").evaluate_all("hs => hs.map(h => h.dataset.dataset)") == ["synthetic"]
+    assert len(labels()) == 3  # none, imu and kiss-icp finished on the full forest trail
+    watched.assert_clean()
+
+
+def test_run_page_shows_trajectory_errors_windows_and_scans(stored, watched):
+    runs = {(r.params.get("dewarp", {}).get("method"), r.sequence): r
+            for r in experiment_runs(stored["sessions"], stored["ids"]["ablation"])}
+    run = runs[("imu", SEQS[0])]
+    watched.open(f"/runs/{run.id}")
+    page = watched.page
+    page.wait_for_selector("#chart-scans.js-plotly-plot")
+    assert page.locator(".js-plotly-plot").count() == 4
+
+    trajectory = {t["name"]: t for t in chart_data(page, "trajectory")}
+    assert len(trajectory["estimate"]["x"]) == POSES
+    gt = stored["truths"][SEQS[0]].positions[:POSES]
+    assert trajectory["ground truth"]["x"] == pytest.approx(gt[:, 0].tolist())
+    assert trajectory["estimate"]["x"][0] == pytest.approx(gt[0, 0])  # first poses aligned
+
+    windows = chart_data(page, "windows")[0]
+    stored_metrics = stored["metrics"][("lo_core", "imu", SEQS[0])]
+    assert windows["x"] == [1, 2, 5, 10]  # 15 s of data: longer windows have no value
+    assert windows["y"] == pytest.approx([stored_metrics[f"rte_trans_m@{w}s"] for w in (1, 2, 5, 10)])
+    errors = {t["name"]: t for t in chart_data(page, "errors")}
+    assert len(errors["translation (m)"]["y"]) == POSES and errors["translation (m)"]["y"][0] == pytest.approx(0)
+    scans = {t["name"]: t for t in chart_data(page, "scans")}
+    assert {"iterations", "planar", "edge", "ms", "failed scan"} <= set(scans)
+    assert len(scans["failed scan"]["x"]) == 1
+
+    failed = runs[("constant_velocity", SEQS[2])]
+    watched.open(f"/runs/{failed.id}")
+    assert FAILURE in page.locator("[data-degraded=failed]").inner_text()
+    assert page.locator(".js-plotly-plot").count() == 0
+    watched.assert_clean()
+
+
+def test_a_page_without_a_token_explains_itself_and_a_query_token_becomes_a_cookie(stored, browser, server):
+    context = browser.new_context()
+    page = context.new_page()
+    denied = page.goto(f"{server}/leaderboard?metric=ate_trans_m")
+    assert denied.status == 401 and "lobench token create" in page.inner_text("main")
+    assert page.goto(f"{server}/leaderboard?metric=ate_trans_m&token=wrong").status == 401
+    page.goto(f"{server}/leaderboard?metric=ate_trans_m&token={stored['token']}")
+    assert page.url == f"{server}/leaderboard?metric=ate_trans_m"  # the token left the address
+    assert page.locator("table.leaderboard tbody tr").count() >= 4
+    assert page.goto(f"{server}/").status == 200  # by the cookie
+    assert page.locator("tr[data-experiment]").count() == 4
+    context.close()
+
+
+def test_unfinished_pages_say_so_and_refresh_until_done(stored, watched):
+    ids = stored["ids"]
+    watched.open(f"/experiments/{ids['empty']}")
+    assert watched.page.locator("[data-degraded=empty]").is_visible()
+    watched.open(f"/experiments/{ids['live']}")
+    notice = watched.page.locator("[data-degraded=running]").inner_text()
+    assert "0 of 2 runs are done" in notice and "1 running, 1 queued" in notice
+    watched.open(f"/runs/{stored['live'][1]}")
+    assert "No results yet: the run is queued" in watched.page.inner_text("[data-degraded=no-results]")
+
+    watched.open("/?refresh=1")
+    page = watched.page
+    row = page.locator(f"tr[data-experiment='{ids['live']}']")
+    assert row.locator("[data-state=running]").inner_text() == "1 running"
+    assert row.locator("[data-state=queued]").inner_text() == "1 queued"
+    assert page.locator(f"tr[data-experiment='{ids['ablation']}'] [data-state=failed]").inner_text() == "1 failed"
+    assert page.get_attribute("#experiments", "data-refresh-s") == "1"
+
+    truth = stored["truths"][SEQS[0]]
+    finish_running = stored["live"][0]
+    with stored["sessions"]() as s:
+        assert crud.complete_run(s, finish_running, "test", result_of(drifting(truth, 1.0), truth))
+    finish(stored["sessions"], stored["live"][1], result_of(drifting(truth, 0.5), truth))
+    row.locator("[data-state=done]", has_text="2 done").wait_for(timeout=10_000)  # updated in place
+    assert page.get_attribute("#experiments", "data-refresh-s") is None
+
+    def refreshes():
+        return sum(u == f"{watched.base}/?refresh=1" for u in watched.requests)
+
+    settled = refreshes()
+    assert settled >= 2  # the page itself, then at least one refresh
+    time.sleep(2.5)
+    assert refreshes() == settled  # nothing unfinished: no more refreshes
+
+    watched.open(f"/experiments/{ids['live']}")
+    traces = [t for t in chart_data(page, "ablation") if t["meta"] == {"kind": "sequence"}]
+    assert sum(len(t["x"]) for t in traces) == 1
+    watched.assert_clean()
