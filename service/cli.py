@@ -244,6 +244,54 @@ def report(
     typer.echo(f"experiment {experiment_id}: {', '.join(p.name for p in files)} in {out}")
 
 
+@app.command()
+def reproduce(
+    sequences: list[str] = typer.Option(None, "--sequences", help="Catalogue names or globs, repeatable "
+                                        "[default: the specs' own, synthetic/*]."),
+    scans: int = typer.Option(None, "--scans", min=1, help="At most this many scans per sequence [default: the specs']."),
+    workers: int = typer.Option(1, "--workers", "-w", min=1, help="Runs computed at once (local processes)."),
+    metric: str = typer.Option(None, "--metric", help="Metric the claims are judged on [default: rte_trans_m@10s]."),
+    database: str = typer.Option(None, "--database", envvar="LOBENCH_DATABASE_URL",
+                                 help="SQLAlchemy URL of the results database [default: sqlite:///lobench-results/lobench.db]."),
+    out: Path = typer.Option(Path("docs/reproduction.md"), "--out", "-o", help="Markdown file of the findings."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+) -> None:
+    """Run the paper's experiments (examples/paper/) locally and write, for each of its
+    conclusions, the claim, what was measured here and whether it held.
+    """
+    import shlex
+
+    from lo_core.metrics import parse_metric
+    from service.core.config import Settings
+    from service.reproduce import ReproduceError
+    from service.reproduce import reproduce as run_reproduction
+
+    if metric is not None:
+        try:
+            parse_metric(metric)
+        except ValueError as e:
+            fail(f"--metric: {e}")
+    settings = Settings(**({"database_url": database} if database else {}))
+    command = ["lobench", "reproduce"]
+    for pattern in sequences or []:
+        command += ["--sequences", pattern]
+    for option, value in (("--scans", scans), ("--workers", workers), ("--metric", metric),
+                          ("--out", None if out == Path("docs/reproduction.md") else out)):
+        if value is not None:
+            command += [option, str(value)]
+    try:
+        findings = run_reproduction(settings, out, shlex.join(command), sequences or None, scans, workers, metric,
+                                    show_progress=not quiet)
+    except ReproduceError as e:
+        fail(str(e))
+    table = Table(title=f"the paper's conclusions (written to {out})")
+    for col in ("#", "claim", "measured here", "verdict"):
+        table.add_column(col)
+    for f in findings:
+        table.add_row(str(f.number), f.claim, f.measured, f.verdict)
+    Console().print(table)
+
+
 token_app = typer.Typer(help="API tokens: create (shown once), list, revoke.", no_args_is_help=True)
 app.add_typer(token_app, name="token")
 
