@@ -180,10 +180,15 @@ def _percent_axis(ax, values: list[float]) -> None:
     """Symmetric-log y axis: linear within +-100 %, decades outside, ticks where a reader needs them."""
     from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator
 
-    finite = [abs(v) for v in values if math.isfinite(v)]
-    top = max(finite + [1.0]) * 1.15
+    finite = [v for v in values if math.isfinite(v)]
+
+    def padded(v: float) -> float:  # a little room past the outermost dot, in the axis' own scale
+        return v * (2.0 if abs(v) > SYMLOG_LINEAR_PERCENT else 1.15)
+
+    low, high = padded(min(finite + [-10.0])), padded(max(finite + [10.0]))
     ax.set_yscale("symlog", linthresh=SYMLOG_LINEAR_PERCENT, linscale=1.0)
-    ax.set_ylim(-top, top)
+    ax.set_ylim(low, high)
+    top = max(-low, high)
     if top > SYMLOG_LINEAR_PERCENT:
         ticks = [-100.0, -50.0, 0.0, 50.0, 100.0]
     else:
@@ -194,7 +199,8 @@ def _percent_axis(ax, values: list[float]) -> None:
         ticks += [-decade, decade]
         minor += [sign * k * decade for k in range(2, 10) for sign in (-1, 1) if k * decade <= top]
         decade *= 10
-    ax.yaxis.set_major_locator(FixedLocator(sorted({t for t in ticks if abs(t) <= top})))
+    ticks = [t for t in ticks if low <= t <= high]
+    ax.yaxis.set_major_locator(FixedLocator(sorted(set(ticks))))
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:+g}" if v else "0"))
     ax.yaxis.set_minor_locator(FixedLocator(minor))
     ax.axhline(0.0, color="#444444", linewidth=0.8, zorder=1)
