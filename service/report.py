@@ -69,6 +69,8 @@ class ReportData:
     #: (variant, sequence) -> [(window length, value)], for RTE metrics: every stored window of the metric's kind
     windows: dict[tuple[str, str], list[tuple[float, float]]] = field(default_factory=dict)
     window_unit: str = ""
+    #: (sequence, variant, error) of the runs that failed
+    failures: list[tuple[str, str, str]] = field(default_factory=list)
 
     @property
     def compared_variants(self) -> list[str]:
@@ -104,7 +106,7 @@ def grouped(table: dict[str, Any], variants: list[str] | None = None) -> dict[st
 
 def collect(session, experiment_id: int, metric: str | None = None) -> ReportData:
     from service.crud import progress_counts
-    from service.models import Experiment, ExperimentRun, Metric
+    from service.models import Experiment, ExperimentRun, Metric, Run, RunState
 
     experiment = session.get(Experiment, experiment_id)
     if experiment is None:
@@ -123,6 +125,10 @@ def collect(session, experiment_id: int, metric: str | None = None) -> ReportDat
                           f"({done} of {states['total']} runs done"
                           + (f"; a window longer than the runs gives no {metric}" if done else "") + ")")
     data = ReportData(experiment_id, experiment.name, spec, metric, table, states, table["summary"], order)
+    data.failures = [tuple(r) for r in session.execute(
+        select(ExperimentRun.sequence, ExperimentRun.variant, Run.error).join(Run, Run.id == ExperimentRun.run_id)
+        .where(ExperimentRun.experiment_id == experiment_id, Run.state == RunState.failed)
+        .order_by(ExperimentRun.variant, ExperimentRun.sequence))]
     if window is not None:
         kind = parse_window(window).kind
         run_of = {(e["variant"], e["sequence"]): e["run_id"] for e in table["entries"]}
@@ -366,9 +372,13 @@ def summary_markdown(data: ReportData) -> str:
     text = (f"# {data.name} (experiment {data.experiment_id})\n\n"
             f"Percent change in `{data.metric}` against the baseline ({baseline}); negative is better. "
             f"Medians with 95% bootstrap intervals; `all` pools every sequence. {_state_line(data)}.\n\n")
-    if not data.summary:
-        return text + "No variant is compared with a baseline in this experiment.\n"
-    return text + markdown_table(SUMMARY_COLUMNS, summary_rows(data.summary))
+    if data.summary:
+        text += markdown_table(SUMMARY_COLUMNS, summary_rows(data.summary))
+    else:
+        text += "No variant is compared with a baseline in this experiment.\n"
+    if data.failures:
+        text += "\nFailed runs:\n\n" + "".join(f"- {seq} ({variant}): {error}\n" for seq, variant, error in data.failures)
+    return text
 
 
 def _html_table(columns, rows) -> str:
@@ -406,6 +416,8 @@ def report_html(data: ReportData, svgs: dict[str, bytes]) -> str:
     runs = [[e["sequence"], e["group"], e["variant"], e["state"], _num(e["value"], 4), _num(e["percent_change"])]
             for e in data.table["entries"]]
     parts += ["<h2>Runs</h2>", _html_table(("sequence", "dataset", "variant", "state", data.metric, "change %"), runs)]
+    if data.failures:
+        parts += ["<h2>Failures</h2>", _html_table(("sequence", "variant", "error"), data.failures)]
     return (f"<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
             f"<style>{HTML_STYLE}</style></head><body>\n" + "\n".join(parts) + "\n</body></html>\n")
 

@@ -30,22 +30,31 @@ VALUES = {"none": [1.0, 2.0, 0.5], "constant_velocity": [0.8, 2.2, 0.45], "imu":
 WINDOWS_S = (1, 2, 5, 10, 20)
 
 
-@pytest.fixture(scope="module")
-def stored(tmp_path_factory):
-    """The spec submitted and its runs done with the invented values, RTE at several windows."""
-    url = f"sqlite:///{tmp_path_factory.mktemp('report') / 'lobench.db'}"
+def store(url: str, fail: tuple[str, str] | None = None) -> int:
+    """The spec submitted and its runs done with the invented values, RTE at several windows;
+    ``fail`` = (dewarp, sequence) of a run that failed instead."""
     upgrade(url)
     spec = parse_spec(SPEC)
     with session_factory(url)() as s:
         sub = crud.submit_experiment(s, spec, expand(spec, 100))
         for run in s.query(Run).all():
-            value = VALUES[run.params["dewarp"]["method"]][SEQS.index(run.sequence)]
+            method = run.params["dewarp"]["method"]
+            if (method, run.sequence) == fail:
+                run.state, run.error = RunState.failed, "scan 3: too few correspondences"
+                continue
+            value = VALUES[method][SEQS.index(run.sequence)]
             run.state = RunState.done
             for w in WINDOWS_S:
                 s.add(Metric(run_id=run.id, name=f"rte_trans_m@{w}s", value=value * w / 10))
             s.add(Metric(run_id=run.id, name="ate_trans_m", value=value))
         s.commit()
-        return url, sub.experiment.id
+        return sub.experiment.id
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory):
+    url = f"sqlite:///{tmp_path_factory.mktemp('report') / 'lobench.db'}"
+    return url, store(url)
 
 
 @pytest.fixture(scope="module")
@@ -186,3 +195,17 @@ def test_nothing_to_report_yet_is_an_error(tmp_path):
         experiment_id = crud.submit_experiment(s, spec, expand(spec, 100)).experiment.id
     with pytest.raises(ReportError, match=r"no run has a value of rte_trans_m@10s yet \(0 of 9 runs done\)"):
         collect_from(url, experiment_id)
+
+
+def test_failed_runs_are_named_and_left_out(tmp_path):
+    url = f"sqlite:///{tmp_path / 'lobench.db'}"
+    experiment_id = store(url, fail=("imu", SEQS[2]))
+    out = tmp_path / "out"
+    write_report(collect_from(url, experiment_id), out)
+    summary = (out / "summary.md").read_text()
+    assert "8 done, 0 running, 0 queued, 1 failed" in summary
+    assert f"- {SEQS[2]} (dewarp.method=imu): scan 3: too few correspondences" in summary
+    assert "| all | dewarp.method=imu | 2 | -50.0 |" in summary
+    assert "too few correspondences" in (out / "report.html").read_text()
+    root = ET.parse(out / "ablation.svg").getroot()
+    assert len(points_of(root, "points-1")) == 2
