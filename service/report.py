@@ -377,7 +377,8 @@ def summary_markdown(data: ReportData) -> str:
     else:
         text += "No variant is compared with a baseline in this experiment.\n"
     if data.failures:
-        text += "\nFailed runs:\n\n" + "".join(f"- {seq} ({variant}): {error}\n" for seq, variant, error in data.failures)
+        text += "\nFailed runs:\n\n" + "".join(f"- {seq} ({variant}): {error}\n"
+                                               for seq, variant, error in data.failures)
     return text
 
 
