@@ -196,9 +196,9 @@ def report(
     experiment: str = typer.Argument(..., help="An experiment id in the database, or a spec file (YAML/JSON), "
                                                "which is then run locally first."),
     out: Path = typer.Option(..., "--out", "-o", help="Directory to write the figures, report.html and summary.md to."),
-    metric: str = typer.Option(None, "--metric", help="Metric to compare, e.g. rte_trans_m@10s [default: the spec's first]."),
+    metric: str = typer.Option(None, "--metric", help="Metric to compare, e.g. rte_trans_m@10s (default: the spec's first)."),
     database: str = typer.Option(None, "--database", envvar="LOBENCH_DATABASE_URL",
-                                 help="SQLAlchemy URL of the results database [default: sqlite:///lobench-results/lobench.db]."),
+                                 help="SQLAlchemy URL of the results database (default: sqlite:///lobench-results/lobench.db)."),
     workers: int = typer.Option(1, "--workers", "-w", min=1, help="Runs computed at once, when EXPERIMENT is a spec."),
     force: bool = typer.Option(False, "--force", help="Replace DIR if it exists."),
 ) -> None:
@@ -247,12 +247,12 @@ def report(
 @app.command()
 def reproduce(
     sequences: list[str] = typer.Option(None, "--sequences", help="Catalogue names or globs, repeatable "
-                                        "[default: the specs' own, synthetic/*]."),
-    scans: int = typer.Option(None, "--scans", min=1, help="At most this many scans per sequence [default: the specs']."),
+                                        "(default: the specs' own, synthetic/*)."),
+    scans: int = typer.Option(None, "--scans", min=1, help="At most this many scans per sequence (default: the specs')."),
     workers: int = typer.Option(1, "--workers", "-w", min=1, help="Runs computed at once (local processes)."),
-    metric: str = typer.Option(None, "--metric", help="Metric the claims are judged on [default: rte_trans_m@10s]."),
+    metric: str = typer.Option(None, "--metric", help="Metric the claims are judged on (default: rte_trans_m@10s)."),
     database: str = typer.Option(None, "--database", envvar="LOBENCH_DATABASE_URL",
-                                 help="SQLAlchemy URL of the results database [default: sqlite:///lobench-results/lobench.db]."),
+                                 help="SQLAlchemy URL of the results database (default: sqlite:///lobench-results/lobench.db)."),
     out: Path = typer.Option(Path("docs/reproduction.md"), "--out", "-o", help="Markdown file of the findings."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
