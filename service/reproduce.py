@@ -425,7 +425,7 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
         lines.append(f"Experiment {record.experiment_id} (`{record.stem}.yaml`, `{record.spec.name}`): "
                      f"{record.runs} runs ({record.already_known} already known), "
                      f"{record.seconds:.0f} s{f', {failed} failed' if failed else ''}. "
-                     f"Figures: `lobench report {record.experiment_id} --out DIR`.")
+                     f"Figures: `lobench report {record.experiment_id} --out DIR` on the same database.")
         lines.append("")
         from service.report import variant_order
 
