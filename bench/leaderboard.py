@@ -1,0 +1,462 @@
+#!/usr/bin/env python
+"""Claim: the leaderboard over 100,000 stored runs answers in under 100 ms (p95).
+
+Fills a throw-away PostgreSQL database directly (SQLAlchemy Core, bulk executemany) with 100,000 done runs:
+2,000 configurations (1,998 lo_core grid points and kiss-icp with deskew off and on) x 50 sequences over
+7 datasets, each run with the 26 standard metrics (``lo_core.metrics.evaluate_metrics`` names: ATE, and RTE
+at every ``STANDARD_WINDOWS`` window; windows longer than the sequence are NULL, as they are for real runs).
+Then ``VACUUM ANALYZE`` (what autovacuum does after a bulk load), starts ``lobench serve`` and times, over
+HTTP with one keep-alive client:
+
+* ``GET /api/v1/health`` (the floor: HTTP + one database round trip), the baseline;
+* ``GET /api/v1/leaderboard?metric=rte_trans_m@10s``;
+* ``GET /api/v1/leaderboard?metric=rte_trans_m@10s&dataset=...`` (cycling over the datasets);
+
+``--requests`` each after a warm-up, reporting p50/p95/p99. In-process it then splits one leaderboard
+answer into its SQL and its Python, and prints ``EXPLAIN (ANALYZE, BUFFERS)`` of the exact SQL
+``service.analysis.leaderboard`` sends (captured from the engine, not retyped).
+
+    python bench/leaderboard.py                 # ~3 min on 2 cores (most of it filling the database)
+    python bench/leaderboard.py --requests 500
+
+Exits 1 if the p95 of either leaderboard request is 100 ms or more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import itertools
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import _service as svc
+import numpy as np
+
+CLAIM_MS = 100.0
+METRIC = "rte_trans_m@10s"
+DATASETS = ("botanic_garden", "helipr", "hilti_2022", "multi_campus", "newer_college_2020", "newer_college_2021",
+            "oxford_spires")
+#: 1,998 lo_core grid points: the leaderboard of a service that has run a few big ablations
+LO_CORE_AXES = {
+    "registration.epsilon": [0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0],
+    "registration.robust_scale": [0.02, 0.05, 0.1, 0.2, 0.5, 1.0],
+    "registration.planar_residual": ["point_to_plane", "pseudo_point_to_plane", "plane_to_plane",
+                                     "pseudo_plane_to_plane"],
+    "dewarp.method": ["none", "constant_velocity", "imu"],
+    "features.types": [["planar"], ["planar", "edge"], ["planar", "edge", "point"], ["point"]],
+}
+LO_CORE_CONFIGS = 1998
+BATCH = 20_000
+
+
+def configurations() -> list[tuple[str, dict]]:
+    """(pipeline, params) of every configuration, as the service stores them."""
+    from lo_core.config import PipelineConfig
+
+    out = [("kiss_icp", {"deskew": False}), ("kiss_icp", {"deskew": True})]
+    for values in itertools.islice(itertools.product(*LO_CORE_AXES.values()), LO_CORE_CONFIGS):
+        overrides = dict(zip(LO_CORE_AXES, values))
+        out.append(("lo_core", PipelineConfig.from_overrides({}, overrides).model_dump(mode="json")))
+    return out
+
+
+def sequences(count: int) -> list[tuple[str, str, float, float]]:
+    """(name, dataset, duration s, path length m), spread over the datasets like the paper's."""
+    rng = np.random.default_rng(1)
+    out = []
+    for i in range(count):
+        dataset = DATASETS[i % len(DATASETS)]
+        duration = float(rng.uniform(60.0, 1500.0))
+        speed = {"helipr": 8.0, "botanic_garden": 1.5}.get(dataset, 1.2) * float(rng.uniform(0.7, 1.3))
+        out.append((f"{dataset}/seq_{i // len(DATASETS):02d}", dataset, duration, duration * speed))
+    return out
+
+
+def metric_names_and_windows() -> list[tuple[str, object]]:
+    from lo_core.metrics import (
+        ATE_METRICS,
+        RTE_METRICS,
+        STANDARD_WINDOWS,
+        metric_name,
+        parse_window,
+    )
+
+    out = [(m, None) for m in ATE_METRICS]
+    for window in STANDARD_WINDOWS:
+        parsed = parse_window(window)
+        out += [(metric_name(m, parsed.label), parsed) for m in RTE_METRICS]
+    return out
+
+
+def fill(database_url: str, n_sequences: int, seed: int = 0) -> dict:
+    """Insert the runs (SQLAlchemy Core executemany) and their metrics (COPY: 2.6 million rows through
+    executemany alone take ~3 min here); returns counts and seconds."""
+    from sqlalchemy import insert
+
+    from lo_core import __version__
+    from service.ablation import RunDefinition
+    from service.core.db import engine_for
+    from service.models import Run, RunState, utcnow
+
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    configs = configurations()
+    seqs = sequences(n_sequences)
+    metrics = metric_names_and_windows()
+    config_keys = [RunDefinition(p, params).config_key for p, params in configs]
+    quality = rng.lognormal(0.0, 0.3, len(configs))  # a configuration's error factor
+    difficulty = rng.lognormal(0.0, 0.5, len(seqs))  # a sequence's
+    #: a window longer than the sequence has no value, as in evaluate_metrics
+    defined = np.array([[window is None or window.value <= {"seconds": duration, "metres": length,
+                                                             "scans": int(duration * 10)}[window.kind]
+                         for _, window in metrics] for _, _, duration, length in seqs])
+    now = utcnow()
+    engine = engine_for(database_url)
+    runs_inserted = metrics_inserted = 0
+    with engine.begin() as connection:
+        cursor = connection.connection.driver_connection.cursor()
+        for first in range(0, len(configs), BATCH // len(seqs)):
+            chunk = range(first, min(first + BATCH // len(seqs), len(configs)))
+            run_rows, lines = [], []
+            for c in chunk:
+                pipeline, params = configs[c]
+                values = 0.05 * quality[c] * difficulty[:, None] * rng.lognormal(0.0, 0.1, (len(seqs), len(metrics)))
+                for s, (name, dataset, duration, _) in enumerate(seqs):
+                    run_id = c * len(seqs) + s + 1
+                    scans = int(duration * 10)
+                    run_rows.append({
+                        "id": run_id, "key": hashlib.sha256(f"{config_keys[c]}/{name}".encode()).hexdigest(),
+                        "pipeline": pipeline, "params": params, "config_key": config_keys[c], "sequence": name,
+                        "dataset": dataset, "sequence_digest": hashlib.sha256(name.encode()).hexdigest(),
+                        "scans": scans, "algorithm_version": __version__, "state": RunState.done, "attempts": 1,
+                        "enqueues": 1, "worker": "bench:0", "created_at": now, "started_at": now,
+                        "heartbeat_at": now, "finished_at": now, "scans_done": scans, "failed_scans": 0,
+                        "seconds": scans * 0.05, "scan_median_ms": 50.0,
+                    })
+                    lines.extend(f"{run_id}\t{metric}\t{value!r}\n" if ok else f"{run_id}\t{metric}\t\\N\n"
+                                 for (metric, _), value, ok in zip(metrics, values[s].tolist(), defined[s]))
+            connection.execute(insert(Run.__table__), run_rows)
+            with cursor.copy("COPY metrics (run_id, name, value) FROM STDIN") as copy:
+                copy.write("".join(lines))
+            runs_inserted += len(run_rows)
+            metrics_inserted += len(lines)
+    filled = time.perf_counter()
+    with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+        connection.exec_driver_sql("VACUUM ANALYZE")
+    return {"configurations": len(configs), "sequences": len(seqs), "datasets": len(DATASETS),
+            "runs": runs_inserted, "metrics": metrics_inserted, "insert_s": filled - start,
+            "vacuum_analyze_s": time.perf_counter() - filled}
+
+
+# ------------------------------------------------------------------ timing
+
+
+def percentiles(ms: list[float]) -> dict[str, float]:
+    q = np.percentile(ms, [50, 95, 99])
+    return {"n": len(ms), "p50": float(q[0]), "p95": float(q[1]), "p99": float(q[2]), "max": max(ms)}
+
+
+def time_http(client, url: str, paths: list[str], requests: int, warmup: int = 5) -> dict[str, float]:
+    """Sequential GETs cycling over ``paths`` (one keep-alive connection), in ms."""
+    for i in range(warmup):
+        client.get(url + paths[i % len(paths)]).raise_for_status()
+    out = []
+    for i in range(requests):
+        start = time.perf_counter()
+        response = client.get(url + paths[i % len(paths)])
+        out.append((time.perf_counter() - start) * 1000)
+        response.raise_for_status()
+    return percentiles(out)
+
+
+def time_calls(call, repeats: int, arguments: list) -> dict[str, float]:
+    call(arguments[0])
+    out = []
+    for i in range(repeats):
+        start = time.perf_counter()
+        call(arguments[i % len(arguments)])
+        out.append((time.perf_counter() - start) * 1000)
+    return percentiles(out)
+
+
+def captured_sql(engine, action) -> list[tuple[str, dict]]:
+    """The statements ``action()`` sends through ``engine``, with their parameters."""
+    from sqlalchemy import event
+
+    statements = []
+
+    def capture(_conn, _cursor, statement, parameters, _context, _executemany):
+        statements.append((statement, parameters))
+
+    event.listen(engine, "before_cursor_execute", capture)
+    try:
+        action()
+    finally:
+        event.remove(engine, "before_cursor_execute", capture)
+    return statements
+
+
+def explain(engine, statement: str, parameters) -> str:
+    raw = engine.raw_connection()
+    try:
+        with raw.cursor() as cursor:
+            cursor.execute("EXPLAIN (ANALYZE, BUFFERS) " + statement, parameters)
+            return "\n".join(row[0] for row in cursor.fetchall())
+    finally:
+        raw.close()
+
+
+# ------------------------------------------------------------------ prototypes of the proposed fix
+# Not used by the service: measured here so the proposal comes with numbers.
+
+#: a covering index: the leaderboard reads runs' (id, config_key, pipeline, dataset) without the wide heap rows
+COVERING_INDEX = "CREATE INDEX ix_runs_leaderboard ON runs (state, dataset) INCLUDE (config_key, pipeline, id)"
+#: per (metric, dataset, configuration) the sum and count of the runs' values: what complete_run would upsert
+CELLS_TABLE = """
+CREATE TABLE leaderboard_cells AS
+SELECT m.name AS metric, r.dataset, r.config_key, min(r.pipeline) AS pipeline,
+       sum(m.value) AS total, count(m.value) AS sequences
+FROM runs r JOIN metrics m ON m.run_id = r.id
+WHERE r.state = 'done' AND m.value IS NOT NULL
+GROUP BY m.name, r.dataset, r.config_key;
+ALTER TABLE leaderboard_cells ADD PRIMARY KEY (metric, dataset, config_key);
+"""
+
+
+def prototype_leaderboard(session, metric: str, dataset: str | None = None, limit: int = 50, offset: int = 0,
+                          cells_table: bool = False) -> dict:
+    """``analysis.leaderboard`` with the rows fetched at once and the ranking in plain Python floats (no
+    ``np.mean`` per configuration), over the current join or over the pre-aggregated ``leaderboard_cells``;
+    the same answer."""
+    from collections import defaultdict
+
+    from sqlalchemy import text
+
+    from service.analysis import describe_config
+
+    if cells_table:
+        sql = ("SELECT config_key, pipeline, dataset, total / sequences, sequences FROM leaderboard_cells "
+               "WHERE metric = :metric" + (" AND dataset = :dataset" if dataset is not None else ""))
+    else:
+        sql = ("SELECT r.config_key, r.pipeline, r.dataset, avg(m.value), count(*) FROM runs r "
+               "JOIN metrics m ON m.run_id = r.id WHERE m.name = :metric AND m.value IS NOT NULL "
+               "AND r.state = 'done'" + (" AND r.dataset = :dataset" if dataset is not None else "")
+               + " GROUP BY r.config_key, r.pipeline, r.dataset")
+    per_dataset: dict[str, list] = defaultdict(list)
+    cells: dict[str, dict] = defaultdict(dict)
+    pipelines = {}
+    # .all(): one fetchall; iterating the result fetches row by row (a psycopg call per row)
+    for key, pipeline, ds, mean, count in session.execute(text(sql), {"metric": metric, "dataset": dataset}).all():
+        per_dataset[ds].append((mean, key))
+        cells[key][ds] = {"mean": mean, "sequences": count}
+        pipelines[key] = pipeline
+    for ds, ranked in per_dataset.items():
+        ranked.sort()
+        for rank, (_, key) in enumerate(ranked, start=1):
+            cells[key][ds]["rank"] = rank
+
+    def order(key):
+        mine = cells[key].values()
+        return (-len(mine), sum(c["rank"] for c in mine) / len(mine), sum(c["mean"] for c in mine) / len(mine), key)
+
+    ordered = sorted(cells, key=order)
+    page = ordered[offset : offset + limit]
+    params = dict(session.execute(text("SELECT DISTINCT ON (config_key) config_key, params FROM runs "
+                                       "WHERE config_key = ANY(:keys)"), {"keys": page}).all()) if page else {}
+    entries = []
+    for position, key in enumerate(page, start=offset + 1):
+        mine = cells[key].values()
+        entries.append({
+            "position": position, "config_key": key, "pipeline": pipelines[key],
+            "label": describe_config(pipelines[key], params.get(key, {})),
+            "mean_rank": sum(c["rank"] for c in mine) / len(mine), "datasets": cells[key],
+            "sequences": sum(c["sequences"] for c in mine),
+        })
+    return {"metric": metric, "dataset": dataset, "datasets": sorted(per_dataset), "total": len(ordered),
+            "limit": limit, "offset": offset, "entries": entries}
+
+
+RANKED_PAGE = """
+WITH cells AS (
+    SELECT config_key, pipeline, dataset, total / sequences AS mean, sequences FROM leaderboard_cells
+    WHERE metric = :metric AND (CAST(:dataset AS varchar) IS NULL OR dataset = :dataset)
+), ranked AS (
+    SELECT *, row_number() OVER (PARTITION BY dataset ORDER BY mean, config_key) AS rank FROM cells
+), ordered AS (
+    SELECT config_key, count(*) OVER () AS total,
+           row_number() OVER (ORDER BY count(*) DESC, avg(rank), avg(mean), config_key) AS position
+    FROM ranked GROUP BY config_key
+)
+SELECT ordered.position, ordered.total, ranked.config_key, ranked.pipeline, ranked.dataset, ranked.mean,
+       ranked.sequences, ranked.rank
+FROM ordered JOIN ranked USING (config_key)
+WHERE ordered.position > :offset AND ordered.position <= :offset + :limit
+ORDER BY ordered.position
+"""
+
+
+def prototype_sql_ranked(session, metric: str, dataset: str | None = None, limit: int = 50, offset: int = 0) -> dict:
+    """Over ``leaderboard_cells``, ranking and paging in SQL (window functions): only the page's cells
+    come back to Python."""
+    from sqlalchemy import text
+
+    from service.analysis import describe_config
+
+    rows = session.execute(text(RANKED_PAGE), {"metric": metric, "dataset": dataset, "limit": limit,
+                                               "offset": offset}).all()
+    datasets = session.scalars(text("SELECT DISTINCT dataset FROM leaderboard_cells WHERE metric = :metric"
+                                    + (" AND dataset = :dataset" if dataset is not None else "")),
+                               {"metric": metric, "dataset": dataset}).all()
+    total = rows[0].total if rows else session.scalar(text(
+        "SELECT count(DISTINCT config_key) FROM leaderboard_cells WHERE metric = :metric"
+        + (" AND dataset = :dataset" if dataset is not None else "")), {"metric": metric, "dataset": dataset})
+    page: dict[str, dict] = {}
+    for r in rows:
+        entry = page.setdefault(r.config_key, {"position": r.position, "config_key": r.config_key,
+                                               "pipeline": r.pipeline, "datasets": {}})
+        entry["datasets"][r.dataset] = {"mean": r.mean, "sequences": r.sequences, "rank": r.rank}
+    params = dict(session.execute(text("SELECT DISTINCT ON (config_key) config_key, params FROM runs "
+                                       "WHERE config_key = ANY(:keys)"), {"keys": list(page)}).all()) if page else {}
+    entries = []
+    for key, entry in page.items():
+        mine = entry["datasets"].values()
+        entries.append({**entry, "label": describe_config(entry["pipeline"], params.get(key, {})),
+                        "mean_rank": sum(c["rank"] for c in mine) / len(mine),
+                        "sequences": sum(c["sequences"] for c in mine)})
+    return {"metric": metric, "dataset": dataset, "datasets": sorted(datasets), "total": total, "limit": limit,
+            "offset": offset, "entries": entries}
+
+
+def same_board(a: dict, b: dict) -> bool:
+    if (a["total"], a["datasets"]) != (b["total"], b["datasets"]):
+        return False
+    for x, y in zip(a["entries"], b["entries"], strict=True):
+        if (x["config_key"], x["label"], x["sequences"]) != (y["config_key"], y["label"], y["sequences"]):
+            return False
+        if abs(x["mean_rank"] - y["mean_rank"]) > 1e-9 or any(
+                abs(x["datasets"][d]["mean"] - y["datasets"][d]["mean"]) > 1e-9 * abs(x["datasets"][d]["mean"])
+                or x["datasets"][d]["rank"] != y["datasets"][d]["rank"] for d in x["datasets"]):
+            return False
+    return True
+
+
+def prototypes(database_url: str, repeats: int) -> list[list]:
+    """In-process p50/p95 of the current function and of each step of the proposal, all and one dataset."""
+    from service.analysis import leaderboard
+    from service.core.db import engine_for, session_factory
+
+    engine = engine_for(database_url)
+    sessions = session_factory(database_url)
+    datasets = [None, *DATASETS]
+    rows = []
+    with sessions() as session:
+        def measure(label, function, **kw):
+            for name, args in (("all datasets", [None]), ("dataset=...", list(DATASETS))):
+                stats = time_calls(lambda ds: function(session, METRIC, dataset=ds, **kw), repeats, args)
+                rows.append([label, name, f"{stats['p50']:.0f}", f"{stats['p95']:.0f}"])
+                svc.log(f"{label}, {name}: p50 {stats['p50']:.0f} ms, p95 {stats['p95']:.0f} ms")
+
+        reference = {ds: leaderboard(session, METRIC, dataset=ds) for ds in datasets}
+        measure("current `analysis.leaderboard`", leaderboard)
+        measure("fetchall + plain floats (query unchanged)", prototype_leaderboard)
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.exec_driver_sql(COVERING_INDEX)
+            connection.exec_driver_sql("VACUUM ANALYZE runs")
+        session.rollback()
+        measure("current + covering index on runs", leaderboard)
+        measure("fetchall + plain floats + covering index", prototype_leaderboard)
+        session.rollback()  # DROP INDEX waits for this session's open transaction otherwise
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.exec_driver_sql("DROP INDEX ix_runs_leaderboard")
+            start = time.perf_counter()
+            for statement in CELLS_TABLE.strip().split(";\n"):
+                connection.exec_driver_sql(statement)
+            connection.exec_driver_sql("VACUUM ANALYZE leaderboard_cells")
+            build_s = time.perf_counter() - start
+        session.rollback()
+        svc.log(f"leaderboard_cells built from 100,000 runs in {build_s:.1f} s")
+        measure("fetchall + plain floats + pre-aggregated `leaderboard_cells`", prototype_leaderboard, cells_table=True)
+        measure("pre-aggregated `leaderboard_cells`, ranked and paged in SQL", prototype_sql_ranked)
+        candidates = {"plain floats": prototype_leaderboard,
+                      "leaderboard_cells": lambda *a: prototype_leaderboard(*a, cells_table=True),
+                      "ranked in SQL": prototype_sql_ranked}
+        for ds in datasets:
+            for label, candidate in candidates.items():
+                if not same_board(reference[ds], candidate(session, METRIC, ds)):
+                    raise RuntimeError(f"prototype {label!r} answers differently for dataset {ds}")
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--requests", type=int, default=200, help="HTTP requests per measured URL")
+    parser.add_argument("--sequences", type=int, default=50, help="sequences (x 2,000 configurations = runs)")
+    parser.add_argument("--repeats", type=int, default=30, help="in-process calls per prototype measurement")
+    parser.add_argument("--no-prototypes", action="store_true", help="skip the in-process prototypes of the fix")
+    args = parser.parse_args(argv)
+    import httpx
+
+    from service.core.db import engine_for, session_factory, upgrade
+
+    with svc.redis_db() as broker_url, svc.postgres_database() as database_url, \
+            tempfile.TemporaryDirectory(prefix="lobench-bench-") as tmp:
+        upgrade(database_url)
+        svc.log(f"filling {database_url.rsplit('/', 1)[1]} (load {svc.load_average()})")
+        filled = fill(database_url, args.sequences)
+        svc.log(f"filled: {filled}")
+        env = svc.service_env(database_url, broker_url)
+        leaderboard_path = f"/api/v1/leaderboard?metric={METRIC}"
+        with svc.api_server(env, Path(tmp) / "serve.log") as url, httpx.Client(timeout=60) as client:
+            svc.log(f"timing {args.requests} requests per URL (load {svc.load_average()})")
+            http = {
+                "GET /api/v1/health (baseline)": time_http(client, url, ["/api/v1/health"], args.requests),
+                f"GET {leaderboard_path}": time_http(client, url, [leaderboard_path], args.requests),
+                f"GET {leaderboard_path}&dataset=... (7 datasets in turn)": time_http(
+                    client, url, [f"{leaderboard_path}&dataset={d}" for d in DATASETS], args.requests),
+            }
+            board = client.get(url + leaderboard_path).json()
+        http_load = svc.load_average()
+        from service.analysis import leaderboard
+
+        engine = engine_for(database_url)
+        with session_factory(database_url)() as session:
+            statements = captured_sql(engine, lambda: leaderboard(session, METRIC))
+            statements_ds = captured_sql(engine, lambda: leaderboard(session, METRIC, dataset=DATASETS[2]))
+        plan = explain(engine, *statements[0])
+        plan_ds = explain(engine, *statements_ds[0])
+        rows = [] if args.no_prototypes else prototypes(database_url, args.repeats)
+        svc.dispose_engine(database_url)
+
+    print(f"\n{filled['runs']:,} done runs ({filled['configurations']:,} configurations x {filled['sequences']} "
+          f"sequences over {filled['datasets']} datasets), {filled['metrics']:,} metric rows; inserted in "
+          f"{filled['insert_s']:.0f} s, VACUUM ANALYZE {filled['vacuum_analyze_s']:.1f} s")
+    print(f"answer: total {board['total']} configurations, {len(board['entries'])} entries, "
+          f"datasets {', '.join(board['datasets'])}")
+    print(f"\nover HTTP, lobench serve on PostgreSQL, one keep-alive client ({os.cpu_count()} cores, "
+          f"load after {http_load}), ms:\n")
+    print(svc.table(["request", "n", "p50", "p95", "p99", "max"],
+                    [[k, v["n"], f"{v['p50']:.1f}", f"{v['p95']:.1f}", f"{v['p99']:.1f}", f"{v['max']:.1f}"]
+                     for k, v in http.items()]))
+    print("\nEXPLAIN (ANALYZE, BUFFERS) of the leaderboard's query, all datasets:\n")
+    print(plan)
+    print(f"\n... and with dataset={DATASETS[2]}:\n")
+    print(plan_ds)
+    if rows:
+        print(f"\nin-process (no HTTP), {args.repeats} calls each, ms; the prototypes are proposals, not the service:\n")
+        print(svc.table(["variant", "request", "p50", "p95"], rows))
+    worst = max(v["p95"] for k, v in http.items() if "leaderboard" in k)
+    ok = worst < CLAIM_MS
+    print(f"\nclaim 'the leaderboard over 100,000 stored runs answers in under {CLAIM_MS:.0f} ms (p95)': "
+          f"{'HOLDS' if ok else 'FAILS'} (worst p95 {worst:.0f} ms)")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
