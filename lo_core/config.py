@@ -53,6 +53,9 @@ class FeatureType(str, Enum):
     point = "point"
 
 
+_FEATURE_ORDER = {t: i for i, t in enumerate(FeatureType)}
+
+
 class PlanarResidual(str, Enum):
     point_to_plane = "point_to_plane"
     pseudo_point_to_plane = "pseudo_point_to_plane"
@@ -99,7 +102,7 @@ class FeatureConfig(_Strict):
             raise ValueError("at least one feature type is required")
         if len(set(v)) != len(v):
             raise ValueError("feature types must be unique")
-        return tuple(sorted(v, key=lambda t: [e.value for e in FeatureType].index(FeatureType(t).value)))
+        return tuple(sorted(v, key=lambda t: _FEATURE_ORDER[FeatureType(t)]))
 
 
 class RegistrationConfig(_Strict):

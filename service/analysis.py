@@ -12,13 +12,13 @@ from collections import defaultdict
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from lo_core.config import PipelineConfig
 from lo_core.metrics import percent_change
 from service.ablation import baseline_point, parse_spec, variant_label
-from service.models import Experiment, ExperimentRun, Metric, Run, RunState
+from service.models import Experiment, ExperimentRun, LeaderboardCell, Metric, Run, RunState
 
 BOOTSTRAP_SAMPLES = 2000
 ALL_DATASETS = "all"
@@ -86,31 +86,31 @@ def summarise(entries: list[dict]) -> list[dict]:
 
 def leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
                 offset: int = 0) -> dict[str, Any]:
-    """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets."""
-    query = (
-        select(Run.config_key, Run.pipeline, Run.dataset, func.avg(Metric.value), func.count())
-        .join(Metric, Metric.run_id == Run.id)
-        .where(Metric.name == metric, Metric.value.is_not(None), Run.state == RunState.done)
-        .group_by(Run.config_key, Run.pipeline, Run.dataset)
-    )
+    """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets.
+
+    Reads the pre-aggregated cells (one per configuration and dataset) that run completion maintains.
+    """
+    query = select(LeaderboardCell.config_key, LeaderboardCell.pipeline, LeaderboardCell.dataset,
+                   LeaderboardCell.total, LeaderboardCell.count).where(LeaderboardCell.metric == metric)
     if dataset is not None:
-        query = query.where(Run.dataset == dataset)
+        query = query.where(LeaderboardCell.dataset == dataset)
     per_dataset: dict[str, list[tuple[float, str]]] = defaultdict(list)
     cells: dict[str, dict[str, dict]] = defaultdict(dict)
     pipelines: dict[str, str] = {}
-    for config_key, pipeline, ds, mean, count in session.execute(query):
+    for config_key, pipeline, ds, total, count in session.execute(query).all():
+        mean = total / count
         per_dataset[ds].append((mean, config_key))
         cells[config_key][ds] = {"mean": mean, "sequences": count}
         pipelines[config_key] = pipeline
     for ds, ranked in per_dataset.items():
         for rank, (_, key) in enumerate(sorted(ranked), start=1):
             cells[key][ds]["rank"] = rank
-    datasets = sorted(per_dataset)
-    ordered = sorted(
-        cells,
-        key=lambda k: (-len(cells[k]), np.mean([c["rank"] for c in cells[k].values()]),
-                       np.mean([c["mean"] for c in cells[k].values()]), k),
-    )
+
+    def order(key: str):
+        row = cells[key].values()
+        return (-len(row), sum(c["rank"] for c in row) / len(row), sum(c["mean"] for c in row) / len(row), key)
+
+    ordered = sorted(cells, key=order)
     page = ordered[offset : offset + limit]
     params = dict(session.execute(
         select(Run.config_key, Run.params).where(Run.config_key.in_(page)).distinct(Run.config_key)
@@ -123,10 +123,10 @@ def leaderboard(session: Session, metric: str, dataset: str | None = None, limit
         entries.append({
             "position": position, "config_key": key, "pipeline": pipelines[key],
             "label": describe_config(pipelines[key], params.get(key, {})),
-            "mean_rank": float(np.mean(ranks)), "datasets": cells[key],
+            "mean_rank": sum(ranks) / len(ranks), "datasets": cells[key],
             "sequences": sum(c["sequences"] for c in cells[key].values()),
         })
-    return {"metric": metric, "dataset": dataset, "datasets": datasets, "total": len(ordered),
+    return {"metric": metric, "dataset": dataset, "datasets": sorted(per_dataset), "total": len(ordered),
             "limit": limit, "offset": offset, "entries": entries}
 
 

@@ -16,7 +16,17 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from service.ablation import AblationSpec, PlannedRun
-from service.models import FINAL_STATES, Experiment, ExperimentRun, Metric, Run, RunArtifacts, RunState, utcnow
+from service.models import (
+    FINAL_STATES,
+    Experiment,
+    ExperimentRun,
+    LeaderboardCell,
+    Metric,
+    Run,
+    RunArtifacts,
+    RunState,
+    utcnow,
+)
 
 
 @dataclass
@@ -41,25 +51,26 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
     experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
     session.add(experiment)
     session.flush()
-    keys = list({p.key: p for p in planned}.items())
-    existing = _ids_by_key(session, [k for k, _ in keys])
+    keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
+    unique = dict(keyed)
+    existing = _ids_by_key(session, list(unique))
     rows = [
         {
             "key": key, "pipeline": p.definition.pipeline, "params": p.definition.params,
-            "config_key": p.definition.config_key, "sequence": p.sequence.name, "dataset": p.sequence.dataset,
+            "config_key": config_key, "sequence": p.sequence.name, "dataset": p.sequence.dataset,
             "sequence_digest": p.sequence.digest, "scans": p.scans, "algorithm_version": _version(),
             "state": RunState.queued, "attempts": 0, "enqueues": 1, "scans_done": 0, "created_at": utcnow(),
         }
-        for key, p in keys if key not in existing
+        for (key, p), config_key in _with_config_keys(unique.items()) if key not in existing
     ]
     new_ids: list[int] = []
-    for chunk in _chunks(rows, 2000):
-        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly, and
-        # RETURNING names only the rows this submission created, so each run is enqueued once
-        new_ids += session.scalars(
-            _insert(session, Run).values(chunk).on_conflict_do_nothing(index_elements=["key"]).returning(Run.id)
-        ).all()
-    ids = _ids_by_key(session, [k for k, _ in keys])
+    if rows:
+        # executemany of one cached statement (SQLAlchemy batches it), not a fresh multi-row VALUES per chunk.
+        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly, and RETURNING
+        # names only the rows this submission created, so each run is enqueued once.
+        insert = _insert(session, Run).on_conflict_do_nothing(index_elements=["key"]).returning(Run.id)
+        new_ids = list(session.scalars(insert, rows))
+    ids = _ids_by_key(session, list(unique))
     retry = session.execute(
         update(Run).where(Run.id.in_(list(existing.values())), Run.state.in_([RunState.failed, RunState.cancelled]))
         .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
@@ -67,15 +78,22 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
     ).all() if existing else []
     members = [
         {"experiment_id": experiment.id, "variant": p.variant, "sequence": p.sequence.name, "point": p.point,
-         "run_id": ids[p.key]}
-        for p in planned
+         "run_id": ids[key]}
+        for key, p in keyed
     ]
-    for chunk in _chunks(members, 2000):
-        session.execute(_insert(session, ExperimentRun).values(chunk))
-    enqueues = dict(session.execute(select(Run.id, Run.enqueues).where(Run.id.in_(new_ids))).all()) if new_ids else {}
+    session.execute(_insert(session, ExperimentRun), members)
     session.commit()
-    return Submission(experiment, len(keys), len(existing),
-                      [(i, enqueues.get(i, 1)) for i in new_ids] + [tuple(r) for r in retry])
+    return Submission(experiment, len(unique), len(existing), [(i, 1) for i in new_ids] + [tuple(r) for r in retry])
+
+
+def _with_config_keys(items):
+    """Each (key, planned run) with its definition's config key, hashed once per distinct definition."""
+    cache: dict[int, str] = {}
+    for key, p in items:
+        definition = id(p.definition)
+        if definition not in cache:
+            cache[definition] = p.definition.config_key
+        yield (key, p), cache[definition]
 
 
 def claim_run(session: Session, run_id: int, worker: str) -> Run | None:
@@ -124,8 +142,25 @@ def complete_run(session: Session, run_id: int, worker: str, result: dict) -> bo
         return False
     session.add_all(Metric(run_id=run_id, name=k, value=_finite(v)) for k, v in result["metrics"].items())
     session.add(RunArtifacts(run_id=run_id, header=result["header"], trajectory=result["trajectory"], scans=result["scan_table"]))
+    _add_to_leaderboard(session, session.get(Run, run_id), result["metrics"])
     session.commit()
     return True
+
+
+def _add_to_leaderboard(session: Session, run: Run, metrics: dict[str, float]) -> None:
+    cells = [{"metric": name, "config_key": run.config_key, "dataset": run.dataset, "pipeline": run.pipeline,
+              "total": value, "count": 1} for name, value in metrics.items() if _finite(value) is not None]
+    if not cells:
+        return
+    insert = _insert(session, LeaderboardCell)
+    session.execute(
+        insert.on_conflict_do_update(
+            index_elements=["metric", "config_key", "dataset"],
+            set_={"total": LeaderboardCell.total + insert.excluded.total,
+                  "count": LeaderboardCell.count + insert.excluded.count},
+        ),
+        cells,
+    )
 
 
 def fail_run(session: Session, run_id: int, worker: str, error: str, traceback: str | None = None) -> bool:

@@ -118,6 +118,23 @@ class Metric(Base):
     __table_args__ = (Index("ix_metrics_name_run", "name", "run_id", "value"),)
 
 
+class LeaderboardCell(Base):
+    """Sum and count of one metric over the done runs of one configuration on one dataset.
+
+    Kept up to date by the run's completion, in the same transaction, so the leaderboard reads
+    one row per (configuration, dataset) instead of aggregating every run's metrics on each request.
+    """
+
+    __tablename__ = "leaderboard_cells"
+
+    metric: Mapped[str] = mapped_column(String(64), primary_key=True)
+    config_key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    dataset: Mapped[str] = mapped_column(String(100), primary_key=True)
+    pipeline: Mapped[str] = mapped_column(String(32))
+    total: Mapped[float] = mapped_column(Float)
+    count: Mapped[int] = mapped_column(Integer)
+
+
 class RunArtifacts(Base):
     """The estimated trajectory and per-scan diagnostics, as compressed column arrays (npz)."""
 

@@ -9,7 +9,7 @@ from service import crud
 from service.ablation import expand, parse_spec
 from service.analysis import ablation, bootstrap_median_interval, leaderboard
 from service.core.db import session_factory, upgrade
-from service.models import Metric, Run, RunState
+from service.models import Run
 
 SEQS = ["synthetic_short/campus_handheld_os1_64", "synthetic_short/campus_atv_os1_128",
         "synthetic_short/forest_trail_atv_vlp16"]
@@ -48,9 +48,12 @@ def stored(sqlite_url):
         for run in s.query(Run).all():
             dewarp = run.params.get("dewarp", {}).get("method", "none") if run.pipeline == "lo_core" else "none"
             value = VALUES[(dewarp, run.pipeline)][SEQS.index(run.sequence)]
-            run.state = RunState.done
-            s.add(Metric(run_id=run.id, name="rte_trans_m@10s", value=value))
-        s.commit()
+            # through the service's own write path, which also keeps the leaderboard's cells
+            crud.claim_run(s, run.id, "test")
+            assert crud.complete_run(s, run.id, "test", {
+                "metrics": {"rte_trans_m@10s": value, "ate_trans_m": float("nan")}, "header": {},
+                "trajectory": b"", "scan_table": b"", "scans": 5, "failed_scans": 0, "seconds": 1.0,
+                "scan_median_ms": 1.0})
     return sessions, sub.experiment.id
 
 
@@ -94,3 +97,5 @@ def test_leaderboard_ranks_configurations_and_kiss_icp(stored):
     assert [e["position"] for e in page["entries"]] == [2, 3]
     assert [e["label"] for e in page["entries"]] == labels[1:3]
     assert other["entries"] == []
+    with sessions() as s:
+        assert leaderboard(s, "ate_trans_m")["entries"] == []  # NaN metrics are not ranked

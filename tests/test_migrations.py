@@ -10,7 +10,7 @@ from sqlalchemy import inspect
 from service.core.db import downgrade, engine_for, upgrade
 from service.models import Base
 
-TABLES = {"experiments", "runs", "experiment_runs", "metrics", "run_artifacts", "api_tokens"}
+TABLES = {"experiments", "runs", "experiment_runs", "metrics", "run_artifacts", "api_tokens", "leaderboard_cells"}
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -36,3 +36,21 @@ def test_migrations_match_the_models(database_url):
     with engine_for(database_url).connect() as connection:
         diff = compare_metadata(MigrationContext.configure(connection), Base.metadata)
     assert diff == []
+
+
+def test_leaderboard_cells_are_backfilled_from_existing_results(sqlite_url):
+    from sqlalchemy import text
+
+    upgrade(sqlite_url, "0001")
+    with engine_for(sqlite_url).begin() as c:
+        c.execute(text(
+            "INSERT INTO runs (id, key, pipeline, params, config_key, sequence, dataset, sequence_digest, scans, "
+            "algorithm_version, state, attempts, enqueues, created_at, scans_done) VALUES "
+            "(1, 'k1', 'lo_core', '{}', 'c', 's1', 'd', 'x', 5, 'v', 'done', 1, 1, '2026-01-01', 5), "
+            "(2, 'k2', 'lo_core', '{}', 'c', 's2', 'd', 'x', 5, 'v', 'done', 1, 1, '2026-01-01', 5), "
+            "(3, 'k3', 'lo_core', '{}', 'c', 's3', 'd', 'x', 5, 'v', 'failed', 1, 1, '2026-01-01', 5)"))
+        c.execute(text("INSERT INTO metrics (run_id, name, value) VALUES (1, 'm', 1.0), (2, 'm', 3.0), (3, 'm', 9.0)"))
+    upgrade(sqlite_url)
+    with engine_for(sqlite_url).connect() as c:
+        assert c.execute(text("SELECT metric, config_key, dataset, total, count FROM leaderboard_cells")).all() == [
+            ("m", "c", "d", 4.0, 2)]
