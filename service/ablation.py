@@ -19,7 +19,7 @@ import itertools
 import json
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -101,10 +101,16 @@ class RunDefinition:
 
     pipeline: str
     params: dict[str, Any]
+    #: canonical JSON of ``params``, serialised once: every run key of this definition hashes it
+    params_json: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.params_json:
+            object.__setattr__(self, "params_json", json.dumps(self.params, sort_keys=True, separators=(",", ":")))
 
     @property
     def config_key(self) -> str:
-        return _sha256({"pipeline": self.pipeline, "params": self.params})
+        return hashlib.sha256(f"{self.pipeline}|{self.params_json}".encode()).hexdigest()
 
     def run_spec(self, scans: int, threads: int = 1) -> RunSpec:
         if self.pipeline == "kiss_icp":
@@ -129,20 +135,15 @@ class PlannedRun:
     definition: RunDefinition
     scans: int
 
-    @property
+    @cached_property
     def key(self) -> str:
         return run_key(self.definition, self.sequence, self.scans)
 
 
 def run_key(definition: RunDefinition, sequence: SequenceIdentity, scans: int) -> str:
-    return _sha256({
-        "pipeline": definition.pipeline,
-        "params": definition.params,
-        "sequence": sequence.name,
-        "sequence_digest": sequence.digest,
-        "scans": scans,
-        "algorithm_version": ALGORITHM_VERSION,
-    })
+    identity = "|".join((definition.pipeline, definition.params_json, sequence.name, sequence.digest, str(scans),
+                         ALGORITHM_VERSION))
+    return hashlib.sha256(identity.encode()).hexdigest()
 
 
 def parse_spec(data: Any) -> AblationSpec:
@@ -204,10 +205,6 @@ def sequence_identity(name: str) -> SequenceIdentity:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _sha256(data: dict) -> str:
-    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def _label(value: Any) -> str:
@@ -278,7 +275,8 @@ def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, 
         raise SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})") from None
     except ValueError as e:
         raise SpecError("grid", f"{e} ({where})") from None
-    return RunDefinition("lo_core", config.model_dump(mode="json"))
+    # pydantic serialises fields in their declared order: canonical for a given lo-bench version
+    return RunDefinition("lo_core", config.model_dump(mode="json"), config.model_dump_json())
 
 
 def _sequence_names(spec: AblationSpec) -> list[str]:
