@@ -147,6 +147,12 @@ def fill(database_url: str, n_sequences: int, seed: int = 0) -> dict:
                 copy.write("".join(lines))
             runs_inserted += len(run_rows)
             metrics_inserted += len(lines)
+        # what run completion maintains as results arrive (service.crud._add_to_leaderboard), built at once
+        connection.exec_driver_sql(
+            "INSERT INTO leaderboard_cells (metric, config_key, dataset, pipeline, total, count) "
+            "SELECT m.name, r.config_key, r.dataset, MIN(r.pipeline), SUM(m.value), COUNT(*) "
+            "FROM metrics m JOIN runs r ON r.id = m.run_id WHERE r.state = 'done' AND m.value IS NOT NULL "
+            "GROUP BY m.name, r.config_key, r.dataset")
     filled = time.perf_counter()
     with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
         connection.exec_driver_sql("VACUUM ANALYZE")

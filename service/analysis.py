@@ -12,7 +12,7 @@ from collections import defaultdict
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from lo_core.config import PipelineConfig
@@ -86,48 +86,63 @@ def summarise(entries: list[dict]) -> list[dict]:
 
 def leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
                 offset: int = 0) -> dict[str, Any]:
-    """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets.
+    """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets
+    (more datasets covered first; ties by mean value, then key).
 
-    Reads the pre-aggregated cells (one per configuration and dataset) that run completion maintains.
+    Reads the pre-aggregated cells (one per configuration and dataset) that run completion maintains;
+    the ranking and paging happen in SQL, so only the page's cells reach Python.
     """
-    query = select(LeaderboardCell.config_key, LeaderboardCell.pipeline, LeaderboardCell.dataset,
-                   LeaderboardCell.total, LeaderboardCell.count).where(LeaderboardCell.metric == metric)
-    if dataset is not None:
-        query = query.where(LeaderboardCell.dataset == dataset)
-    per_dataset: dict[str, list[tuple[float, str]]] = defaultdict(list)
+    cell = LeaderboardCell
+    where = [cell.metric == metric] + ([cell.dataset == dataset] if dataset is not None else [])
+    means = select(cell.config_key, cell.dataset, (cell.total / cell.count).label("mean")).where(*where).subquery()
+    ranked = select(
+        means.c.config_key, means.c.dataset, means.c.mean,
+        func.row_number().over(partition_by=means.c.dataset, order_by=(means.c.mean, means.c.config_key)).label("rank"),
+    ).subquery()
+    per_config = (
+        select(ranked.c.config_key, func.count().label("datasets"), func.avg(ranked.c.rank).label("mean_rank"),
+               func.avg(ranked.c.mean).label("mean"))
+        .group_by(ranked.c.config_key).subquery()
+    )
+    total = session.scalar(select(func.count()).select_from(per_config))
+    page = session.scalars(
+        select(per_config.c.config_key)
+        .order_by(per_config.c.datasets.desc(), per_config.c.mean_rank, per_config.c.mean, per_config.c.config_key)
+        .limit(limit).offset(offset)
+    ).all()
+    datasets = sorted(session.scalars(select(cell.dataset).where(*where).distinct()).all())
     cells: dict[str, dict[str, dict]] = defaultdict(dict)
     pipelines: dict[str, str] = {}
-    for config_key, pipeline, ds, total, count in session.execute(query).all():
-        mean = total / count
-        per_dataset[ds].append((mean, config_key))
-        cells[config_key][ds] = {"mean": mean, "sequences": count}
-        pipelines[config_key] = pipeline
-    for ds, ranked in per_dataset.items():
-        for rank, (_, key) in enumerate(sorted(ranked), start=1):
-            cells[key][ds]["rank"] = rank
-
-    def order(key: str):
-        row = cells[key].values()
-        return (-len(row), sum(c["rank"] for c in row) / len(row), sum(c["mean"] for c in row) / len(row), key)
-
-    ordered = sorted(cells, key=order)
-    page = ordered[offset : offset + limit]
-    params = dict(session.execute(
-        select(Run.config_key, Run.params).where(Run.config_key.in_(page)).distinct(Run.config_key)
-        if session.get_bind().dialect.name == "postgresql"
-        else select(Run.config_key, Run.params).where(Run.config_key.in_(page)).group_by(Run.config_key)
-    ).all()) if page else {}
+    if page:
+        rows = session.execute(
+            select(cell.config_key, cell.pipeline, cell.dataset, cell.total, cell.count)
+            .where(*where, cell.config_key.in_(page))
+        ).all()
+        rank_of = {(key, ds): int(rank) for key, ds, rank in session.execute(
+            select(ranked.c.config_key, ranked.c.dataset, ranked.c.rank).where(ranked.c.config_key.in_(page)))}
+        for key, pipeline, ds, total_value, count in rows:
+            cells[key][ds] = {"mean": total_value / count, "sequences": count, "rank": rank_of[(key, ds)]}
+            pipelines[key] = pipeline
+    params = _params_of(session, page)
     entries = []
     for position, key in enumerate(page, start=offset + 1):
-        ranks = [c["rank"] for c in cells[key].values()]
+        key_ranks = [c["rank"] for c in cells[key].values()]
         entries.append({
             "position": position, "config_key": key, "pipeline": pipelines[key],
             "label": describe_config(pipelines[key], params.get(key, {})),
-            "mean_rank": sum(ranks) / len(ranks), "datasets": cells[key],
+            "mean_rank": sum(key_ranks) / len(key_ranks), "datasets": cells[key],
             "sequences": sum(c["sequences"] for c in cells[key].values()),
         })
-    return {"metric": metric, "dataset": dataset, "datasets": sorted(per_dataset), "total": len(ordered),
+    return {"metric": metric, "dataset": dataset, "datasets": datasets, "total": total,
             "limit": limit, "offset": offset, "entries": entries}
+
+
+def _params_of(session: Session, keys: list[str]) -> dict[str, dict]:
+    """One run's params per configuration key (equal keys mean equal params)."""
+    if not keys:
+        return {}
+    first = select(func.min(Run.id)).where(Run.config_key.in_(keys)).group_by(Run.config_key)
+    return dict(session.execute(select(Run.config_key, Run.params).where(Run.id.in_(first))).all())
 
 
 def describe_config(pipeline: str, params: dict) -> str:
