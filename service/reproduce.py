@@ -297,6 +297,8 @@ class ExperimentRecord:
     states: dict[str, int]
     seconds: float
     table: dict
+    #: the scan counts its runs had (a sequence shorter than the spec's cap runs in full)
+    scans: list[int] = field(default_factory=list)
 
 
 def paper_specs(sequences: list[str] | None, scans: int | None, metric: str | None, max_runs: int,
@@ -328,10 +330,12 @@ def paper_specs(sequences: list[str] | None, scans: int | None, metric: str | No
 
 def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show_progress: bool,
                     metric: str | None) -> list[ExperimentRecord]:
+    from sqlalchemy import select
+
     from service.analysis import ablation
     from service.core.db import session_factory
     from service.local_runner import run_locally
-    from service.models import Experiment
+    from service.models import Experiment, ExperimentRun, Run
 
     records = []
     for stem, spec in specs.items():
@@ -340,8 +344,11 @@ def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show
         seconds = time.perf_counter() - started
         with session_factory(settings.database_url)() as session:
             table = ablation(session, session.get(Experiment, result.experiment_id), metric or spec.primary_metric)
+            scans = sorted(session.scalars(
+                select(Run.scans).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+                .where(ExperimentRun.experiment_id == result.experiment_id).distinct()))
         records.append(ExperimentRecord(stem, spec, result.experiment_id, result.runs, result.already_known,
-                                        result.states, seconds, table))
+                                        result.states, seconds, table, scans))
     return records
 
 
@@ -372,7 +379,8 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
 
     by_stem = {r.stem: r for r in records}
     sequences = sorted({e["sequence"] for r in records for e in r.table["entries"]})
-    scans = sorted({r.spec.scans for r in records}, key=lambda s: (s is None, s))
+    scans = sorted({n for r in records for n in r.scans})
+    scans_text = (f"{scans[0]}" if len(scans) == 1 else f"{scans[0]} to {scans[-1]}") if scans else "no"
     computed = sum(r.runs - r.already_known for r in records)
     lines = [
         "# The paper's conclusions, reproduced",
@@ -382,8 +390,8 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
         "```",
         "",
         (f"lo-bench {__version__}, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; metric `{metric}`; "
-         f"{len(sequences)} sequences ({', '.join(f'`{s}`' for s in sequences) or 'none'}); at most "
-         f"{', '.join('all' if s is None else str(s) for s in scans)} scans each; "
+         f"{len(sequences)} sequences ({', '.join(f'`{s}`' for s in sequences) or 'none'}); "
+         f"{scans_text} scans per run; "
          f"{total_seconds / 60:.1f} minutes in all; {computed} runs computed, the rest shared between "
          f"experiments or already in the database."),
         "",

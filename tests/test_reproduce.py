@@ -194,6 +194,7 @@ def test_reproduce_writes_one_row_per_conclusion(reproduced):
     # one forest twin only: nothing to compare it with on the structured side, nor handheld motion
     assert verdicts[6] != HELD and verdicts[1] != HELD
     assert re.search(r"median vs none: CV [+-]\d+\.\d%", rows[0])
+    assert "; 6 scans per run;" in text and "A reduced run" in text
     assert "### Time per experiment" in text and "8_window" in text
 
 
