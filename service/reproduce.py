@@ -175,7 +175,8 @@ def claim_curvature(table: dict) -> Finding:
         f"median vs LOAM: scan-line eigen {pct(se)}, nearest-neighbour eigen {pct(nn)}",
         [Condition(f"scan-line eigen within {SIMILAR_PP:g} of LOAM: {pct(se)}", within(se, 0.0)),
          Condition(f"nearest-neighbour eigen within {SIMILAR_PP:g} of LOAM: {pct(nn)}", within(nn, 0.0)),
-         Condition(f"the two eigen methods within {SIMILAR_PP:g} of each other", within(se, nn))])
+         Condition(f"the two eigen methods within {SIMILAR_PP:g} of each other: {pct(se)} vs {pct(nn)}",
+                   within(se, nn))])
 
 
 def _labels(table: dict, axis: str) -> list[str]:
