@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Claim: the leaderboard over 100,000 stored runs answers in under 100 ms (p95).
 
-Fills a throw-away PostgreSQL database directly (SQLAlchemy Core, bulk executemany) with 100,000 done runs:
+Fills a throw-away PostgreSQL database directly (runs by SQLAlchemy Core executemany, metrics by COPY, the
+leaderboard cells as run completion would have kept them) with 100,000 done runs:
 2,000 configurations (1,998 lo_core grid points and kiss-icp with deskew off and on) x 50 sequences over
 7 datasets, each run with the 26 standard metrics (``lo_core.metrics.evaluate_metrics`` names: ATE, and RTE
 at every ``STANDARD_WINDOWS`` window; windows longer than the sequence are NULL, as they are for real runs).
@@ -12,11 +13,13 @@ HTTP with one keep-alive client:
 * ``GET /api/v1/leaderboard?metric=rte_trans_m@10s``;
 * ``GET /api/v1/leaderboard?metric=rte_trans_m@10s&dataset=...`` (cycling over the datasets);
 
-``--requests`` each after a warm-up, reporting p50/p95/p99. In-process it then splits one leaderboard
-answer into its SQL and its Python, and prints ``EXPLAIN (ANALYZE, BUFFERS)`` of the exact SQL
-``service.analysis.leaderboard`` sends (captured from the engine, not retyped).
+``--requests`` each after a warm-up, reporting p50/p95/p99. Then it runs ``EXPLAIN (ANALYZE, BUFFERS)`` on
+each statement ``service.analysis.leaderboard`` sends (captured from the engine, not retyped), and compares
+in-process ``analysis.leaderboard`` with a proposal (``one_pass_leaderboard``: one ranked pass over the
+cells) and with aggregating all runs per request (how it worked before the pre-aggregated cells),
+checking all three give the same answer.
 
-    python bench/leaderboard.py                 # ~3 min on 2 cores (most of it filling the database)
+    python bench/leaderboard.py                 # ~3-4 min on 2 cores (half of it filling the database)
     python bench/leaderboard.py --requests 500
 
 Exits 1 if the p95 of either leaderboard request is 100 ms or more.
@@ -219,46 +222,27 @@ def explain(engine, statement: str, parameters) -> str:
         raw.close()
 
 
-# ------------------------------------------------------------------ prototypes of the proposed fix
-# Not used by the service: measured here so the proposal comes with numbers.
-
-#: a covering index: the leaderboard reads runs' (id, config_key, pipeline, dataset) without the wide heap rows
-COVERING_INDEX = "CREATE INDEX ix_runs_leaderboard ON runs (state, dataset) INCLUDE (config_key, pipeline, id)"
-#: per (metric, dataset, configuration) the sum and count of the runs' values: what complete_run would upsert
-CELLS_TABLE = """
-CREATE TABLE leaderboard_cells AS
-SELECT m.name AS metric, r.dataset, r.config_key, min(r.pipeline) AS pipeline,
-       sum(m.value) AS total, count(m.value) AS sequences
-FROM runs r JOIN metrics m ON m.run_id = r.id
-WHERE r.state = 'done' AND m.value IS NOT NULL
-GROUP BY m.name, r.dataset, r.config_key;
-ALTER TABLE leaderboard_cells ADD PRIMARY KEY (metric, dataset, config_key);
-"""
+# ------------------------------------------------------------------ the baseline: aggregating runs per request
 
 
-def prototype_leaderboard(session, metric: str, dataset: str | None = None, limit: int = 50, offset: int = 0,
-                          cells_table: bool = False) -> dict:
-    """``analysis.leaderboard`` with the rows fetched at once and the ranking in plain Python floats (no
-    ``np.mean`` per configuration), over the current join or over the pre-aggregated ``leaderboard_cells``;
-    the same answer."""
+def aggregated_per_request(session, metric: str, dataset: str | None = None, limit: int = 50,
+                           offset: int = 0) -> dict:
+    """The leaderboard as it was computed before the pre-aggregated cells (7c1a6fa): every request joins
+    and groups all done runs' metrics. Already the better form of it (one fetchall, ranking in plain
+    floats), kept to measure what the cells save; it gives the same answer (checked)."""
     from collections import defaultdict
 
     from sqlalchemy import text
 
     from service.analysis import describe_config
 
-    if cells_table:
-        sql = ("SELECT config_key, pipeline, dataset, total / sequences, sequences FROM leaderboard_cells "
-               "WHERE metric = :metric" + (" AND dataset = :dataset" if dataset is not None else ""))
-    else:
-        sql = ("SELECT r.config_key, r.pipeline, r.dataset, avg(m.value), count(*) FROM runs r "
-               "JOIN metrics m ON m.run_id = r.id WHERE m.name = :metric AND m.value IS NOT NULL "
-               "AND r.state = 'done'" + (" AND r.dataset = :dataset" if dataset is not None else "")
-               + " GROUP BY r.config_key, r.pipeline, r.dataset")
+    sql = ("SELECT r.config_key, r.pipeline, r.dataset, avg(m.value), count(*) FROM runs r "
+           "JOIN metrics m ON m.run_id = r.id WHERE m.name = :metric AND m.value IS NOT NULL "
+           "AND r.state = 'done'" + (" AND r.dataset = :dataset" if dataset is not None else "")
+           + " GROUP BY r.config_key, r.pipeline, r.dataset")
     per_dataset: dict[str, list] = defaultdict(list)
     cells: dict[str, dict] = defaultdict(dict)
     pipelines = {}
-    # .all(): one fetchall; iterating the result fetches row by row (a psycopg call per row)
     for key, pipeline, ds, mean, count in session.execute(text(sql), {"metric": metric, "dataset": dataset}).all():
         per_dataset[ds].append((mean, key))
         cells[key][ds] = {"mean": mean, "sequences": count}
@@ -289,54 +273,59 @@ def prototype_leaderboard(session, metric: str, dataset: str | None = None, limi
             "limit": limit, "offset": offset, "entries": entries}
 
 
-RANKED_PAGE = """
+def one_pass_sql(dataset: str | None) -> str:
+    """The whole ranking in one statement over the cells: total, page, the page's ranks and the datasets,
+    with the means and mean ranks in float8 (``total / count`` and ``avg(rank)`` are numeric otherwise)."""
+    where = "metric = :metric" + (" AND dataset = :dataset" if dataset is not None else "")
+    return f"""
 WITH cells AS (
-    SELECT config_key, pipeline, dataset, total / sequences AS mean, sequences FROM leaderboard_cells
-    WHERE metric = :metric AND (CAST(:dataset AS varchar) IS NULL OR dataset = :dataset)
+    SELECT config_key, pipeline, dataset, total / count::float8 AS mean, total, count
+    FROM leaderboard_cells WHERE {where}
 ), ranked AS (
     SELECT *, row_number() OVER (PARTITION BY dataset ORDER BY mean, config_key) AS rank FROM cells
 ), ordered AS (
-    SELECT config_key, count(*) OVER () AS total,
-           row_number() OVER (ORDER BY count(*) DESC, avg(rank), avg(mean), config_key) AS position
+    SELECT config_key, count(*) OVER () AS configurations,
+           row_number() OVER (ORDER BY count(*) DESC, avg(rank::float8), avg(mean), config_key) AS position
     FROM ranked GROUP BY config_key
 )
-SELECT ordered.position, ordered.total, ranked.config_key, ranked.pipeline, ranked.dataset, ranked.mean,
-       ranked.sequences, ranked.rank
-FROM ordered JOIN ranked USING (config_key)
-WHERE ordered.position > :offset AND ordered.position <= :offset + :limit
-ORDER BY ordered.position
+SELECT o.position, o.configurations, r.config_key, r.pipeline, r.dataset, r.total, r.count, r.rank,
+       (SELECT array_agg(DISTINCT dataset) FROM cells) AS datasets
+FROM ordered o JOIN ranked r USING (config_key)
+WHERE o.position > :offset AND o.position <= :offset + :limit
+ORDER BY o.position
 """
 
 
-def prototype_sql_ranked(session, metric: str, dataset: str | None = None, limit: int = 50, offset: int = 0) -> dict:
-    """Over ``leaderboard_cells``, ranking and paging in SQL (window functions): only the page's cells
-    come back to Python."""
+def one_pass_leaderboard(session, metric: str, dataset: str | None = None, limit: int = 50, offset: int = 0) -> dict:
+    """A proposal for ``analysis.leaderboard`` (not used by the service): the same answer from one ranked
+    pass over the cells instead of three (count, page, ranks of the page) plus a DISTINCT."""
     from sqlalchemy import text
 
-    from service.analysis import describe_config
+    from service.analysis import _params_of, describe_config
 
-    rows = session.execute(text(RANKED_PAGE), {"metric": metric, "dataset": dataset, "limit": limit,
-                                               "offset": offset}).all()
-    datasets = session.scalars(text("SELECT DISTINCT dataset FROM leaderboard_cells WHERE metric = :metric"
-                                    + (" AND dataset = :dataset" if dataset is not None else "")),
-                               {"metric": metric, "dataset": dataset}).all()
-    total = rows[0].total if rows else session.scalar(text(
-        "SELECT count(DISTINCT config_key) FROM leaderboard_cells WHERE metric = :metric"
-        + (" AND dataset = :dataset" if dataset is not None else "")), {"metric": metric, "dataset": dataset})
+    rows = session.execute(text(one_pass_sql(dataset)), {"metric": metric, "dataset": dataset, "limit": limit,
+                                                         "offset": offset}).all()
+    if rows:
+        total, datasets = rows[0].configurations, sorted(rows[0].datasets)
+    else:  # a page past the end: the count and the datasets on their own
+        where = "metric = :metric" + (" AND dataset = :dataset" if dataset is not None else "")
+        total, datasets = session.execute(text(
+            f"SELECT count(DISTINCT config_key), array_agg(DISTINCT dataset) FROM leaderboard_cells WHERE {where}"),
+            {"metric": metric, "dataset": dataset}).one()
+        datasets = sorted(datasets or [])
     page: dict[str, dict] = {}
     for r in rows:
         entry = page.setdefault(r.config_key, {"position": r.position, "config_key": r.config_key,
                                                "pipeline": r.pipeline, "datasets": {}})
-        entry["datasets"][r.dataset] = {"mean": r.mean, "sequences": r.sequences, "rank": r.rank}
-    params = dict(session.execute(text("SELECT DISTINCT ON (config_key) config_key, params FROM runs "
-                                       "WHERE config_key = ANY(:keys)"), {"keys": list(page)}).all()) if page else {}
+        entry["datasets"][r.dataset] = {"mean": r.total / r.count, "sequences": r.count, "rank": r.rank}
+    params = _params_of(session, list(page))
     entries = []
     for key, entry in page.items():
         mine = entry["datasets"].values()
         entries.append({**entry, "label": describe_config(entry["pipeline"], params.get(key, {})),
                         "mean_rank": sum(c["rank"] for c in mine) / len(mine),
                         "sequences": sum(c["sequences"] for c in mine)})
-    return {"metric": metric, "dataset": dataset, "datasets": sorted(datasets), "total": total, "limit": limit,
+    return {"metric": metric, "dataset": dataset, "datasets": datasets, "total": total, "limit": limit,
             "offset": offset, "entries": entries}
 
 
@@ -353,51 +342,46 @@ def same_board(a: dict, b: dict) -> bool:
     return True
 
 
-def prototypes(database_url: str, repeats: int) -> list[list]:
-    """In-process p50/p95 of the current function and of each step of the proposal, all and one dataset."""
+def reference_total(session) -> int:
     from service.analysis import leaderboard
-    from service.core.db import engine_for, session_factory
 
-    engine = engine_for(database_url)
-    sessions = session_factory(database_url)
-    datasets = [None, *DATASETS]
+    return leaderboard(session, METRIC, offset=10_000)["total"]
+
+
+def in_process(database_url: str, repeats: int) -> list[list]:
+    """p50/p95 of ``analysis.leaderboard``, of the one-pass proposal and of the per-request aggregation,
+    with no HTTP; all three give the same answers (checked)."""
+    from service.analysis import leaderboard
+    from service.core.db import session_factory
+
     rows = []
-    with sessions() as session:
-        def measure(label, function, **kw):
+    with session_factory(database_url)() as session:
+        for ds in (None, *DATASETS):
+            reference = leaderboard(session, METRIC, dataset=ds)
+            for label, other in (("the per-request aggregation", aggregated_per_request),
+                                 ("the one-pass proposal", one_pass_leaderboard)):
+                if not same_board(reference, other(session, METRIC, ds)):
+                    raise RuntimeError(f"{label} answers differently for dataset {ds}")
+        if one_pass_leaderboard(session, METRIC, offset=10_000)["total"] != reference_total(session):
+            raise RuntimeError("the one-pass proposal counts configurations differently past the last page")
+        for label, function in (("`analysis.leaderboard` (cells, ranked in SQL)", leaderboard),
+                                ("proposal: one ranked pass over the cells (`one_pass_leaderboard`)",
+                                 one_pass_leaderboard),
+                                ("aggregating the runs per request (before 7c1a6fa)", aggregated_per_request)):
             for name, args in (("all datasets", [None]), ("dataset=...", list(DATASETS))):
-                stats = time_calls(lambda ds: function(session, METRIC, dataset=ds, **kw), repeats, args)
+                stats = time_calls(lambda ds, f=function: f(session, METRIC, dataset=ds), repeats, args)
                 rows.append([label, name, f"{stats['p50']:.0f}", f"{stats['p95']:.0f}"])
                 svc.log(f"{label}, {name}: p50 {stats['p50']:.0f} ms, p95 {stats['p95']:.0f} ms")
-
-        reference = {ds: leaderboard(session, METRIC, dataset=ds) for ds in datasets}
-        measure("current `analysis.leaderboard`", leaderboard)
-        measure("fetchall + plain floats (query unchanged)", prototype_leaderboard)
-        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.exec_driver_sql(COVERING_INDEX)
-            connection.exec_driver_sql("VACUUM ANALYZE runs")
-        session.rollback()
-        measure("current + covering index on runs", leaderboard)
-        measure("fetchall + plain floats + covering index", prototype_leaderboard)
-        session.rollback()  # DROP INDEX waits for this session's open transaction otherwise
-        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
-            connection.exec_driver_sql("DROP INDEX ix_runs_leaderboard")
-            start = time.perf_counter()
-            for statement in CELLS_TABLE.strip().split(";\n"):
-                connection.exec_driver_sql(statement)
-            connection.exec_driver_sql("VACUUM ANALYZE leaderboard_cells")
-            build_s = time.perf_counter() - start
-        session.rollback()
-        svc.log(f"leaderboard_cells built from 100,000 runs in {build_s:.1f} s")
-        measure("fetchall + plain floats + pre-aggregated `leaderboard_cells`", prototype_leaderboard, cells_table=True)
-        measure("pre-aggregated `leaderboard_cells`, ranked and paged in SQL", prototype_sql_ranked)
-        candidates = {"plain floats": prototype_leaderboard,
-                      "leaderboard_cells": lambda *a: prototype_leaderboard(*a, cells_table=True),
-                      "ranked in SQL": prototype_sql_ranked}
-        for ds in datasets:
-            for label, candidate in candidates.items():
-                if not same_board(reference[ds], candidate(session, METRIC, ds)):
-                    raise RuntimeError(f"prototype {label!r} answers differently for dataset {ds}")
     return rows
+
+
+def explained(engine, statements: list[tuple[str, dict]]) -> tuple[list[list], str]:
+    """Execution time of each statement (EXPLAIN ANALYZE), and the plan of the slowest."""
+    plans = [explain(engine, *statement) for statement in statements]
+    times = [float(plan.rsplit("Execution Time:", 1)[1].split()[0]) for plan in plans]
+    rows = [[" ".join(statement.split())[:90] + ("..." if len(" ".join(statement.split())) > 90 else ""),
+             f"{ms:.1f}"] for (statement, _), ms in zip(statements, times)]
+    return rows, plans[max(range(len(times)), key=times.__getitem__)]
 
 
 def main(argv=None) -> int:
@@ -405,7 +389,8 @@ def main(argv=None) -> int:
     parser.add_argument("--requests", type=int, default=200, help="HTTP requests per measured URL")
     parser.add_argument("--sequences", type=int, default=50, help="sequences (x 2,000 configurations = runs)")
     parser.add_argument("--repeats", type=int, default=30, help="in-process calls per prototype measurement")
-    parser.add_argument("--no-prototypes", action="store_true", help="skip the in-process prototypes of the fix")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="skip the in-process comparison with aggregating the runs per request")
     args = parser.parse_args(argv)
     import httpx
 
@@ -435,9 +420,9 @@ def main(argv=None) -> int:
         with session_factory(database_url)() as session:
             statements = captured_sql(engine, lambda: leaderboard(session, METRIC))
             statements_ds = captured_sql(engine, lambda: leaderboard(session, METRIC, dataset=DATASETS[2]))
-        plan = explain(engine, *statements[0])
-        plan_ds = explain(engine, *statements_ds[0])
-        rows = [] if args.no_prototypes else prototypes(database_url, args.repeats)
+        sql_rows, plan = explained(engine, statements)
+        sql_rows_ds, plan_ds = explained(engine, statements_ds)
+        rows = [] if args.no_baseline else in_process(database_url, args.repeats)
         svc.dispose_engine(database_url)
 
     print(f"\n{filled['runs']:,} done runs ({filled['configurations']:,} configurations x {filled['sequences']} "
@@ -450,13 +435,17 @@ def main(argv=None) -> int:
     print(svc.table(["request", "n", "p50", "p95", "p99", "max"],
                     [[k, v["n"], f"{v['p50']:.1f}", f"{v['p95']:.1f}", f"{v['p99']:.1f}", f"{v['max']:.1f}"]
                      for k, v in http.items()]))
-    print("\nEXPLAIN (ANALYZE, BUFFERS) of the leaderboard's query, all datasets:\n")
+    print("\nthe statements of one leaderboard answer (all datasets), EXPLAIN ANALYZE execution times:\n")
+    print(svc.table(["statement", "ms"], sql_rows))
+    print(f"\n... with dataset={DATASETS[2]}:\n")
+    print(svc.table(["statement", "ms"], sql_rows_ds))
+    print("\nEXPLAIN (ANALYZE, BUFFERS) of the slowest statement, all datasets:\n")
     print(plan)
     print(f"\n... and with dataset={DATASETS[2]}:\n")
     print(plan_ds)
     if rows:
-        print(f"\nin-process (no HTTP), {args.repeats} calls each, ms; the prototypes are proposals, not the service:\n")
-        print(svc.table(["variant", "request", "p50", "p95"], rows))
+        print(f"\nin-process (no HTTP), {args.repeats} calls each, ms:\n")
+        print(svc.table(["leaderboard", "request", "p50", "p95"], rows))
     worst = max(v["p95"] for k, v in http.items() if "leaderboard" in k)
     ok = worst < CLAIM_MS
     print(f"\nclaim 'the leaderboard over 100,000 stored runs answers in under {CLAIM_MS:.0f} ms (p95)': "

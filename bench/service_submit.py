@@ -13,11 +13,10 @@ token, then POSTs, in one run:
 After each answer it waits for the background enqueue to drain (the broker's queue length reaching the
 expected count), checks that the experiment's runs are all ``queued`` in the database and that the broker
 holds a message for every one of them. Finally, in-process on the same database, it splits a 10,000-run
-submission into its parts (expand, store, enqueue) and times two proposed replacements of
-``crud.submit_experiment`` side by side with the current one (``minimal_fix_submit``,
-``prototype_submit``; the service does not use them).
+submission into its parts (expand, store, enqueue), side by side with a COPY-based prototype of the store
+(``prototype_copy_submit``; the service does not use it).
 
-    python bench/service_submit.py              # ~3-4 min on 2 cores (while the claim fails)
+    python bench/service_submit.py              # ~1-2 min on 2 cores
     python bench/service_submit.py --repeats 5
 
 Exits 1 if the median 10,000-run answer takes 2 s or more, or a check fails.
@@ -94,94 +93,27 @@ def check_queued(database_url: str, experiment_id: int, runs: int, broker_ids: s
         raise RuntimeError(f"experiment {experiment_id}: {len(missing)} runs have no broker message")
 
 
-def minimal_fix_submit(session, spec, planned):
-    """The smallest proposed change to ``crud.submit_experiment``, measured here (the service does not use it):
-    each run key computed once, and rows passed as executemany parameters,
-    ``session.execute(insert(Run).on_conflict_do_nothing(...), rows)``, instead of
-    ``insert(Run).values(chunk)``: SQLAlchemy then compiles one cached statement and batches the rows itself
-    ("insertmanyvalues"), on PostgreSQL and SQLite alike. Otherwise the same code, the same rows."""
-    from sqlalchemy import select, update
+def prototype_copy_submit(session, spec, planned):
+    """A possible next step for ``crud.submit_experiment`` on PostgreSQL, measured here (the service does not
+    use it): the same rows, keys and answer, but the runs and members go in by COPY (the runs through a
+    temporary table and one ``INSERT ... SELECT ... ON CONFLICT DO NOTHING RETURNING``), with each
+    definition's ``params_json`` stored as it is instead of SQLAlchemy encoding ``params`` again per row."""
+    import json
 
-    from service.models import Experiment, ExperimentRun, Run, RunState, utcnow
+    from service.models import Experiment, utcnow
 
     experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
     session.add(experiment)
     session.flush()
     keyed = [(p.key, p) for p in planned]
-    unique = dict(keyed)
-    existing = crud_ids_by_key(session, list(unique))
-    rows = [
-        {"key": key, "pipeline": p.definition.pipeline, "params": p.definition.params,
-         "config_key": p.definition.config_key, "sequence": p.sequence.name, "dataset": p.sequence.dataset,
-         "sequence_digest": p.sequence.digest, "scans": p.scans, "algorithm_version": _algorithm_version(),
-         "state": RunState.queued, "attempts": 0, "enqueues": 1, "scans_done": 0, "created_at": utcnow()}
-        for key, p in unique.items() if key not in existing
-    ]
-    if rows:
-        session.execute(crud_insert(session, Run).on_conflict_do_nothing(index_elements=["key"]), rows)
-    ids = crud_ids_by_key(session, list(unique))
-    new_ids = [ids[k] for k in unique if k not in existing]
-    retry = session.execute(
-        update(Run).where(Run.id.in_(list(existing.values())), Run.state.in_([RunState.failed, RunState.cancelled]))
-        .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
-                scans_done=0, heartbeat_at=None).returning(Run.id, Run.enqueues)
-    ).all() if existing else []
-    session.execute(crud_insert(session, ExperimentRun), [
-        {"experiment_id": experiment.id, "variant": p.variant, "sequence": p.sequence.name, "point": p.point,
-         "run_id": ids[key]} for key, p in keyed])
-    enqueues = dict(session.execute(select(Run.id, Run.enqueues).where(Run.id.in_(new_ids))).all()) if new_ids else {}
-    session.commit()
-    return experiment, len(unique), len(existing), [(i, enqueues.get(i, 1)) for i in new_ids] + [tuple(r) for r in retry]
-
-
-def crud_ids_by_key(session, keys):
-    from service import crud
-
-    return crud._ids_by_key(session, keys)
-
-
-def crud_insert(session, model):
-    from service import crud
-
-    return crud._insert(session, model)
-
-
-def prototype_submit(session, spec, planned):
-    """A proposal for ``crud.submit_experiment`` on PostgreSQL, measured here (the service does not use it).
-
-    Same rows, same keys, same answer; the differences: each definition's params are JSON-encoded once and
-    its config key and run keys hashed from that text (the current code re-encodes params for every key,
-    and computes every run key twice); runs and members go in by COPY into a temporary table and one
-    ``INSERT ... SELECT ... ON CONFLICT DO NOTHING RETURNING`` (the current multi-row ``insert().values(chunk)``
-    makes SQLAlchemy compile a new 28,000-parameter statement per 2,000 rows, uncached).
-    """
-    import hashlib
-    import json
-
-    from service.models import Experiment, utcnow
-
-    def sha(text: str) -> str:
-        return hashlib.sha256(text.encode()).hexdigest()
-
-    experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
-    session.add(experiment)
-    session.flush()
-    encoded: dict[int, tuple[str, str]] = {}
-    runs: dict[str, tuple] = {}
-    member_keys = []
-    version = json.dumps(_algorithm_version())
-    for p in planned:
+    config_keys: dict[int, str] = {}
+    runs = {}
+    for key, p in keyed:
         d = p.definition
-        if id(d) not in encoded:  # sort_keys JSON of {"params", "pipeline"}: identical to run_key's hashing input
-            params = json.dumps(d.params, sort_keys=True, separators=(",", ":"))
-            encoded[id(d)] = (params, sha(f'{{"params":{params},"pipeline":{json.dumps(d.pipeline)}}}'))
-        params, config_key = encoded[id(d)]
-        key = sha(f'{{"algorithm_version":{version},"params":{params},"pipeline":{json.dumps(d.pipeline)},'
-                  f'"scans":{p.scans},"sequence":{json.dumps(p.sequence.name)},'
-                  f'"sequence_digest":{json.dumps(p.sequence.digest)}}}')
-        member_keys.append(key)
-        runs.setdefault(key, (key, d.pipeline, params, config_key, p.sequence.name, p.sequence.dataset,
-                              p.sequence.digest, p.scans))
+        if id(d) not in config_keys:
+            config_keys[id(d)] = d.config_key
+        runs.setdefault(key, (key, d.pipeline, d.params_json, config_keys[id(d)], p.sequence.name,
+                              p.sequence.dataset, p.sequence.digest, p.scans))
     with session.connection().connection.driver_connection.cursor() as cursor:
         cursor.execute("CREATE TEMP TABLE incoming (key varchar(64), pipeline varchar(32), params json, "
                        "config_key varchar(64), sequence varchar(200), dataset varchar(100), "
@@ -206,17 +138,10 @@ def prototype_submit(session, spec, planned):
         cursor.execute("SELECT key, id FROM incoming JOIN runs USING (key)")
         ids = dict(cursor.fetchall())
         with cursor.copy("COPY experiment_runs (experiment_id, variant, sequence, point, run_id) FROM STDIN") as copy:
-            for p, key in zip(planned, member_keys):
+            for key, p in keyed:
                 copy.write_row((experiment.id, p.variant, p.sequence.name, json.dumps(p.point), ids[key]))
     session.commit()
-    return experiment, len(runs), known, to_enqueue, member_keys
-
-
-def checked_prototype_submit(session, spec, planned):
-    *answer, keys = prototype_submit(session, spec, planned)
-    if keys != [p.key for p in planned]:
-        raise RuntimeError("the prototype's run keys differ from ablation.run_key")
-    return answer
+    return experiment, len(runs), known, to_enqueue
 
 
 def _algorithm_version() -> str:
@@ -225,10 +150,10 @@ def _algorithm_version() -> str:
     return __version__
 
 
-def in_process_breakdown(database_url: str) -> list[list[str]]:
-    """Fresh 10,000-run submissions timed part by part in this process: the current ``submit_experiment``,
-    the minimal fix and the COPY prototype above, each on new runs, then each again with all runs known
-    (after a warm-up expansion, as a warm server has it)."""
+def in_process_breakdown(database_url: str) -> tuple[list[list[str]], list[str]]:
+    """Fresh 10,000-run submissions timed part by part in this process: ``crud.submit_experiment`` and the
+    COPY prototype above, each on new runs and then again with all runs known (after a warm-up expansion,
+    as a warm server has it)."""
     from sqlalchemy import func, select
 
     from service import crud, queue
@@ -238,19 +163,16 @@ def in_process_breakdown(database_url: str) -> list[list[str]]:
 
     sessions = session_factory(database_url)
     expand(parse_spec(spec("warm", 1, 10)), 10_000)
+
     def current(session, parsed, planned):
         r = crud.submit_experiment(session, parsed, planned)
         return r.experiment, r.runs, r.already_known, r.to_enqueue
 
-    variants = {
-        "current": current,
-        "minimal fix": minimal_fix_submit,
-        "COPY prototype": checked_prototype_submit,
-    }
+    variants = {"`crud.submit_experiment`": current, "COPY prototype": prototype_copy_submit}
     expand_s, new_s, known_s, enqueue_s = {}, {}, {}, None
     for i, (label, submit) in enumerate(variants.items()):
         start = time.perf_counter()
-        parsed = parse_spec(spec(f"breakdown-{label}", 4, 900 + i))
+        parsed = parse_spec(spec(f"breakdown-{i}", 4, 900 + i))
         planned = expand(parsed, 10_000)
         expand_s[label] = time.perf_counter() - start
         with sessions() as session:
@@ -274,8 +196,9 @@ def in_process_breakdown(database_url: str) -> list[list[str]]:
     return [
         ["parse + expand (`ablation.expand`)", *(f"{expand_s[k]:.2f}" for k in variants)],
         ["store 10,000 new runs", *(f"{new_s[k]:.2f}" for k in variants)],
+        ["expand + store (the answer's work)", *(f"{expand_s[k] + new_s[k]:.2f}" for k in variants)],
         ["store again, all 10,000 known", *(f"{known_s[k]:.2f}" for k in variants)],
-        ["enqueue 10,000 messages (after the answer)", f"{enqueue_s:.2f}", "(same)", "(same)"],
+        ["enqueue 10,000 messages (after the answer)", f"{enqueue_s:.2f}", "(same)"],
     ], list(variants)
 
 
@@ -327,7 +250,7 @@ def main(argv=None) -> int:
     print(f"\n10,000 runs: median answer {median * 1000:.0f} ms (each: {', '.join(f'{a * 1000:.0f}' for a in answers)}), "
           f"{median / per100:.1f}x the 100-run answer; all-known resubmission {again * 1000:.0f} ms; "
           f"background enqueue drains in {statistics.median(drains):.2f} s (median)")
-    print("\nwhere a 10,000-run submission spends its time (in-process, same database), and the prototype:\n")
+    print("\nwhere a 10,000-run submission spends its time (in-process, same database), and a COPY prototype:\n")
     print(svc.table(["part", *(f"{v} s" for v in breakdown[1])], breakdown[0]))
     ok = median < CLAIM_S
     print(f"\nclaim 'a 10,000-run spec answers in under {CLAIM_S:.0f} s': {'HOLDS' if ok else 'FAILS'} "

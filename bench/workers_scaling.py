@@ -81,15 +81,23 @@ def run_stats(database_url: str, experiment_id: int) -> dict:
                 "workers": len({r.worker for r in runs})}
 
 
-def wait_done(database_url: str, experiment_id: int, timeout_s: float, poll_s: float = 0.1) -> None:
+def wait_done(database_url: str, experiment_id: int, timeout_s: float, broker_url: str | None = None,
+              poll_s: float = 0.1, stall_s: float = 20.0) -> None:
     from service import crud
     from service.core.db import session_factory
 
     deadline = time.monotonic() + timeout_s
+    idle_since = None
     with session_factory(database_url)() as session:
         while True:
             counts = crud.progress_counts(session, experiment_id)
             session.rollback()  # a fresh snapshot next time
+            # queued runs, none running and no message left: nothing will ever run them (no reconciler here)
+            idle = broker_url and counts["queued"] and not counts["running"] and not svc.queue_length(broker_url)
+            idle_since = (idle_since or time.monotonic()) if idle else None
+            if idle_since and time.monotonic() - idle_since > stall_s:
+                raise RuntimeError(f"experiment {experiment_id}: {counts['queued']} runs queued with no broker message "
+                                   f"for {stall_s:.0f} s: did another process flush or consume {broker_url}?")
             finished = counts["done"] + counts["failed"] + counts["cancelled"]
             if finished == counts["total"]:
                 if counts["done"] != counts["total"]:
@@ -120,14 +128,14 @@ def celery_pass(workers: int, two_as: str, args, cache_dir: Path, tmp: Path) -> 
                     stack.callback(svc.stop, process, 60)
                 start = time.perf_counter()
                 _, warm = svc.submit_spec(client, url, token, grid_spec(f"{label}-warm", 2, args.scans, 19))
-                wait_done(database_url, warm["id"], args.timeout)
+                wait_done(database_url, warm["id"], args.timeout, broker_url)
                 svc.log(f"{label}: workers up and warm after {time.perf_counter() - start:.1f} s "
                         f"(load {svc.load_average()})")
                 load_before = svc.load_average()
                 cpu, busy = sum(svc.process_tree_cpu_s(p.pid) for p in processes), svc.machine_busy_s()
                 start = time.perf_counter()
                 _, answer = svc.submit_spec(client, url, token, grid_spec(f"{label}-grid", args.runs, args.scans))
-                wait_done(database_url, answer["id"], args.timeout)
+                wait_done(database_url, answer["id"], args.timeout, broker_url)
                 wall = time.perf_counter() - start
                 cpu = sum(svc.process_tree_cpu_s(p.pid) for p in processes) - cpu
                 busy = svc.machine_busy_s() - busy
