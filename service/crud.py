@@ -17,7 +17,6 @@ from sqlalchemy.orm import Session
 
 from service.ablation import AblationSpec, PlannedRun
 from service.models import (
-    FINAL_STATES,
     Experiment,
     ExperimentRun,
     LeaderboardCell,
@@ -243,10 +242,6 @@ def progress_counts(session: Session, experiment_id: int) -> dict[str, int]:
         counts[RunState(state).value] = n
     counts["total"] = sum(counts[s.value] for s in RunState)
     return counts
-
-
-def is_final(state: RunState) -> bool:
-    return RunState(state) in FINAL_STATES
 
 
 def _ids_by_key(session: Session, keys: list[str]) -> dict[str, int]:

@@ -41,8 +41,6 @@ class RunState(str, enum.Enum):
     cancelled = "cancelled"
 
 
-FINAL_STATES = (RunState.done, RunState.failed, RunState.cancelled)
-
 
 class Experiment(Base):
     __tablename__ = "experiments"
