@@ -13,8 +13,8 @@ token, then POSTs, in one run:
 After each answer it waits for the background enqueue to drain (the broker's queue length reaching the
 expected count), checks that the experiment's runs are all ``queued`` in the database and that the broker
 holds a message for every one of them. Finally, in-process on the same database, it splits a 10,000-run
-submission into its parts (expand, store, enqueue), side by side with a COPY-based prototype of the store
-(``prototype_copy_submit``; the service does not use it).
+submission into its parts (expand, store, enqueue), on that PostgreSQL database (runs stored by COPY) and side
+by side on SQLite (the embedded default, runs stored by executemany).
 
     python bench/service_submit.py              # ~1-2 min on 2 cores
     python bench/service_submit.py --repeats 5
@@ -93,113 +93,53 @@ def check_queued(database_url: str, experiment_id: int, runs: int, broker_ids: s
         raise RuntimeError(f"experiment {experiment_id}: {len(missing)} runs have no broker message")
 
 
-def prototype_copy_submit(session, spec, planned):
-    """A possible next step for ``crud.submit_experiment`` on PostgreSQL, measured here (the service does not
-    use it): the same rows, keys and answer, but the runs and members go in by COPY (the runs through a
-    temporary table and one ``INSERT ... SELECT ... ON CONFLICT DO NOTHING RETURNING``), with each
-    definition's ``params_json`` stored as it is instead of SQLAlchemy encoding ``params`` again per row."""
-    import json
-
-    from service.models import Experiment, utcnow
-
-    experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
-    session.add(experiment)
-    session.flush()
-    keyed = [(p.key, p) for p in planned]
-    config_keys: dict[int, str] = {}
-    runs = {}
-    for key, p in keyed:
-        d = p.definition
-        if id(d) not in config_keys:
-            config_keys[id(d)] = d.config_key
-        runs.setdefault(key, (key, d.pipeline, d.params_json, config_keys[id(d)], p.sequence.name,
-                              p.sequence.dataset, p.sequence.digest, p.scans))
-    with session.connection().connection.driver_connection.cursor() as cursor:
-        cursor.execute("CREATE TEMP TABLE incoming (key varchar(64), pipeline varchar(32), params json, "
-                       "config_key varchar(64), sequence varchar(200), dataset varchar(100), "
-                       "sequence_digest varchar(64), scans int) ON COMMIT DROP")
-        with cursor.copy("COPY incoming FROM STDIN") as copy:
-            for row in runs.values():
-                copy.write_row(row)
-        cursor.execute("SELECT count(*) FROM incoming JOIN runs USING (key)")
-        known = cursor.fetchone()[0]
-        cursor.execute(
-            "INSERT INTO runs (key, pipeline, params, config_key, sequence, dataset, sequence_digest, scans, "
-            "algorithm_version, state, attempts, enqueues, scans_done, created_at) "
-            "SELECT key, pipeline, params, config_key, sequence, dataset, sequence_digest, scans, %s, 'queued', "
-            "0, 1, 0, %s FROM incoming ON CONFLICT (key) DO NOTHING RETURNING id, enqueues",
-            (_algorithm_version(), utcnow()))
-        to_enqueue = cursor.fetchall()
-        cursor.execute(
-            "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
-            "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming "
-            "WHERE runs.key = incoming.key AND runs.state IN ('failed', 'cancelled') RETURNING runs.id, runs.enqueues")
-        to_enqueue += cursor.fetchall()
-        cursor.execute("SELECT key, id FROM incoming JOIN runs USING (key)")
-        ids = dict(cursor.fetchall())
-        with cursor.copy("COPY experiment_runs (experiment_id, variant, sequence, point, run_id) FROM STDIN") as copy:
-            for key, p in keyed:
-                copy.write_row((experiment.id, p.variant, p.sequence.name, json.dumps(p.point), ids[key]))
-    session.commit()
-    return experiment, len(runs), known, to_enqueue
-
-
-def _algorithm_version() -> str:
-    from lo_core import __version__
-
-    return __version__
-
-
-def in_process_breakdown(database_url: str) -> tuple[list[list[str]], list[str]]:
-    """Fresh 10,000-run submissions timed part by part in this process: ``crud.submit_experiment`` and the
-    COPY prototype above, each on new runs and then again with all runs known (after a warm-up expansion,
-    as a warm server has it)."""
+def in_process_breakdown(database_url: str, sqlite_url: str) -> tuple[list[list[str]], list[str]]:
+    """Fresh 10,000-run submissions timed part by part in this process, on PostgreSQL (runs stored by COPY)
+    and side by side on SQLite (the embedded default, stored by executemany): new runs, then again with all
+    runs known (after a warm-up expansion, as a warm server has it)."""
     from sqlalchemy import func, select
 
     from service import crud, queue
     from service.ablation import expand, parse_spec
-    from service.core.db import session_factory
+    from service.core.db import session_factory, upgrade
     from service.models import ExperimentRun
 
-    sessions = session_factory(database_url)
+    upgrade(sqlite_url)
     expand(parse_spec(spec("warm", 1, 10)), 10_000)
-
-    def current(session, parsed, planned):
-        r = crud.submit_experiment(session, parsed, planned)
-        return r.experiment, r.runs, r.already_known, r.to_enqueue
-
-    variants = {"`crud.submit_experiment`": current, "COPY prototype": prototype_copy_submit}
+    databases = {"PostgreSQL (COPY)": database_url, "SQLite (executemany)": sqlite_url}
     expand_s, new_s, known_s, enqueue_s = {}, {}, {}, None
-    for i, (label, submit) in enumerate(variants.items()):
+    for i, (label, url) in enumerate(databases.items()):
+        sessions = session_factory(url)
         start = time.perf_counter()
         parsed = parse_spec(spec(f"breakdown-{i}", 4, 900 + i))
         planned = expand(parsed, 10_000)
         expand_s[label] = time.perf_counter() - start
         with sessions() as session:
             start = time.perf_counter()
-            experiment, runs, known, to_enqueue = submit(session, parsed, planned)
+            r = crud.submit_experiment(session, parsed, planned)
             new_s[label] = time.perf_counter() - start
             members = session.scalar(select(func.count()).select_from(ExperimentRun)
-                                     .where(ExperimentRun.experiment_id == experiment.id))
-        if (runs, known, len(to_enqueue), members) != (10_000, 0, 10_000, 10_000):
-            raise RuntimeError(f"{label}: {runs} runs, {known} known, {len(to_enqueue)} to enqueue, {members} members")
+                                     .where(ExperimentRun.experiment_id == r.experiment.id))
+        if (r.runs, r.already_known, len(r.to_enqueue), members) != (10_000, 0, 10_000, 10_000):
+            raise RuntimeError(f"{label}: {r.runs} runs, {r.already_known} known, {len(r.to_enqueue)} to enqueue, "
+                               f"{members} members")
         if enqueue_s is None:
             start = time.perf_counter()
-            queue.enqueue(to_enqueue)
+            queue.enqueue(r.to_enqueue)
             enqueue_s = time.perf_counter() - start
         with sessions() as session:
             start = time.perf_counter()
-            _, runs, known, to_enqueue = submit(session, parsed, planned)
+            r = crud.submit_experiment(session, parsed, planned)
             known_s[label] = time.perf_counter() - start
-        if (runs, known, len(to_enqueue)) != (10_000, 10_000, 0):
-            raise RuntimeError(f"{label} again: {runs} runs, {known} known, {len(to_enqueue)} to enqueue")
+        if (r.runs, r.already_known, len(r.to_enqueue)) != (10_000, 10_000, 0):
+            raise RuntimeError(f"{label} again: {r.runs} runs, {r.already_known} known, {len(r.to_enqueue)} to enqueue")
     return [
-        ["parse + expand (`ablation.expand`)", *(f"{expand_s[k]:.2f}" for k in variants)],
-        ["store 10,000 new runs", *(f"{new_s[k]:.2f}" for k in variants)],
-        ["expand + store (the answer's work)", *(f"{expand_s[k] + new_s[k]:.2f}" for k in variants)],
-        ["store again, all 10,000 known", *(f"{known_s[k]:.2f}" for k in variants)],
+        ["parse + expand (`ablation.expand`)", *(f"{expand_s[k]:.2f}" for k in databases)],
+        ["store 10,000 new runs (`crud.submit_experiment`)", *(f"{new_s[k]:.2f}" for k in databases)],
+        ["expand + store (the answer's work)", *(f"{expand_s[k] + new_s[k]:.2f}" for k in databases)],
+        ["store again, all 10,000 known", *(f"{known_s[k]:.2f}" for k in databases)],
         ["enqueue 10,000 messages (after the answer)", f"{enqueue_s:.2f}", "(same)"],
-    ], list(variants)
+    ], list(databases)
 
 
 def main(argv=None) -> int:
@@ -241,7 +181,7 @@ def main(argv=None) -> int:
                                       10_000, 0, 10_000))
                 drains.append(float(rows[-1][-1]))
             again = submit("same 10,000-run spec again (all known)", spec("ten-thousand-0", 4, 200), 10_000, 10_000, 0)
-        breakdown = in_process_breakdown(database_url)
+        breakdown = in_process_breakdown(database_url, f"sqlite:///{Path(tmp) / 'breakdown.db'}")
         svc.dispose_engine(database_url)
 
     median = statistics.median(answers)
@@ -250,7 +190,7 @@ def main(argv=None) -> int:
     print(f"\n10,000 runs: median answer {median * 1000:.0f} ms (each: {', '.join(f'{a * 1000:.0f}' for a in answers)}), "
           f"{median / per100:.1f}x the 100-run answer; all-known resubmission {again * 1000:.0f} ms; "
           f"background enqueue drains in {statistics.median(drains):.2f} s (median)")
-    print("\nwhere a 10,000-run submission spends its time (in-process, same database), and a COPY prototype:\n")
+    print("\nwhere a 10,000-run submission spends its time (in-process; PostgreSQL is the server's database):\n")
     print(svc.table(["part", *(f"{v} s" for v in breakdown[1])], breakdown[0]))
     ok = median < CLAIM_S
     print(f"\nclaim 'a 10,000-run spec answers in under {CLAIM_S:.0f} s': {'HOLDS' if ok else 'FAILS'} "

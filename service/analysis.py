@@ -8,17 +8,17 @@ percent change is an improvement.
 from __future__ import annotations
 
 import math
-from collections import defaultdict
+from collections import OrderedDict, defaultdict
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import Float, cast, func, select
 from sqlalchemy.orm import Session
 
 from lo_core.config import PipelineConfig
 from lo_core.metrics import percent_change
 from service.ablation import baseline_point, parse_spec, variant_label
-from service.models import Experiment, ExperimentRun, LeaderboardCell, Metric, Run, RunState
+from service.models import Experiment, ExperimentRun, LeaderboardCell, Metric, ResultsVersion, Run, RunState
 
 BOOTSTRAP_SAMPLES = 2000
 ALL_DATASETS = "all"
@@ -84,24 +84,49 @@ def summarise(entries: list[dict]) -> list[dict]:
     return out
 
 
+#: ranked boards by (database, metric, dataset, limit, offset), each with the results version it was
+#: computed at; per process, so every API process keeps its own
+_boards: OrderedDict[tuple, tuple[int, dict[str, Any]]] = OrderedDict()
+_BOARDS_KEPT = 256
+
+
 def leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
                 offset: int = 0) -> dict[str, Any]:
     """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets
     (more datasets covered first; ties by mean value, then key).
 
-    Reads the pre-aggregated cells (one per configuration and dataset) that run completion maintains;
-    the ranking and paging happen in SQL, so only the page's cells reach Python.
+    A board changes only when a run completes, and ranking every configuration costs ~100 ms at 100,000
+    runs, so boards are cached until the results version (bumped by each completion) moves on.
     """
+    version = session.scalar(select(ResultsVersion.version))
+    key = (str(session.get_bind().url), metric, dataset, limit, offset)
+    cached = _boards.get(key)
+    if cached is not None and cached[0] == version:
+        _boards.move_to_end(key)
+        return cached[1]
+    board = ranked_leaderboard(session, metric, dataset, limit, offset)
+    _boards[key] = (version, board)
+    if len(_boards) > _BOARDS_KEPT:
+        _boards.popitem(last=False)
+    return board
+
+
+def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
+                       offset: int = 0) -> dict[str, Any]:
+    """The leaderboard computed now, from the pre-aggregated cells (one per configuration and dataset)
+    that run completion maintains; ranking and paging happen in SQL, so only the page reaches Python."""
     cell = LeaderboardCell
     where = [cell.metric == metric] + ([cell.dataset == dataset] if dataset is not None else [])
-    means = select(cell.config_key, cell.dataset, (cell.total / cell.count).label("mean")).where(*where).subquery()
+    # float8 throughout: a Float divided by an Integer, or an average of ranks, is NUMERIC otherwise
+    mean = (cell.total / cast(cell.count, Float)).label("mean")
+    means = select(cell.config_key, cell.dataset, mean).where(*where).subquery()
     ranked = select(
         means.c.config_key, means.c.dataset, means.c.mean,
         func.row_number().over(partition_by=means.c.dataset, order_by=(means.c.mean, means.c.config_key)).label("rank"),
     ).subquery()
     per_config = (
-        select(ranked.c.config_key, func.count().label("datasets"), func.avg(ranked.c.rank).label("mean_rank"),
-               func.avg(ranked.c.mean).label("mean"))
+        select(ranked.c.config_key, func.count().label("datasets"),
+               func.avg(cast(ranked.c.rank, Float)).label("mean_rank"), func.avg(ranked.c.mean).label("mean"))
         .group_by(ranked.c.config_key).subquery()
     )
     total = session.scalar(select(func.count()).select_from(per_config))

@@ -7,6 +7,7 @@ a run is claimed once, and completed once.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -21,6 +22,7 @@ from service.models import (
     ExperimentRun,
     LeaderboardCell,
     Metric,
+    ResultsVersion,
     Run,
     RunArtifacts,
     RunState,
@@ -38,8 +40,7 @@ class Submission:
 
 
 def _insert(session: Session, model):
-    dialect = session.get_bind().dialect.name
-    return (postgresql.insert(model) if dialect == "postgresql" else sqlite.insert(model))
+    return postgresql.insert(model) if _is_postgresql(session) else sqlite.insert(model)
 
 
 def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
@@ -52,47 +53,98 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
     session.flush()
     keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
     unique = dict(keyed)
+    store = _store_by_copy if _is_postgresql(session) else _store_by_executemany
+    ids, known, to_enqueue = store(session, unique)
+    _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
+    session.commit()
+    return Submission(experiment, len(unique), known, to_enqueue)
+
+
+_RUN_COLUMNS = ("key", "pipeline", "params", "config_key", "sequence", "dataset", "sequence_digest", "scans")
+_MEMBER_COLUMNS = ("experiment_id", "variant", "sequence", "point", "run_id")
+
+
+def _run_rows(unique: dict[str, PlannedRun]):
+    """One tuple of ``_RUN_COLUMNS`` per run (params as their JSON text); a definition's config key is
+    hashed once however many sequences share it."""
+    config_keys: dict[int, str] = {}
+    for key, p in unique.items():
+        d = p.definition
+        if id(d) not in config_keys:
+            config_keys[id(d)] = d.config_key
+        yield (key, d.pipeline, d.params_json, config_keys[id(d)], p.sequence.name, p.sequence.dataset,
+               p.sequence.digest, p.scans)
+
+
+def _store_by_copy(session: Session, unique: dict[str, PlannedRun]):
+    """PostgreSQL: the runs reach a temporary table by COPY and are merged by one INSERT .. SELECT.
+
+    10,000 runs take ~1 s this way against ~5 s by executemany (docs/benchmarks.md): psycopg parses every
+    multi-row VALUES batch afresh, COPY parses nothing. The merge goes in key order, so concurrent
+    submissions of one spec lock the same rows in the same order and cannot deadlock; ON CONFLICT makes
+    the later one wait for the earlier and create nothing, and RETURNING names only the rows created here.
+    """
+    cursor = session.connection().connection.driver_connection.cursor()
+    cursor.execute(
+        "CREATE TEMP TABLE incoming_runs (key varchar(64) PRIMARY KEY, pipeline varchar(32), params json, "
+        "config_key varchar(64), sequence varchar(200), dataset varchar(100), sequence_digest varchar(64), "
+        "scans int) ON COMMIT DROP")
+    columns = ", ".join(_RUN_COLUMNS)
+    with cursor.copy(f"COPY incoming_runs ({columns}) FROM STDIN") as copy:
+        for row in _run_rows(unique):
+            copy.write_row(row)
+    cursor.execute("SELECT count(*) FROM incoming_runs JOIN runs USING (key)")
+    known = cursor.fetchone()[0]
+    cursor.execute(
+        f"INSERT INTO runs ({columns}, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
+        f"SELECT {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming_runs ORDER BY key "
+        "ON CONFLICT (key) DO NOTHING RETURNING id, enqueues",
+        (_version(), utcnow()))
+    to_enqueue = [tuple(r) for r in cursor.fetchall()]
+    cursor.execute(
+        "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
+        "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming_runs "
+        "WHERE runs.key = incoming_runs.key AND runs.state IN ('failed', 'cancelled') "
+        "RETURNING runs.id, runs.enqueues")
+    to_enqueue += [tuple(r) for r in cursor.fetchall()]
+    cursor.execute("SELECT key, id FROM incoming_runs JOIN runs USING (key)")
+    return dict(cursor.fetchall()), known, to_enqueue
+
+
+def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):
+    """Any other database (SQLite): one cached INSERT statement executed over all new rows."""
     existing = _ids_by_key(session, list(unique))
+    now, version = utcnow(), _version()
     rows = [
-        {
-            "key": key, "pipeline": p.definition.pipeline, "params": p.definition.params,
-            "config_key": config_key, "sequence": p.sequence.name, "dataset": p.sequence.dataset,
-            "sequence_digest": p.sequence.digest, "scans": p.scans, "algorithm_version": _version(),
-            "state": RunState.queued, "attempts": 0, "enqueues": 1, "scans_done": 0, "created_at": utcnow(),
-        }
-        for (key, p), config_key in _with_config_keys(unique.items()) if key not in existing
+        {**dict(zip(_RUN_COLUMNS, row)), "params": unique[row[0]].definition.params, "algorithm_version": version,
+         "state": RunState.queued, "attempts": 0, "enqueues": 1, "scans_done": 0, "created_at": now}
+        for row in _run_rows(unique) if row[0] not in existing
     ]
     new_ids: list[int] = []
     if rows:
-        # executemany of one cached statement (SQLAlchemy batches it), not a fresh multi-row VALUES per chunk.
-        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly, and RETURNING
-        # names only the rows this submission created, so each run is enqueued once.
+        # ON CONFLICT: a concurrent submission of the same runs wins the race harmlessly
         insert = _insert(session, Run).on_conflict_do_nothing(index_elements=["key"]).returning(Run.id)
         new_ids = list(session.scalars(insert, rows))
-    ids = _ids_by_key(session, list(unique))
     retry = session.execute(
         update(Run).where(Run.id.in_(list(existing.values())), Run.state.in_([RunState.failed, RunState.cancelled]))
         .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
                 scans_done=0, heartbeat_at=None).returning(Run.id, Run.enqueues)
     ).all() if existing else []
-    members = [
-        {"experiment_id": experiment.id, "variant": p.variant, "sequence": p.sequence.name, "point": p.point,
-         "run_id": ids[key]}
-        for key, p in keyed
-    ]
-    session.execute(_insert(session, ExperimentRun), members)
-    session.commit()
-    return Submission(experiment, len(unique), len(existing), [(i, 1) for i in new_ids] + [tuple(r) for r in retry])
+    return _ids_by_key(session, list(unique)), len(existing), [(i, 1) for i in new_ids] + [tuple(r) for r in retry]
 
 
-def _with_config_keys(items):
-    """Each (key, planned run) with its definition's config key, hashed once per distinct definition."""
-    cache: dict[int, str] = {}
-    for key, p in items:
-        definition = id(p.definition)
-        if definition not in cache:
-            cache[definition] = p.definition.config_key
-        yield (key, p), cache[definition]
+def _insert_members(session: Session, members: list[tuple]) -> None:
+    if _is_postgresql(session):
+        cursor = session.connection().connection.driver_connection.cursor()
+        with cursor.copy(f"COPY experiment_runs ({', '.join(_MEMBER_COLUMNS)}) FROM STDIN") as copy:
+            for experiment_id, variant, sequence, point, run_id in members:
+                copy.write_row((experiment_id, variant, sequence, json.dumps(point), run_id))
+    else:
+        session.execute(_insert(session, ExperimentRun), [dict(zip(_MEMBER_COLUMNS, m)) for m in members])
+
+
+def _is_postgresql(session: Session) -> bool:
+    return session.get_bind().dialect.name == "postgresql"
 
 
 def claim_run(session: Session, run_id: int, worker: str) -> Run | None:
@@ -142,6 +194,7 @@ def complete_run(session: Session, run_id: int, worker: str, result: dict) -> bo
     session.add_all(Metric(run_id=run_id, name=k, value=_finite(v)) for k, v in result["metrics"].items())
     session.add(RunArtifacts(run_id=run_id, header=result["header"], trajectory=result["trajectory"], scans=result["scan_table"]))
     _add_to_leaderboard(session, session.get(Run, run_id), result["metrics"])
+    session.execute(update(ResultsVersion).values(version=ResultsVersion.version + 1))
     session.commit()
     return True
 

@@ -12,6 +12,7 @@ from datetime import datetime, timezone
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     DateTime,
     Enum,
     Float,
@@ -131,6 +132,15 @@ class LeaderboardCell(Base):
     pipeline: Mapped[str] = mapped_column(String(32))
     total: Mapped[float] = mapped_column(Float)
     count: Mapped[int] = mapped_column(Integer)
+
+
+class ResultsVersion(Base):
+    """One row counting run completions: what a cached leaderboard compares to know it is stale."""
+
+    __tablename__ = "results_version"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    version: Mapped[int] = mapped_column(BigInteger)
 
 
 class RunArtifacts(Base):

@@ -10,7 +10,8 @@ from sqlalchemy import inspect
 from service.core.db import downgrade, engine_for, upgrade
 from service.models import Base
 
-TABLES = {"experiments", "runs", "experiment_runs", "metrics", "run_artifacts", "api_tokens", "leaderboard_cells"}
+TABLES = {"experiments", "runs", "experiment_runs", "metrics", "run_artifacts", "api_tokens", "leaderboard_cells",
+          "results_version"}
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
