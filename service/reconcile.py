@@ -18,9 +18,6 @@ from service import crud, queue
 from service.core.config import Settings
 from service.models import Run, RunState, utcnow
 
-#: a queued run younger than this may still be on its way to the broker
-ENQUEUE_GRACE_S = 60.0
-
 
 def reconcile(sessions, settings: Settings) -> dict[str, int]:
     to_send: list[tuple[int, int]] = []
@@ -34,7 +31,7 @@ def reconcile(sessions, settings: Settings) -> dict[str, int]:
             else:
                 failed += 1
         in_broker = queue.broker_run_ids()
-        cutoff = utcnow() - timedelta(seconds=ENQUEUE_GRACE_S)
+        cutoff = utcnow() - timedelta(seconds=settings.enqueue_grace_s)
         queued = session.scalars(select(Run.id).where(Run.state == RunState.queued, Run.created_at < cutoff)).all()
         just_requeued = {rid for rid, _ in to_send}
         forgotten = [rid for rid in queued if rid not in in_broker and rid not in just_requeued]

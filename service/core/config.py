@@ -29,6 +29,8 @@ class Settings(BaseSettings):
     visibility_timeout_s: int = Field(6 * 3600, ge=60)
     #: seconds between reconciler passes
     reconcile_every_s: float = Field(30.0, gt=0)
+    #: a queued run younger than this may still be on its way to the broker: not resent yet
+    enqueue_grace_s: float = Field(60.0, gt=0)
     #: numba threads per run
     threads: int = Field(1, ge=1)
     #: reads need a token too (writes always do)
