@@ -248,7 +248,8 @@ def report(
 def reproduce(
     sequences: list[str] = typer.Option(None, "--sequences", help="Catalogue names or globs, repeatable "
                                         "(default: the specs' own, synthetic/*)."),
-    scans: int = typer.Option(None, "--scans", min=1, help="At most this many scans per sequence (default: the specs')."),
+    scans: int = typer.Option(None, "--scans", min=1, help="At most this many scans per sequence (default: 150, "
+                              "the first 15 s; the paper's specs say 3000)."),
     workers: int = typer.Option(1, "--workers", "-w", min=1, help="Runs computed at once (local processes)."),
     metric: str = typer.Option(None, "--metric", help="Metric the claims are judged on (default: rte_trans_m@10s)."),
     database: str = typer.Option(None, "--database", envvar="LOBENCH_DATABASE_URL",

@@ -195,6 +195,7 @@ def test_reproduce_writes_one_row_per_conclusion(reproduced):
     assert verdicts[6] != HELD and verdicts[1] != HELD
     assert re.search(r"median vs none: CV [+-]\d+\.\d%", rows[0])
     assert "; 6 scans per run;" in text and "A reduced run" in text
+    assert re.search(r"minutes in all \(\d+\.\d CPU-minutes: about \d+ minutes on 2 idle cores\)", text)
     assert "### Time per experiment" in text and "8_window" in text
 
 

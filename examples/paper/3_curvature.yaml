@@ -1,9 +1,11 @@
-# Paper Fig. "curvature": LOAM's curvature against the scan-line and nearest-neighbour eigen scores.
+# Paper Fig. "curvature": LOAM's curvature against the scan-line and nearest-neighbour eigen scores,
+# selecting planar features only, as the paper did.
 name: paper-curvature
 sequences: [synthetic/*]
 scans: 3000
 base:
   dewarp: {method: imu}
+  features: {types: [planar]}
 grid:
   features.curvature: [loam, scanline_eigen, nn_eigen]
 baseline: {features.curvature: loam}
