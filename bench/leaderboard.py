@@ -12,17 +12,19 @@ HTTP with one keep-alive client:
 * ``GET /api/v1/health`` (the floor: HTTP + one database round trip), the baseline;
 * ``GET /api/v1/leaderboard?metric=rte_trans_m@10s``;
 * ``GET /api/v1/leaderboard?metric=rte_trans_m@10s&dataset=...`` (cycling over the datasets);
+* both again while a thread bumps the results version every ``--completion-every`` seconds, as run
+  completions do, so that cached boards go stale and are ranked again at that rate;
 
 ``--requests`` each after a warm-up, reporting p50/p95/p99. Then it runs ``EXPLAIN (ANALYZE, BUFFERS)`` on
-each statement ``service.analysis.leaderboard`` sends (captured from the engine, not retyped), and compares
-in-process ``analysis.leaderboard`` with a proposal (``one_pass_leaderboard``: one ranked pass over the
-cells) and with aggregating all runs per request (how it worked before the pre-aggregated cells),
-checking all three give the same answer.
+each statement ``service.analysis.ranked_leaderboard`` sends (captured from the engine, not retyped), and
+compares in-process ``ranked_leaderboard`` (the board computed afresh, what a request after a completion
+pays) with a proposal (``one_pass_leaderboard``: one ranked pass over the cells) and with aggregating all
+runs per request (how it worked before the pre-aggregated cells), checking all three give the same answer.
 
     python bench/leaderboard.py                 # ~3-4 min on 2 cores (half of it filling the database)
     python bench/leaderboard.py --requests 500
 
-Exits 1 if the p95 of either leaderboard request is 100 ms or more.
+Exits 1 if the p95 of any leaderboard request is 100 ms or more.
 """
 
 from __future__ import annotations
@@ -33,7 +35,9 @@ import itertools
 import os
 import sys
 import tempfile
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -165,6 +169,33 @@ def fill(database_url: str, n_sequences: int, seed: int = 0) -> dict:
 
 
 # ------------------------------------------------------------------ timing
+
+
+@contextmanager
+def completions(database_url: str, every_s: float):
+    """Bumps the results version every ``every_s`` seconds, as ``crud.complete_run`` does, so the API's
+    cached boards go stale at that rate (the cells themselves are left as they are)."""
+    from sqlalchemy import update
+
+    from service.core.db import session_factory
+    from service.models import ResultsVersion
+
+    sessions = session_factory(database_url)
+    stop = threading.Event()
+
+    def complete_periodically():
+        while not stop.wait(every_s):
+            with sessions() as session:
+                session.execute(update(ResultsVersion).values(version=ResultsVersion.version + 1))
+                session.commit()
+
+    thread = threading.Thread(target=complete_periodically, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 def percentiles(ms: list[float]) -> dict[str, float]:
@@ -343,28 +374,29 @@ def same_board(a: dict, b: dict) -> bool:
 
 
 def reference_total(session) -> int:
-    from service.analysis import leaderboard
+    from service.analysis import ranked_leaderboard
 
-    return leaderboard(session, METRIC, offset=10_000)["total"]
+    return ranked_leaderboard(session, METRIC, offset=10_000)["total"]
 
 
 def in_process(database_url: str, repeats: int) -> list[list]:
-    """p50/p95 of ``analysis.leaderboard``, of the one-pass proposal and of the per-request aggregation,
-    with no HTTP; all three give the same answers (checked)."""
-    from service.analysis import leaderboard
+    """p50/p95 of ``analysis.ranked_leaderboard`` (the board computed afresh, as after a completion), of
+    the one-pass proposal and of the per-request aggregation, with no HTTP; all three give the same answers
+    (checked)."""
+    from service.analysis import ranked_leaderboard
     from service.core.db import session_factory
 
     rows = []
     with session_factory(database_url)() as session:
         for ds in (None, *DATASETS):
-            reference = leaderboard(session, METRIC, dataset=ds)
+            reference = ranked_leaderboard(session, METRIC, dataset=ds)
             for label, other in (("the per-request aggregation", aggregated_per_request),
                                  ("the one-pass proposal", one_pass_leaderboard)):
                 if not same_board(reference, other(session, METRIC, ds)):
                     raise RuntimeError(f"{label} answers differently for dataset {ds}")
         if one_pass_leaderboard(session, METRIC, offset=10_000)["total"] != reference_total(session):
             raise RuntimeError("the one-pass proposal counts configurations differently past the last page")
-        for label, function in (("`analysis.leaderboard` (cells, ranked in SQL)", leaderboard),
+        for label, function in (("`analysis.ranked_leaderboard` (uncached: cells ranked in SQL)", ranked_leaderboard),
                                 ("proposal: one ranked pass over the cells (`one_pass_leaderboard`)",
                                  one_pass_leaderboard),
                                 ("aggregating the runs per request (before 7c1a6fa)", aggregated_per_request)):
@@ -389,6 +421,8 @@ def main(argv=None) -> int:
     parser.add_argument("--requests", type=int, default=200, help="HTTP requests per measured URL")
     parser.add_argument("--sequences", type=int, default=50, help="sequences (x 2,000 configurations = runs)")
     parser.add_argument("--repeats", type=int, default=30, help="in-process calls per prototype measurement")
+    parser.add_argument("--completion-every", type=float, default=1.0,
+                        help="seconds between simulated run completions in the last two HTTP measurements")
     parser.add_argument("--no-baseline", action="store_true",
                         help="skip the in-process comparison with aggregating the runs per request")
     args = parser.parse_args(argv)
@@ -412,14 +446,19 @@ def main(argv=None) -> int:
                 f"GET {leaderboard_path}&dataset=... (7 datasets in turn)": time_http(
                     client, url, [f"{leaderboard_path}&dataset={d}" for d in DATASETS], args.requests),
             }
+            with completions(database_url, args.completion_every):
+                http[f"GET {leaderboard_path}, a run completing every {args.completion_every:g} s"] = time_http(
+                    client, url, [leaderboard_path], args.requests)
+                http[f"GET {leaderboard_path}&dataset=..., a run completing every {args.completion_every:g} s"] = \
+                    time_http(client, url, [f"{leaderboard_path}&dataset={d}" for d in DATASETS], args.requests)
             board = client.get(url + leaderboard_path).json()
         http_load = svc.load_average()
-        from service.analysis import leaderboard
+        from service.analysis import ranked_leaderboard
 
         engine = engine_for(database_url)
         with session_factory(database_url)() as session:
-            statements = captured_sql(engine, lambda: leaderboard(session, METRIC))
-            statements_ds = captured_sql(engine, lambda: leaderboard(session, METRIC, dataset=DATASETS[2]))
+            statements = captured_sql(engine, lambda: ranked_leaderboard(session, METRIC))
+            statements_ds = captured_sql(engine, lambda: ranked_leaderboard(session, METRIC, dataset=DATASETS[2]))
         sql_rows, plan = explained(engine, statements)
         sql_rows_ds, plan_ds = explained(engine, statements_ds)
         rows = [] if args.no_baseline else in_process(database_url, args.repeats)

@@ -36,8 +36,9 @@ REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker-compose.yml"
 DOCKERFILE = REPO / "Dockerfile"
 LOBENCH_SERVICES = ("api", "worker", "scheduler")
-#: conftest's tests use database 15; this file's broker traffic stays apart from theirs
-DEPLOY_REDIS_URL = "redis://127.0.0.1:6379/13"
+#: conftest's tests use database 15 and the benchmarks 13 (bench/_service.py); this file's broker traffic
+#: stays apart from both
+DEPLOY_REDIS_URL = "redis://127.0.0.1:6379/14"
 
 
 # --------------------------------------------------------------------------- helpers
