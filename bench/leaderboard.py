@@ -332,7 +332,7 @@ def one_pass_leaderboard(session, metric: str, dataset: str | None = None, limit
     pass over the cells instead of three (count, page, ranks of the page) plus a DISTINCT."""
     from sqlalchemy import text
 
-    from service.analysis import _params_of, describe_config
+    from service.analysis import params_of, describe_config
 
     rows = session.execute(text(one_pass_sql(dataset)), {"metric": metric, "dataset": dataset, "limit": limit,
                                                          "offset": offset}).all()
@@ -349,7 +349,7 @@ def one_pass_leaderboard(session, metric: str, dataset: str | None = None, limit
         entry = page.setdefault(r.config_key, {"position": r.position, "config_key": r.config_key,
                                                "pipeline": r.pipeline, "datasets": {}})
         entry["datasets"][r.dataset] = {"mean": r.total / r.count, "sequences": r.count, "rank": r.rank}
-    params = _params_of(session, list(page))
+    params = params_of(session, list(page))
     entries = []
     for key, entry in page.items():
         mine = entry["datasets"].values()

@@ -387,10 +387,10 @@ def write_evalio_csv(trajectory: Trajectory, path: PathLike) -> None:
         header = "".join(f"# {line}\n" for line in dumped.splitlines())
     rows = poses_to_tq(np.ascontiguousarray(trajectory.poses)).tolist()
     lines = (
-        f"{_format_stamp(stamp)},{','.join(map(repr, row))}\n"
+        f"{format_stamp(stamp)},{','.join(map(repr, row))}\n"
         for stamp, row in zip(trajectory.stamps_ns.tolist(), rows)
     )
-    _write_atomically(path, [header, EVALIO_COLUMNS_LINE + "\n"], lines)
+    write_lines_atomically(path, [header, EVALIO_COLUMNS_LINE + "\n"], lines)
 
 
 def write_tum(trajectory: Trajectory, path: PathLike) -> None:
@@ -398,10 +398,10 @@ def write_tum(trajectory: Trajectory, path: PathLike) -> None:
     _check_writable(trajectory, path)
     rows = poses_to_tq(np.ascontiguousarray(trajectory.poses)).tolist()
     lines = (
-        f"{_format_stamp(stamp)} {' '.join(map(repr, row))}\n"
+        f"{format_stamp(stamp)} {' '.join(map(repr, row))}\n"
         for stamp, row in zip(trajectory.stamps_ns.tolist(), rows)
     )
-    _write_atomically(path, [], lines)
+    write_lines_atomically(path, [], lines)
 
 
 def write_kitti(
@@ -410,10 +410,10 @@ def write_kitti(
     """Write KITTI poses; stamps go to ``times_path`` if given, else are dropped."""
     _check_writable(trajectory, path)
     rows = trajectory.poses[:, :3, :].reshape(-1, 12).tolist()
-    _write_atomically(path, [], (" ".join(map(repr, row)) + "\n" for row in rows))
+    write_lines_atomically(path, [], (" ".join(map(repr, row)) + "\n" for row in rows))
     if times_path is not None:
         stamps = trajectory.stamps_ns.tolist()
-        _write_atomically(times_path, [], (_format_stamp(stamp) + "\n" for stamp in stamps))
+        write_lines_atomically(times_path, [], (format_stamp(stamp) + "\n" for stamp in stamps))
 
 
 def _check_writable(trajectory: Trajectory, path: PathLike) -> None:
@@ -430,13 +430,13 @@ def _check_writable(trajectory: Trajectory, path: PathLike) -> None:
         raise ValueError(f"{path}: stamp {index} is not after stamp {index - 1}; nothing written")
 
 
-def _format_stamp(stamp_ns: int) -> str:
+def format_stamp(stamp_ns: int) -> str:
     sign = "-" if stamp_ns < 0 else ""
     seconds, nanoseconds = divmod(abs(stamp_ns), NS_PER_S)
     return f"{sign}{seconds}.{nanoseconds:09d}"
 
 
-def _write_atomically(path: PathLike, head: list[str], lines: Iterable[str]) -> None:
+def write_lines_atomically(path: PathLike, head: list[str], lines: Iterable[str]) -> None:
     """Write to a temporary file beside ``path``, then rename it into place."""
     target = Path(path)
     temporary = target.with_name(f".{target.name}.{secrets.token_hex(6)}.tmp")

@@ -83,8 +83,8 @@ class AblationSpec(BaseModel):
         for axis, label in self.baseline.items():
             if axis not in self.grid:
                 raise SpecError(f"baseline.{axis}", f"not a grid axis; axes: {', '.join(self.grid) or 'none'}")
-            if _label(label) not in _axis_variants(axis, self.grid[axis]):
-                raise SpecError(f"baseline.{axis}", f"{label!r} is not one of the axis' values {list(_axis_variants(axis, self.grid[axis]))}")
+            if _label(label) not in axis_variants(axis, self.grid[axis]):
+                raise SpecError(f"baseline.{axis}", f"{label!r} is not one of the axis' values {list(axis_variants(axis, self.grid[axis]))}")
         return self
 
     @property
@@ -172,7 +172,7 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
             identities.append(sequence_identity(name))
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
-    axes = [(axis, _axis_variants(axis, values)) for axis, values in spec.grid.items()]
+    axes = [(axis, axis_variants(axis, values)) for axis, values in spec.grid.items()]
     definitions = []
     for combo in itertools.product(*(list(variants.items()) for _, variants in axes)):
         point = {axis: label for (axis, _), (label, _) in zip(axes, combo)}
@@ -227,7 +227,7 @@ def _is_field(axis: str) -> bool:
     return True
 
 
-def _axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, dict[str, Any]]:
+def axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, dict[str, Any]]:
     """label -> field overrides of that value of the axis."""
     field = _is_field(axis)
     if isinstance(values, list):

@@ -148,7 +148,7 @@ def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None
         for key, pipeline, ds, total_value, count in rows:
             cells[key][ds] = {"mean": total_value / count, "sequences": count, "rank": rank_of[(key, ds)]}
             pipelines[key] = pipeline
-    params = _params_of(session, page)
+    params = params_of(session, page)
     entries = []
     for position, key in enumerate(page, start=offset + 1):
         key_ranks = [c["rank"] for c in cells[key].values()]
@@ -162,7 +162,7 @@ def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None
             "limit": limit, "offset": offset, "entries": entries}
 
 
-def _params_of(session: Session, keys: list[str]) -> dict[str, dict]:
+def params_of(session: Session, keys: list[str]) -> dict[str, dict]:
     """One run's params per configuration key (equal keys mean equal params)."""
     if not keys:
         return {}

@@ -33,7 +33,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import SQLAlchemyError
 
 from lo_core.metrics import parse_metric, parse_window
-from service.ablation import AblationSpec, _axis_variants, parse_spec, variant_label
+from service.ablation import AblationSpec, axis_variants, parse_spec, variant_label
 from service.analysis import ALL_DATASETS, ablation, summarise
 from service.palette import (
     dataset_colour,
@@ -84,7 +84,7 @@ class ReportData:
 
 def variant_order(spec: AblationSpec) -> list[str]:
     """The grid's variant labels in the order the spec lists its axes and values."""
-    axes = [(axis, list(_axis_variants(axis, values))) for axis, values in spec.grid.items()]
+    axes = [(axis, list(axis_variants(axis, values))) for axis, values in spec.grid.items()]
     return [variant_label(dict(zip([a for a, _ in axes], combo)))
             for combo in itertools.product(*(labels for _, labels in axes))]
 

@@ -475,10 +475,10 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
 
 
 def write_text_atomically(path: Path, text: str) -> None:
-    from lo_core.trajectory_files import _write_atomically
+    from lo_core.trajectory_files import write_lines_atomically
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomically(path, [text], [])
+    write_lines_atomically(path, [text], [])
 
 
 def reproduce(settings, out: Path, command: str, sequences: list[str] | None = None, scans: int | None = None,

@@ -285,7 +285,7 @@ def test_failure_mid_write_keeps_the_old_file(tmp_path, monkeypatch):
     path = tmp_path / "t.csv"
     path.write_text("previous content\n")
     calls = 0
-    real_format_stamp = tf._format_stamp
+    real_format_stamp = tf.format_stamp
 
     def failing_format_stamp(stamp_ns):
         nonlocal calls
@@ -294,7 +294,7 @@ def test_failure_mid_write_keeps_the_old_file(tmp_path, monkeypatch):
             raise RuntimeError("disk on fire")
         return real_format_stamp(stamp_ns)
 
-    monkeypatch.setattr(tf, "_format_stamp", failing_format_stamp)
+    monkeypatch.setattr(tf, "format_stamp", failing_format_stamp)
     with pytest.raises(RuntimeError, match="disk on fire"):
         write_trajectory(random_trajectory(metadata=sample_experiment_header()), path)
     assert calls == 20

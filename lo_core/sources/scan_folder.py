@@ -72,7 +72,7 @@ from lo_core.sources.scan_layout import (
     recover_rings,
     valid_returns,
 )
-from lo_core.trajectory_files import TrajectoryFileError, _format_stamp, detect_format, read_trajectory, write_trajectory
+from lo_core.trajectory_files import TrajectoryFileError, format_stamp, detect_format, read_trajectory, write_trajectory
 from lo_core.types import NS_PER_S, ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
@@ -645,9 +645,9 @@ class ScanFolderSequence(Sequence):
             inside = int(((self.stamps_ns >= first) & (self.stamps_ns <= last)).sum())
             if inside == 0:
                 raise ScanFolderError(
-                    f"{self.poses_path}: poses span {_format_stamp(int(first))}..{_format_stamp(int(last))} s but the "
-                    f"{count} scans in {self.scan_dir} span {_format_stamp(int(self.stamps_ns[0]))}.."
-                    f"{_format_stamp(int(self.stamps_ns[-1]))} s (stamps {self._notes['stamps']}): no overlap"
+                    f"{self.poses_path}: poses span {format_stamp(int(first))}..{format_stamp(int(last))} s but the "
+                    f"{count} scans in {self.scan_dir} span {format_stamp(int(self.stamps_ns[0]))}.."
+                    f"{format_stamp(int(self.stamps_ns[-1]))} s (stamps {self._notes['stamps']}): no overlap"
                 )
             if inside < count:
                 self._notes["ground_truth_span"] = f"{count - inside} of {count} scans lie outside the poses' span"
@@ -790,7 +790,7 @@ def summarise_folder(path: Path | str) -> dict:
     if seq is not None:
         stamps = seq.stamps_ns
         summary["stamps"] = seq._notes["stamps"]
-        summary["stamps_span_s"] = [_format_stamp(int(stamps[0])), _format_stamp(int(stamps[-1]))]
+        summary["stamps_span_s"] = [format_stamp(int(stamps[0])), format_stamp(int(stamps[-1]))]
         summary["duration_s"] = round(float(stamps[-1] - stamps[0]) / NS_PER_S, 6)
         summary["rate_hz"] = (round(NS_PER_S / float(np.median(np.diff(stamps))), 3) if len(stamps) > 1 else None)
         summary["lidar"] = {**asdict(seq.lidar), "how": seq._notes["lidar_params"]}
@@ -884,7 +884,7 @@ def write_scan_folder(
             stamps.append(scan.stamp_ns)
             if progress:
                 progress(k + 1, count)
-        (tmp / "times.txt").write_text("".join(_format_stamp(s) + "\n" for s in stamps))
+        (tmp / "times.txt").write_text("".join(format_stamp(s) + "\n" for s in stamps))
         has_truth = getattr(seq, "has_ground_truth", True)
         if stamps and has_truth:
             stamps_ns = np.array(stamps, dtype=np.int64)
