@@ -83,7 +83,7 @@ class AblationSpec(BaseModel):
         for axis, label in self.baseline.items():
             if axis not in self.grid:
                 raise SpecError(f"baseline.{axis}", f"not a grid axis; axes: {', '.join(self.grid) or 'none'}")
-            if _label(label) not in axis_variants(axis, self.grid[axis]):
+            if value_label(label) not in axis_variants(axis, self.grid[axis]):
                 raise SpecError(f"baseline.{axis}", f"{label!r} is not one of the axis' values {list(axis_variants(axis, self.grid[axis]))}")
         return self
 
@@ -195,7 +195,7 @@ def variant_label(point: dict[str, str]) -> str:
 
 def baseline_point(spec: AblationSpec, point: dict[str, str]) -> dict[str, str]:
     """The grid point a variant is compared with: its own values, with the baseline's axes replaced."""
-    return {**point, **{axis: _label(label) for axis, label in spec.baseline.items()}}
+    return {**point, **{axis: value_label(label) for axis, label in spec.baseline.items()}}
 
 
 @lru_cache(maxsize=4096)
@@ -207,9 +207,10 @@ def sequence_identity(name: str) -> SequenceIdentity:
 # --------------------------------------------------------------------------- helpers
 
 
-def _label(value: Any) -> str:
+def value_label(value: Any) -> str:
+    """A configuration value as grid labels and leaderboard entries show it: lists joined by '+'."""
     if isinstance(value, (list, tuple)):
-        return "+".join(_label(v) for v in value)
+        return "+".join(value_label(v) for v in value)
     if isinstance(value, bool):
         return str(value).lower()
     return str(value)
@@ -234,7 +235,7 @@ def axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, di
         if not field:
             raise SpecError(f"grid.{axis}", "not a configuration field: give named variants "
                             "(label: {field: value, ...}) or use a dotted field such as registration.epsilon")
-        variants = {_label(v): {axis: v} for v in values}
+        variants = {value_label(v): {axis: v} for v in values}
         if len(variants) != len(values):
             raise SpecError(f"grid.{axis}", "values must be distinct")
         return variants

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from lo_core.config import PipelineConfig
 from lo_core.metrics import percent_change
-from service.ablation import baseline_point, parse_spec, variant_label
+from service.ablation import baseline_point, parse_spec, value_label, variant_label
 from service.models import Experiment, ExperimentRun, LeaderboardCell, Metric, ResultsVersion, Run, RunState
 
 BOOTSTRAP_SAMPLES = 2000
@@ -175,7 +175,7 @@ def describe_config(pipeline: str, params: dict) -> str:
     if pipeline == "kiss_icp":
         return f"kiss-icp (deskew {'on' if params.get('deskew') else 'off'})"
     default = PipelineConfig().model_dump(mode="json")
-    diffs = [f"{path}={_label(value)}" for path, value in _flatten(params) if _lookup(default, path) != value]
+    diffs = [f"{path}={value_label(value)}" for path, value in _flatten(params) if _lookup(default, path) != value]
     return "lo_core " + (", ".join(diffs) if diffs else "(paper base case)")
 
 
@@ -194,10 +194,6 @@ def _lookup(d: dict, path: str):
             return None
         d = d[part]
     return d
-
-
-def _label(value) -> str:
-    return "+".join(map(str, value)) if isinstance(value, list) else str(value)
 
 
 def _finite_or_none(x: float) -> float | None:
