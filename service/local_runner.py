@@ -8,7 +8,9 @@ interrupted ``lobench run`` resumes where it stopped.
 from __future__ import annotations
 
 import multiprocessing
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 
 from sqlalchemy import select
@@ -30,7 +32,10 @@ class LocalResult:
     states: dict[str, int]
 
 
-def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_progress: bool = True) -> LocalResult:
+def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_progress: bool = True,
+                pool: Executor | None = None) -> LocalResult:
+    """Submit the spec to the local database and compute its pending runs, on ``pool`` if given (so
+    several experiments share one set of worker processes) or on ``workers`` new processes."""
     upgrade(settings.database_url)
     planned = expand(spec, settings.max_runs)
     sessions = session_factory(settings.database_url)
@@ -39,11 +44,21 @@ def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_p
         experiment_id = submission.experiment.id
         pending = _pending_runs(session, experiment_id)
     if pending:
-        _warm_numba_cache()
-        _execute(pending, settings, workers, sessions, show_progress)
+        with nullcontext(pool) if pool is not None else local_workers(settings, workers) as runners:
+            _execute(pending, runners, sessions, show_progress)
     with sessions() as session:
         states = crud.progress_counts(session, experiment_id)
     return LocalResult(experiment_id, submission.runs, submission.already_known, states)
+
+
+@contextmanager
+def local_workers(settings: Settings, workers: int) -> Iterator[Executor]:
+    """``workers`` processes ready to compute runs, kernels compiled first."""
+    _warm_numba_cache()
+    # spawn, not fork: the parent has started Numba's and TBB's thread pools, which do not survive a fork
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_child_init, initargs=(settings.model_dump(),)) as pool:
+        yield pool
 
 
 def _pending_runs(session, experiment_id: int) -> list[tuple[int, str, int]]:
@@ -64,7 +79,7 @@ def _pending_runs(session, experiment_id: int) -> list[tuple[int, str, int]]:
     return [(r.id, f"#{r.id} {r.pipeline} {r.sequence}", r.scans) for r in rows]
 
 
-def _execute(pending, settings: Settings, workers: int, sessions, show_progress: bool) -> None:
+def _execute(pending, pool: Executor, sessions, show_progress: bool) -> None:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[state]}"),
@@ -73,19 +88,14 @@ def _execute(pending, settings: Settings, workers: int, sessions, show_progress:
         overall = progress.add_task("[bold]all runs", total=len(pending), state="")
         bars = {rid: progress.add_task(label, total=scans, state="queued", visible=False)
                 for rid, label, scans in pending}
-        # spawn, not fork: the parent has started Numba's and TBB's thread pools, which do not survive a fork
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_child_init,
-                                 initargs=(settings.model_dump(),)) as pool:
-            futures = {pool.submit(_child_run, rid): rid for rid, _, _ in pending}
-            running = set(futures)
-            while running:
-                finished, running = wait(running, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                _refresh(progress, bars, sessions)
-                for future in finished:
-                    future.result()  # a run's own failure is stored; only a broken service raises here
-                    progress.advance(overall)
+        running = {pool.submit(_child_run, rid) for rid, _, _ in pending}
+        while running:
+            finished, running = wait(running, timeout=POLL_S, return_when=FIRST_COMPLETED)
             _refresh(progress, bars, sessions)
+            for future in finished:
+                future.result()  # a run's own failure is stored; only a broken service raises here
+                progress.advance(overall)
+        _refresh(progress, bars, sessions)
 
 
 def _refresh(progress, bars: dict[int, int], sessions) -> None:
@@ -112,7 +122,7 @@ def _child_run(run_id: int) -> str:
 
 
 def _warm_numba_cache() -> None:
-    """Compile (or load) the kernels once in this process before the pool forks: processes compiling
+    """Compile (or load) the kernels once in this process before the pool starts: processes compiling
     the same kernels at the same moment can corrupt each other's cache files."""
     from lo_core.warmup import warm_up
 

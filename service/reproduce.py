@@ -339,21 +339,22 @@ def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show
 
     from service.analysis import ablation
     from service.core.db import session_factory
-    from service.local_runner import run_locally
+    from service.local_runner import local_workers, run_locally
     from service.models import Experiment, ExperimentRun, Run
 
     records = []
-    for stem, spec in specs.items():
-        started = time.perf_counter()
-        result = run_locally(spec, settings, workers=workers, show_progress=show_progress)
-        seconds = time.perf_counter() - started
-        with session_factory(settings.database_url)() as session:
-            table = ablation(session, session.get(Experiment, result.experiment_id), metric or spec.primary_metric)
-            scans = sorted(session.scalars(
-                select(Run.scans).join(ExperimentRun, ExperimentRun.run_id == Run.id)
-                .where(ExperimentRun.experiment_id == result.experiment_id).distinct()))
-        records.append(ExperimentRecord(stem, spec, result.experiment_id, result.runs, result.already_known,
-                                        result.states, seconds, table, scans))
+    with local_workers(settings, workers) as pool:  # one set of processes for every experiment
+        for stem, spec in specs.items():
+            started = time.perf_counter()
+            result = run_locally(spec, settings, show_progress=show_progress, pool=pool)
+            seconds = time.perf_counter() - started
+            with session_factory(settings.database_url)() as session:
+                table = ablation(session, session.get(Experiment, result.experiment_id), metric or spec.primary_metric)
+                scans = sorted(session.scalars(
+                    select(Run.scans).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+                    .where(ExperimentRun.experiment_id == result.experiment_id).distinct()))
+            records.append(ExperimentRecord(stem, spec, result.experiment_id, result.runs, result.already_known,
+                                            result.states, seconds, table, scans))
     return records
 
 
