@@ -84,10 +84,25 @@ def summarise(entries: list[dict]) -> list[dict]:
     return out
 
 
-#: ranked boards by (database, metric, dataset, limit, offset), each with the results version it was
-#: computed at; per process, so every API process keeps its own
-_boards: OrderedDict[tuple, tuple[int, dict[str, Any]]] = OrderedDict()
-_BOARDS_KEPT = 256
+#: answers derived from the results (ranked boards, the choices offered), by (database, what, arguments),
+#: each with the results version it was computed at; per process, so every API process keeps its own
+_derived: OrderedDict[tuple, tuple[int, Any]] = OrderedDict()
+_DERIVED_KEPT = 256
+
+
+def _until_results_change(session: Session, key: tuple, compute):
+    """``compute()``, or its earlier answer if no run has completed since (the results version says)."""
+    version = session.scalar(select(ResultsVersion.version))
+    key = (str(session.get_bind().url), *key)
+    cached = _derived.get(key)
+    if cached is not None and cached[0] == version:
+        _derived.move_to_end(key)
+        return cached[1]
+    answer = compute()
+    _derived[key] = (version, answer)
+    if len(_derived) > _DERIVED_KEPT:
+        _derived.popitem(last=False)
+    return answer
 
 
 def leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
@@ -98,17 +113,17 @@ def leaderboard(session: Session, metric: str, dataset: str | None = None, limit
     A board changes only when a run completes, and ranking every configuration costs ~100 ms at 100,000
     runs, so boards are cached until the results version (bumped by each completion) moves on.
     """
-    version = session.scalar(select(ResultsVersion.version))
-    key = (str(session.get_bind().url), metric, dataset, limit, offset)
-    cached = _boards.get(key)
-    if cached is not None and cached[0] == version:
-        _boards.move_to_end(key)
-        return cached[1]
-    board = ranked_leaderboard(session, metric, dataset, limit, offset)
-    _boards[key] = (version, board)
-    if len(_boards) > _BOARDS_KEPT:
-        _boards.popitem(last=False)
-    return board
+    return _until_results_change(session, ("board", metric, dataset, limit, offset),
+                                 lambda: ranked_leaderboard(session, metric, dataset, limit, offset))
+
+
+def leaderboard_choices(session: Session) -> dict[str, list[str]]:
+    """The metrics and datasets the leaderboard has values for (unsorted metric names)."""
+    cell = LeaderboardCell
+    return _until_results_change(session, ("choices",), lambda: {
+        "metrics": list(session.scalars(select(cell.metric).distinct())),
+        "datasets": sorted(session.scalars(select(cell.dataset).distinct())),
+    })
 
 
 def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,

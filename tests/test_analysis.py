@@ -7,7 +7,13 @@ import pytest
 
 from service import crud
 from service.ablation import expand, parse_spec
-from service.analysis import ablation, bootstrap_median_interval, leaderboard, ranked_leaderboard
+from service.analysis import (
+    ablation,
+    bootstrap_median_interval,
+    leaderboard,
+    leaderboard_choices,
+    ranked_leaderboard,
+)
 from service.core.db import session_factory, upgrade
 from service.models import Run
 
@@ -107,15 +113,18 @@ def test_cached_leaderboard_is_recomputed_when_a_run_completes(stored):
         before = leaderboard(s, "rte_trans_m@10s")
         assert leaderboard(s, "rte_trans_m@10s") is before  # nothing completed: the cached board
         assert before == ranked_leaderboard(s, "rte_trans_m@10s")
+        # NaN ATE everywhere: only the RTE has cells to offer
+        assert leaderboard_choices(s) == {"metrics": ["rte_trans_m@10s"], "datasets": ["synthetic_short"]}
         spec = parse_spec({**SPEC, "name": "b", "grid": {"dewarp.method": ["imu"]}, "baseline": {},
                            "base": {"registration": {"max_iterations": 7}}})
         sub = crud.submit_experiment(s, spec, expand(spec, 100))
         for run_id, _ in sub.to_enqueue:  # a new best configuration
             crud.claim_run(s, run_id, "test")
             crud.complete_run(s, run_id, "test", {
-                "metrics": {"rte_trans_m@10s": 0.01}, "header": {}, "trajectory": b"", "scan_table": b"",
+                "metrics": {"rte_trans_m@10s": 0.01, "rte_trans_m@2s": 0.002}, "header": {}, "trajectory": b"", "scan_table": b"",
                 "scans": 5, "failed_scans": 0, "seconds": 1.0, "scan_median_ms": 1.0})
-        after = leaderboard(s, "rte_trans_m@10s")
+        after, choices = leaderboard(s, "rte_trans_m@10s"), leaderboard_choices(s)
     assert after["total"] == before["total"] + 1
+    assert sorted(choices["metrics"]) == ["rte_trans_m@10s", "rte_trans_m@2s"]
     assert after["entries"][0]["label"] == "lo_core dewarp.method=imu, registration.max_iterations=7"
     assert after["entries"][0]["datasets"]["synthetic_short"]["mean"] == pytest.approx(0.01)

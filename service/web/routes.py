@@ -36,7 +36,7 @@ from lo_core.metrics import (
 from lo_core.types import Trajectory
 from service import crud
 from service.ablation import parse_spec
-from service.analysis import ablation, describe_config, leaderboard
+from service.analysis import ablation, describe_config, leaderboard, leaderboard_choices
 from service.api.deps import SessionDep, SettingsDep, _bearer
 from service.api.routes.runs import stored_trajectory
 from service.core.security import verify_token
@@ -288,8 +288,8 @@ def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDe
         return _message(422, "Unknown metric", str(e))
     dataset = dataset or None
     board = leaderboard(session, metric, dataset=dataset, limit=limit, offset=offset)
-    metrics = _sorted_metrics(session.scalars(select(Metric.name).distinct()).all() + [metric])
-    datasets = sorted(session.scalars(select(Run.dataset).distinct().where(Run.state == RunState.done)).all())
+    choices = leaderboard_choices(session)
+    metrics, datasets = _sorted_metrics(choices["metrics"] + [metric]), choices["datasets"]
     return _page("leaderboard.html", board=board, metric=metric, dataset=dataset, metrics=metrics,
                  datasets=datasets, colours={d: group_colour(d) for d in board["datasets"]}, page_title="Leaderboard",
                  query=lambda **changes: urlencode({k: v for k, v in {"metric": metric, "dataset": dataset,
