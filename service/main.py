@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from urllib.parse import parse_qsl
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -13,9 +15,17 @@ from lo_core import __version__
 from service.ablation import SpecError
 from service.api.main import api_router
 from service.core.config import get_settings
+from service.schemas import ErrorBody
 from service.web.routes import router as dashboard_router
 
 API_PREFIX = "/api/v1"
+#: what every /api/v1 operation may answer besides its own success (all as ErrorBody)
+ERROR_RESPONSES = {
+    400: {"model": ErrorBody, "description": "a body that is not UTF-8 JSON"},
+    401: {"model": ErrorBody, "description": "a token is needed (writes; reads with LOBENCH_READ_TOKEN_REQUIRED)"},
+    422: {"model": ErrorBody, "description": "invalid input; `field` names the part at fault"},
+    503: {"model": ErrorBody, "description": "the database is unreachable"},
+}
 
 
 def _error(status: int, message: str, field: str | None = None) -> JSONResponse:
@@ -23,7 +33,11 @@ def _error(status: int, message: str, field: str | None = None) -> JSONResponse:
 
 
 class BodySizeLimit:
-    """Refuses a request body above the limit before any of it is parsed (413)."""
+    """Refuses a request body above the limit before any of it is parsed (413).
+
+    A declared Content-Length is judged at once; a body without one (chunked) is read here, at most
+    up to the limit, and handed on whole: FastAPI turns any error raised while it reads a body
+    into a 400, so the refusal has to come before the app sees the request."""
 
     def __init__(self, app, max_bytes: int):
         self.app, self.max_bytes = app, max_bytes
@@ -31,34 +45,61 @@ class BodySizeLimit:
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        too_large = _error(413, f"request body larger than {self.max_bytes} bytes")
         length = dict(scope.get("headers") or []).get(b"content-length")
-        if length is not None and length.isdigit() and int(length) > self.max_bytes:
-            return await _error(413, f"request body larger than {self.max_bytes} bytes")(scope, receive, send)
-        seen = 0
-
-        async def limited_receive():
-            nonlocal seen
+        if length is not None and length.isdigit():
+            if int(length) > self.max_bytes:
+                return await too_large(scope, receive, send)
+            return await self.app(scope, receive, send)
+        chunks, size = [], 0
+        while True:
             message = await receive()
-            seen += len(message.get("body", b""))
-            if seen > self.max_bytes:
-                raise _TooLarge()
-            return message
+            if message["type"] != "http.request":  # the client went away
+                return None
+            size += len(message.get("body", b""))
+            if size > self.max_bytes:
+                return await too_large(scope, receive, send)
+            chunks.append(message.get("body", b""))
+            if not message.get("more_body", False):
+                break
+        pending = [{"type": "http.request", "body": b"".join(chunks), "more_body": False}]
 
-        try:
-            return await self.app(scope, limited_receive, send)
-        except _TooLarge:
-            return await _error(413, f"request body larger than {self.max_bytes} bytes")(scope, receive, send)
+        async def replay():
+            return pending.pop() if pending else await receive()
+
+        return await self.app(scope, replay, send)
 
 
-class _TooLarge(Exception):
-    pass
+class RefuseNul:
+    """PostgreSQL cannot store a NUL character: an address carrying one (``%00``) is refused with a 422
+    naming the parameter, before any route, the dashboard's too, hands it to the database."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http":
+            field = _nul_field(scope)
+            if field is not None:
+                return await _error(422, "NUL characters are not accepted", field)(scope, receive, send)
+        return await self.app(scope, receive, send)
+
+
+def _nul_field(scope) -> str | None:
+    if "\x00" in scope["path"]:
+        return "path"
+    query = scope.get("query_string", b"").decode("latin-1")
+    for name, value in parse_qsl(query, keep_blank_values=True):
+        if "\x00" in name or "\x00" in value:
+            return f"query.{name.replace(chr(0), '')}"
+    return None
 
 
 def create_app() -> FastAPI:
     settings = get_settings()
     app = FastAPI(title="lo-bench", version=__version__, openapi_url=f"{API_PREFIX}/openapi.json",
                   docs_url="/docs", description="Ablation benchmarks for LiDAR odometry building blocks.")
-    app.include_router(api_router, prefix=API_PREFIX)
+    app.include_router(api_router, prefix=API_PREFIX, responses=ERROR_RESPONSES)
     app.include_router(dashboard_router)
 
     @app.exception_handler(SpecError)
@@ -72,7 +113,9 @@ def create_app() -> FastAPI:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_request: Request, exc: StarletteHTTPException):
-        return _error(exc.status_code, str(exc.detail))
+        response = _error(exc.status_code, str(exc.detail))
+        response.headers.update(exc.headers or {})
+        return response
 
     @app.exception_handler(OperationalError)
     async def _database_down(_request: Request, _exc: OperationalError):
@@ -85,6 +128,7 @@ def create_app() -> FastAPI:
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST"],
                            allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(RefuseNul)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes)
     return app
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Header, HTTPException
+from fastapi import Depends, HTTPException, Path, Query, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
 from service.core.config import Settings, get_settings
@@ -13,7 +14,21 @@ from service.core.security import verify_token
 from service.models import ApiToken
 
 SessionDep = Annotated[Session, Depends(get_session)]
+#: a primary key in a path: the columns are 32-bit, and PostgreSQL refuses to compare them with a larger
+#: number, so a larger one is a 422 here rather than a database error
+INT32_MAX = 2**31 - 1
+RowId = Annotated[int, Path(ge=1, le=INT32_MAX)]
+PageLimit = Annotated[int, Query(ge=1, le=500)]
+#: past the last row is an empty page; past 64 bits PostgreSQL would refuse the OFFSET itself
+PageOffset = Annotated[int, Query(ge=0, le=INT32_MAX)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+#: declared in the OpenAPI document on the write operations (the "Authorize" button of /docs);
+#: a missing or malformed header gets this service's 401 below, not FastAPI's 403
+bearer_scheme = HTTPBearer(scheme_name="token", auto_error=False,
+                           description="an API token from 'lobench token create'")
+MISSING_TOKEN = ("a valid API token is required: 'Authorization: Bearer <token>' "
+                 "(create one with 'lobench token create')")
 
 
 def _bearer(authorization: str | None) -> str:
@@ -21,18 +36,22 @@ def _bearer(authorization: str | None) -> str:
     return token.strip() if scheme.lower() == "bearer" else ""
 
 
-def require_token(session: SessionDep, authorization: Annotated[str | None, Header()] = None) -> ApiToken:
-    token = verify_token(session, _bearer(authorization))
-    if token is None:
-        raise HTTPException(401, "a valid API token is required: 'Authorization: Bearer <token>' "
-                                 "(create one with 'lobench token create')")
-    return token
+def _valid_token(session: Session, token: str) -> ApiToken:
+    row = verify_token(session, token)
+    if row is None:
+        raise HTTPException(401, MISSING_TOKEN, headers={"WWW-Authenticate": "Bearer"})
+    return row
 
 
-def read_access(session: SessionDep, settings: SettingsDep,
-                authorization: Annotated[str | None, Header()] = None) -> None:
+def require_token(session: SessionDep,
+                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]) -> ApiToken:
+    return _valid_token(session, credentials.credentials if credentials else "")
+
+
+def read_access(request: Request, session: SessionDep, settings: SettingsDep) -> None:
+    # not declared as security in the OpenAPI document: reads are open unless the setting says otherwise
     if settings.read_token_required:
-        require_token(session, authorization)
+        _valid_token(session, _bearer(request.headers.get("authorization")))
 
 
 def get_or_404(session: Session, model, key: int, what: str):

@@ -2,22 +2,46 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from fastapi import APIRouter, BackgroundTasks, Body, HTTPException, Query
 from sqlalchemy import func, select
 
 from service import crud, queue
-from service.ablation import expand, parse_spec
+from service.ablation import AblationSpec, SpecError, expand, parse_spec
 from service.analysis import ablation
-from service.api.deps import ReadAccess, SessionDep, SettingsDep, WriteToken, get_or_404
+from service.api.deps import (
+    PageLimit,
+    PageOffset,
+    ReadAccess,
+    RowId,
+    SessionDep,
+    SettingsDep,
+    WriteToken,
+    get_or_404,
+)
 from service.models import Experiment, ExperimentRun, Run
-from service.schemas import CancelOut, ExperimentDetail, ExperimentPage, ExperimentRunOut, SubmissionOut
+from service.schemas import (
+    CancelOut,
+    ErrorBody,
+    ExperimentDetail,
+    ExperimentPage,
+    ExperimentRunOut,
+    SubmissionOut,
+)
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
+NOT_FOUND = {404: {"model": ErrorBody, "description": "no such experiment"}}
+#: the body's schema is the spec's own, so /docs and clients see its fields; parse_spec still does the
+#: validating, for its errors name the field
+SPEC_BODY = {"requestBody": {"required": True, "content": {"application/json": {
+    "schema": AblationSpec.model_json_schema(),
+    "example": {"name": "dewarping", "sequences": ["synthetic_short/campus_handheld_os1_64"], "scans": 10,
+                "grid": {"dewarp.method": ["none", "imu"]}, "baseline": {"dewarp.method": "none"}}}}}}
 
 
-def _experiment_or_404(session, experiment_id: int) -> Experiment:
+def _experiment_or_404(session, experiment_id: RowId) -> Experiment:
     return get_or_404(session, Experiment, experiment_id, "experiment")
 
 
@@ -26,10 +50,32 @@ def _summary(session, experiment: Experiment) -> dict:
             "cancelled": experiment.cancelled, "progress": crud.progress_counts(session, experiment.id)}
 
 
-@router.post("", response_model=SubmissionOut, status_code=201)
+def refuse_unstorable(spec: dict[str, Any]) -> None:
+    """A SpecError at the first value JSON cannot carry (NaN, Infinity: Python's parser lets them through,
+    and turns 1e999 into one) or PostgreSQL cannot store (NUL in a string or key)."""
+    todo: list[tuple[Any, str]] = [(spec, "")]
+    while todo:  # not recursive: the nesting is as deep as the client made it
+        value, path = todo.pop()
+        if isinstance(value, dict):
+            for key, item in value.items():
+                where = f"{path}.{key}" if path else str(key)
+                if "\x00" in str(key):
+                    raise SpecError(where.replace("\x00", "\\0"), "NUL characters are not accepted")
+                todo.append((item, where))
+        elif isinstance(value, list):
+            todo.extend((item, f"{path}.{i}") for i, item in enumerate(value))
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise SpecError(path, f"must be a finite number, not {value}")
+        elif isinstance(value, str) and "\x00" in value:
+            raise SpecError(path, "NUL characters are not accepted")
+
+
+@router.post("", response_model=SubmissionOut, status_code=201, openapi_extra=SPEC_BODY,
+             responses={413: {"model": ErrorBody, "description": "body above LOBENCH_MAX_REQUEST_BYTES"}})
 def submit(session: SessionDep, settings: SettingsDep, _token: WriteToken, background: BackgroundTasks,
            spec: dict[str, Any] = Body(..., description="an ablation spec; see examples/ and GET /config-schema")):
     """Validate, expand and deduplicate the spec; its new runs are queued after the answer is sent."""
+    refuse_unstorable(spec)
     parsed = parse_spec(spec)
     planned = expand(parsed, settings.max_runs)
     submission = crud.submit_experiment(session, parsed, planned)
@@ -39,14 +85,14 @@ def submit(session: SessionDep, settings: SettingsDep, _token: WriteToken, backg
 
 
 @router.get("", response_model=ExperimentPage, dependencies=[ReadAccess])
-def list_experiments(session: SessionDep, limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0)):
+def list_experiments(session: SessionDep, limit: PageLimit = 50, offset: PageOffset = 0):
     total = session.scalar(select(func.count()).select_from(Experiment))
     rows = session.scalars(select(Experiment).order_by(Experiment.id.desc()).limit(limit).offset(offset)).all()
     return {"total": total, "items": [_summary(session, e) for e in rows]}
 
 
-@router.get("/{experiment_id}", response_model=ExperimentDetail, dependencies=[ReadAccess])
-def get_experiment(session: SessionDep, experiment_id: int):
+@router.get("/{experiment_id}", response_model=ExperimentDetail, dependencies=[ReadAccess], responses=NOT_FOUND)
+def get_experiment(session: SessionDep, experiment_id: RowId):
     experiment = _experiment_or_404(session, experiment_id)
     rows = session.execute(
         select(ExperimentRun.variant, ExperimentRun.sequence, Run)
@@ -59,16 +105,16 @@ def get_experiment(session: SessionDep, experiment_id: int):
     return {**_summary(session, experiment), "spec": experiment.spec, "runs": runs}
 
 
-@router.post("/{experiment_id}/cancel", response_model=CancelOut)
-def cancel(session: SessionDep, experiment_id: int, _token: WriteToken):
+@router.post("/{experiment_id}/cancel", response_model=CancelOut, responses=NOT_FOUND)
+def cancel(session: SessionDep, experiment_id: RowId, _token: WriteToken):
     """Queued runs never start; running ones stop at their next heartbeat. Runs another
     experiment still needs go on."""
     experiment = _experiment_or_404(session, experiment_id)
     return CancelOut(id=experiment_id, cancelled_runs=crud.cancel_experiment(session, experiment))
 
 
-@router.get("/{experiment_id}/ablation", dependencies=[ReadAccess])
-def get_ablation(session: SessionDep, experiment_id: int,
+@router.get("/{experiment_id}/ablation", dependencies=[ReadAccess], responses=NOT_FOUND)
+def get_ablation(session: SessionDep, experiment_id: RowId,
                  metric: str | None = Query(None, description="e.g. rte_trans_m@10s; default: the spec's first")):
     """Per sequence and variant: the metric and its percent change against the baseline; per dataset:
     the median change with a bootstrap 95% interval and how many sequences improved or worsened."""

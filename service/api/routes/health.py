@@ -8,11 +8,12 @@ from sqlalchemy import text
 
 from service import queue
 from service.core.db import get_engine
+from service.schemas import Health
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health")
+@router.get("/health", response_model=Health, responses={503: {"model": Health, "description": "degraded"}})
 def health():
     try:
         with get_engine().connect() as connection:

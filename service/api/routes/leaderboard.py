@@ -6,14 +6,15 @@ from fastapi import APIRouter, HTTPException, Query
 
 from lo_core.metrics import metric_name, parse_metric
 from service.analysis import leaderboard
-from service.api.deps import ReadAccess, SessionDep
+from service.api.deps import PageLimit, PageOffset, ReadAccess, SessionDep
 
 router = APIRouter(prefix="/leaderboard", tags=["leaderboard"], dependencies=[ReadAccess])
 
 
 @router.get("")
-def get_leaderboard(session: SessionDep, metric: str = Query("rte_trans_m@10s"), dataset: str | None = None,
-                    limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0)):
+def get_leaderboard(session: SessionDep, metric: str = Query("rte_trans_m@10s"),
+                    dataset: str | None = Query(None, max_length=200), limit: PageLimit = 50,
+                    offset: PageOffset = 0):
     try:
         metric = metric_name(*parse_metric(metric))
     except ValueError as e:

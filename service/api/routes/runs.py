@@ -7,16 +7,17 @@ from pathlib import Path
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Query
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import PlainTextResponse, Response
 
 from lo_core.trajectory_files import write_trajectory
 from lo_core.types import Trajectory
-from service.api.deps import ReadAccess, SessionDep, get_or_404
+from service.api.deps import ReadAccess, RowId, SessionDep, get_or_404
 from service.jobs import unpack_arrays
 from service.models import Run, RunArtifacts
-from service.schemas import RunOut
+from service.schemas import ErrorBody, RunOut
 
-router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[ReadAccess])
+router = APIRouter(prefix="/runs", tags=["runs"], dependencies=[ReadAccess],
+                   responses={404: {"model": ErrorBody, "description": "no such run, or no results yet"}})
 
 
 def _run_or_404(session, run_id: int) -> Run:
@@ -32,7 +33,7 @@ def _artifacts_or_404(session, run_id: int) -> RunArtifacts:
 
 
 @router.get("/{run_id}", response_model=RunOut)
-def get_run(session: SessionDep, run_id: int):
+def get_run(session: SessionDep, run_id: RowId):
     run = _run_or_404(session, run_id)
     return {**{c.name: getattr(run, c.name) for c in Run.__table__.columns}, "state": run.state.value,
             "metrics": {m.name: m.value for m in run.metrics}}
@@ -45,8 +46,14 @@ def stored_trajectory(artifacts: RunArtifacts) -> Trajectory:
     return Trajectory(arrays["stamps_ns"], poses, dict(artifacts.header))
 
 
-@router.get("/{run_id}/trajectory", response_class=PlainTextResponse)
-def get_trajectory(session: SessionDep, run_id: int,
+#: a Response class without a media type keeps the error answers (declared application/json) apart from this
+TRAJECTORY_FILES = {200: {"description": "evalio CSV (text/csv) or TUM (text/plain)",
+                          "content": {"text/csv": {"schema": {"type": "string"}},
+                                      "text/plain": {"schema": {"type": "string"}}}}}
+
+
+@router.get("/{run_id}/trajectory", response_class=Response, responses=TRAJECTORY_FILES)
+def get_trajectory(session: SessionDep, run_id: RowId,
                    format: str = Query("evalio", pattern="^(evalio|tum)$", description="evalio CSV or TUM")):
     """The estimated trajectory (world_T_imu at scan stamps), as evalio and evo read it."""
     trajectory = stored_trajectory(_artifacts_or_404(session, run_id))
@@ -59,7 +66,7 @@ def get_trajectory(session: SessionDep, run_id: int,
 
 
 @router.get("/{run_id}/scans")
-def get_scans(session: SessionDep, run_id: int):
+def get_scans(session: SessionDep, run_id: RowId):
     """Per-scan diagnostics as columns: stamp_ns, ok, iterations, condition, ms, correspondences_<kind>."""
     columns = unpack_arrays(_artifacts_or_404(session, run_id).scans)
     return {name: [None if isinstance(v, float) and not np.isfinite(v) else v for v in values.tolist()]

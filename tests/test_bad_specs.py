@@ -1,0 +1,141 @@
+"""Bad input over HTTP: what JSON or PostgreSQL cannot carry, shapes and sizes past the limits, bodies that
+are not specs. Each is a 4xx JSON answer naming the field, and nothing is written.
+
+(Spec rules themselves, field by field, are in test_ablation_spec.py; these are what only the HTTP
+boundary sees: raw bytes, JSON's own limits, the database's, and the configured sizes.)
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from sqlalchemy import func, select
+from starlette.testclient import TestClient
+
+from service.core.db import session_factory
+from service.models import Experiment, Run
+from tests.inprocess_api import api_app
+
+SHORT = "synthetic_short/campus_handheld_os1_64"
+MAX_RUNS = 20
+MAX_REQUEST_BYTES = 64_000
+
+
+def spec_json(**fields) -> str:
+    return json.dumps({"name": "bad", "sequences": [SHORT], "scans": 5, **fields})
+
+
+def nested(depth: int) -> str:
+    return "[" * depth + "]" * depth
+
+
+# (id, raw body, status, field, words in the message)
+CASES = [
+    # JSON has no NaN or Infinity, yet Python's parser takes them (and turns 1e999 into infinity)
+    ("nan-in-grid", spec_json(grid={"registration.epsilon": [0.1, "NAN"]}).replace('"NAN"', "NaN"), 422,
+     "grid.registration.epsilon.1", "finite number"),
+    ("infinity-in-grid", spec_json(grid={"registration.max_correspondence_distance": ["INF"]}).replace('"INF"', "Infinity"),
+     422, "grid.registration.max_correspondence_distance.0", "finite number"),
+    ("1e999-in-base", spec_json(base={"registration": {"robust_scale": "BIG"}}).replace('"BIG"', "1e999"), 422,
+     "base.registration.robust_scale", "finite number"),
+    ("minus-infinity-as-scans", spec_json(scans="X").replace('"X"', "-Infinity"), 422, "scans", "finite number"),
+    # PostgreSQL text cannot hold NUL
+    ("nul-in-name", spec_json(name="a\u0000b"), 422, "name", "NUL"),
+    ("nul-in-variant-label", spec_json(grid={"method": {"a\u0000": {"dewarp.method": "imu"}}}), 422,
+     "grid.method.a\\0", "NUL"),
+    ("nul-in-description", spec_json(description="\u0000"), 422, "description", "NUL"),
+    # wrong types and shapes
+    ("name-a-number", spec_json(name=5), 422, "name", "valid string"),
+    ("sequences-a-string", spec_json(sequences=SHORT), 422, "sequences", "valid list"),
+    ("grid-a-list", spec_json(grid=["dewarp.method"]), 422, "grid", "valid dictionary"),
+    ("scans-a-word", spec_json(scans="ten"), 422, "scans", "integer"),
+    ("scans-400-digits", spec_json(scans=10**400), 422, "scans", "less than or equal to 1000000"),
+    ("metrics-a-string", spec_json(metrics="ate_trans_m"), 422, "metrics", "valid list"),
+    # huge
+    ("13-axes", spec_json(grid={f"axis{i}": {"a": {"dewarp.method": "none"}} for i in range(13)}), 422, "grid",
+     "at most 12"),
+    ("axis-of-1001-values", spec_json(grid={"registration.max_iterations": list(range(1, 1002))}), 422,
+     "grid.registration.max_iterations", "at most 1000"),
+    ("1001-sequences", spec_json(sequences=[SHORT] * 1001), 422, "sequences", "at most 1000"),
+    ("description-of-5001", spec_json(description="x" * 5001), 422, "description", "at most 5000"),
+    ("past-the-configured-run-limit", spec_json(sequences=["synthetic_short/*"], grid={"dewarp.method": ["none", "imu", "constant_velocity"]}),
+     422, "grid", f"more than the limit of {MAX_RUNS}"),
+    ("deeply-nested-inside-the-limit", spec_json(base={"x": "DEEP"}).replace('"DEEP"', nested(900)), 422, "base.x",
+     "Extra inputs"),
+    # not a spec at all
+    ("nested-past-the-parser", '{"name": "bad", "base": ' + nested(30_000) + "}", 400, None, "parsing the body"),
+    ("not-json", "name: bad", 422, "body.0", "JSON decode error"),
+    ("invalid-utf8", b'{"name": "\xff\xfe"}', 400, None, "parsing the body"),
+    ("empty", b"", 422, "body", "required"),
+    ("a-list", "[1, 2]", 422, "body", "valid dictionary"),
+    ("null", "null", 422, "body", "valid dictionary"),
+]
+
+
+@pytest.fixture
+def api(postgres_url, redis_url):
+    with api_app(postgres_url, max_runs=str(MAX_RUNS), max_request_bytes=str(MAX_REQUEST_BYTES)) as (app, token), \
+            TestClient(app, raise_server_exceptions=False) as client:
+        yield {"client": client, "db": postgres_url,
+               "auth": {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}}
+
+
+def count(db, model) -> int:
+    with session_factory(db)() as session:
+        return session.scalar(select(func.count()).select_from(model))
+
+
+def test_every_bad_body_is_a_4xx_naming_its_field_and_writes_nothing(api):
+    wrong = []
+    for name, raw, status, field, words in CASES:
+        assert len(raw) <= MAX_REQUEST_BYTES, name  # refused for what it holds, not for its size
+        response = api["client"].post("/api/v1/experiments", content=raw, headers=api["auth"])
+        body = response.json() if response.headers.get("content-type") == "application/json" else {}
+        if (response.status_code, body.get("field")) != (status, field) or words not in body.get("message", ""):
+            wrong.append(f"{name}: {response.status_code} {response.text[:200]}")
+    assert not wrong, "\n".join(wrong)
+    assert count(api["db"], Experiment) == 0 and count(api["db"], Run) == 0
+
+
+def test_a_valid_spec_still_goes_through(api):
+    # the cases above are refused for their faults, not because the endpoint refuses everything
+    response = api["client"].post("/api/v1/experiments", content=spec_json(grid={"registration.epsilon": [0.0, 0.5]}),
+                                  headers=api["auth"])
+    assert response.status_code == 201, response.text
+    assert count(api["db"], Run) == 2
+
+
+def test_nul_in_the_address_is_refused_before_the_database(api):
+    client = api["client"]
+    for path, field in [("/api/v1/leaderboard?dataset=a%00b", "query.dataset"),
+                        ("/api/v1/experiments/1/ablation?metric=ate_trans_m%00", "query.metric"),
+                        ("/leaderboard?dataset=%00", "query.dataset")]:  # the dashboard goes through it too
+        response = client.get(path)
+        assert (response.status_code, response.json()) == (422, {"message": "NUL characters are not accepted",
+                                                                 "field": field}), path
+
+
+@pytest.mark.parametrize("path", ["/api/v1/experiments/2147483648", "/api/v1/runs/2147483648/scans",
+                                  "/api/v1/experiments?offset=100000000000000000000",
+                                  "/api/v1/leaderboard?offset=9223372036854775808"])
+def test_numbers_past_the_columns_are_a_422_not_a_database_error(api, path):
+    response = api["client"].get(path)
+    assert response.status_code == 422, response.text
+    assert "less than or equal to 2147483647" in response.json()["message"]
+
+
+def test_bodies_past_the_configured_size_are_refused_before_they_are_read(api):
+    client, auth = api["client"], api["auth"]
+    small = spec_json(description="x" * 100)
+    assert client.post("/api/v1/experiments", content=small, headers=auth).status_code == 201
+    big = spec_json(description="x" * MAX_REQUEST_BYTES)
+    declared = client.post("/api/v1/experiments", content=big, headers=auth)
+    assert declared.status_code == 413 and declared.json()["message"] == f"request body larger than {MAX_REQUEST_BYTES} bytes"
+    # without a Content-Length (chunked) it is cut off while streaming in
+    streamed = client.post("/api/v1/experiments", content=(big[i:i + 4096].encode() for i in range(0, len(big), 4096)),
+                           headers=auth)
+    assert streamed.status_code == 413, streamed.text
+    # before anything else: no token is looked at for it
+    assert client.post("/api/v1/experiments", content=big, headers={"Content-Type": "application/json"}).status_code == 413
+    assert count(api["db"], Experiment) == 1
