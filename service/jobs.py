@@ -8,14 +8,16 @@ can retry it.
 from __future__ import annotations
 
 import io
+import logging
 import os
 import socket
 import time
 import traceback as tb
 from collections.abc import Callable
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -27,9 +29,12 @@ from service import crud
 from service.ablation import RunDefinition
 from service.core.config import Settings, get_settings
 from service.core.db import session_factory as default_session_factory
+from service.models import Run, RunState
 
-#: how long a finished run keeps retrying its result write while the database is away
+#: how long a finished run keeps retrying its final write (result, failure, cancellation) while the database is away
 RESULT_WRITE_PATIENCE_S = 300.0
+
+log = logging.getLogger(__name__)
 
 
 def worker_name() -> str:
@@ -51,6 +56,7 @@ def execute_run(
         windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id)) if run else ()
     if run is None:
         return "skipped"  # done, cancelled, or claimed by another worker: a duplicate delivery
+    store = partial(_store_with_patience, sessions, run_id, worker, settings.heartbeat_s)
     try:
         sequence = prepared_sequence(run.sequence)
         if sequence.digest() != run.sequence_digest:
@@ -59,17 +65,15 @@ def execute_run(
         beat = _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress)
         odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)
         if beat.stop:
-            with sessions() as session:
-                crud.finish_cancelled(session, run_id, worker, len(odometry.reports))
+            store(crud.finish_cancelled, len(odometry.reports))
             return "cancelled"
         result = result_record(odometry, sequence, windows)
     except OperationalError:
         raise
     except Exception as e:  # the run failed, not the service: record it and let the neighbours go on
-        with sessions() as session:
-            crud.fail_run(session, run_id, worker, f"{type(e).__name__}: {e}", tb.format_exc())
+        store(crud.fail_run, f"{type(e).__name__}: {e}", tb.format_exc())
         return "failed"
-    _write_with_patience(lambda: _complete(sessions, run_id, worker, result))
+    store(crud.complete_run, result)
     return "done"
 
 
@@ -134,13 +138,18 @@ def _opened(name: str) -> Sequence:
 
 
 class _Heartbeat:
-    """The progress callback: records progress every ``period`` seconds and learns whether to stop."""
+    """The progress callback: records progress every ``period`` seconds, and before each scan learns
+    whether to stop, so a cancelled run stops at its next scan rather than its next beat.
+
+    While the database is unreachable only the beats try it: a scan never waits on a dead connection.
+    """
 
     def __init__(self, sessions, run_id: int, worker: str, period: float, on_progress=None):
         self.sessions, self.run_id, self.worker, self.period = sessions, run_id, worker, period
         self.on_progress = on_progress
         self.last = time.monotonic()
         self.stop = False
+        self.reachable = True
 
     def __call__(self, done: int, total: int) -> None:
         if self.on_progress:
@@ -152,25 +161,37 @@ class _Heartbeat:
         try:
             with self.sessions() as session:
                 self.stop = not crud.heartbeat(session, self.run_id, self.worker, done)
+            self.reachable = True
         except OperationalError:
-            pass  # a missed beat is not a failure; the run goes on and the next beat may land
+            self.reachable = False  # a missed beat is not a failure; the run goes on and the next beat may land
 
     def stopped(self) -> bool:
+        if self.stop or not self.reachable:
+            return self.stop
+        try:
+            with self.sessions() as session:
+                self.stop = session.scalar(
+                    select(Run.id).where(Run.id == self.run_id, Run.state == RunState.running, Run.worker == self.worker)
+                ) is None
+        except OperationalError:
+            self.reachable = False
         return self.stop
 
 
-def _complete(sessions, run_id: int, worker: str, result: dict) -> None:
-    with sessions() as session:
-        crud.complete_run(session, run_id, worker, result)
-
-
-def _write_with_patience(write: Callable[[], None]) -> None:
-    delay, deadline = 0.5, time.monotonic() + RESULT_WRITE_PATIENCE_S
+def _store_with_patience(sessions, run_id: int, worker: str, period: float, write: Callable, *args) -> None:
+    """``write(session, run_id, worker, *args)``, retried while the database is unreachable, at least once a
+    heartbeat period: the reconciler presumes a silent run lost after the heartbeat timeout, so what the run
+    ended with must land soon after the database is back."""
+    delay, deadline = min(0.5, period), time.monotonic() + RESULT_WRITE_PATIENCE_S
     while True:
         try:
-            return write()
-        except OperationalError:
+            with sessions() as session:
+                return write(session, run_id, worker, *args)
+        except OperationalError as e:
             if time.monotonic() > deadline:
                 raise
+            reason = str(e.orig or e).strip().splitlines()[0]
+            log.warning("run %d: not stored yet, the database is unreachable (%s); trying again in %.1f s",
+                        run_id, reason, delay)
             time.sleep(delay)
-            delay = min(delay * 2, 15.0)
+            delay = min(delay * 2, period)
