@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from urllib.parse import parse_qsl
 
 from fastapi import FastAPI, Request
@@ -15,6 +16,7 @@ from lo_core import __version__
 from service.ablation import SpecError
 from service.api.main import api_router
 from service.core.config import get_settings
+from service.core.security import REDACT_TOKENS
 from service.schemas import ErrorBody
 from service.web.routes import router as dashboard_router
 
@@ -97,6 +99,8 @@ def _nul_field(scope) -> str | None:
 
 def create_app() -> FastAPI:
     settings = get_settings()
+    for logger in ("uvicorn.access", "uvicorn.error"):
+        logging.getLogger(logger).addFilter(REDACT_TOKENS)  # once: the same filter is not added twice
     app = FastAPI(title="lo-bench", version=__version__, openapi_url=f"{API_PREFIX}/openapi.json",
                   docs_url="/docs", description="Ablation benchmarks for LiDAR odometry building blocks.")
     app.include_router(api_router, prefix=API_PREFIX, responses=ERROR_RESPONSES)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import hashlib
+import logging
+import re
 import secrets
 
 from sqlalchemy import select, update
@@ -11,6 +13,8 @@ from sqlalchemy.orm import Session
 from service.models import ApiToken, utcnow
 
 TOKEN_PREFIX = "lob_"
+#: a token wherever it appears (token_urlsafe's alphabet), and any ``token=`` query parameter
+_SECRETS = re.compile(rf"{TOKEN_PREFIX}[A-Za-z0-9_-]+|(?<=token=)[^&\s\"]+")
 
 
 def hash_token(token: str) -> str:
@@ -41,3 +45,18 @@ def revoke_token(session: Session, token_id: int) -> bool:
     ).rowcount
     session.commit()
     return bool(changed)
+
+
+class RedactTokens(logging.Filter):
+    """Masks tokens in log records. The dashboard takes ``?token=...`` once (then a cookie), and the
+    access log writes every address it is asked for."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(_SECRETS.sub("[redacted]", a) if isinstance(a, str) else a for a in record.args)
+        if isinstance(record.msg, str):
+            record.msg = _SECRETS.sub("[redacted]", record.msg)
+        return True
+
+
+REDACT_TOKENS = RedactTokens()
