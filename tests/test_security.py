@@ -123,6 +123,7 @@ def test_tokens_are_random_shown_once_stored_hashed_and_revocable(postgres_url, 
 # --------------------------------------------------------------------------- the filesystem
 
 _opened: list[str] | None = None
+_hooked: list[bool] = []
 
 
 def _record_opens(event: str, args: tuple) -> None:
@@ -130,13 +131,13 @@ def _record_opens(event: str, args: tuple) -> None:
         _opened.append(str(args[0]))
 
 
-sys.addaudithook(_record_opens)  # audit hooks cannot be removed: it records only inside opened_files()
-
-
 @contextmanager
 def opened_files():
-    """Every file this process opens meanwhile (Python's audit events, so C-level opens by Python too)."""
+    """Every file this process opens meanwhile (Python's audit events: open(), os.open, io)."""
     global _opened
+    if not _hooked:  # an audit hook cannot be removed: installed once, it records only in here
+        sys.addaudithook(_record_opens)
+        _hooked.append(True)
     _opened = []
     try:
         yield _opened
