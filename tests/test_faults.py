@@ -136,6 +136,13 @@ def test_failing_runs_are_failed_with_their_message_and_the_others_finish(faults
     assert {r["sequence"]: r["error"] for r in shown["runs"] if r["state"] == "failed"} == {
         corrupt.sequence: corrupt.error, missing.sequence: missing.error}
 
+    # the files put back and the sequence submitted again: its failed run is retried, and finishes
+    shutil.copyfile(bags["quad_hard"], bags["quad_medium"])
+    (retried,) = svc.wait_until_finished(svc.submit(
+        {"name": "files back", "scans": 6, "sequences": ["newer_college_2021/quad_medium"]}), FINISH_S)
+    assert (retried.id, retried.state, retried.attempts, retried.error) == (missing.id, RunState.done, 1, None)
+    assert_stored_once(faults, retried)
+
 
 def test_worker_killed_mid_run_the_run_is_finished_once_by_another(faults):
     svc = faults.service
@@ -205,6 +212,25 @@ def test_cancelled_run_stops_at_its_next_scan(postgres_url):
     assert scans_seen == [1, 2]
     with sessions() as s:
         assert s.get(Run, run_id).state == RunState.cancelled
+
+
+def test_a_run_on_files_replaced_since_submission_is_failed_not_computed(postgres_url, tmp_path, monkeypatch):
+    """A worker that opened the sequence for one run must see that its files changed before the next."""
+    monkeypatch.setenv("LOBENCH_DATA", str(tmp_path))
+    bag = write_newer_college_2021(tmp_path, ["maths_medium"], scans=6)["maths_medium"]
+    upgrade(postgres_url)
+    sessions = session_factory(postgres_url)
+    parsed = parse_spec(spec("replaced", "newer_college_2021/maths_medium", 6, [4, 6]))
+    with sessions() as s:
+        (first, _), (second, _) = crud.submit_experiment(s, parsed, expand(parsed, 10)).to_enqueue
+    settings = Settings(database_url=postgres_url)
+    assert execute_run(first, sessions, settings) == "done"
+    truth = bag.parent / DATASETS["newer_college_2021"].sequences["maths_medium"].ground_truth
+    truth.write_text("".join(truth.read_text().splitlines(keepends=True)[:100]))  # still valid, other data
+    assert execute_run(second, sessions, settings) == "failed"
+    with sessions() as s:
+        assert s.get(Run, second).error == ("RuntimeError: newer_college_2021/maths_medium: its data changed since "
+                                            "the run was submitted (digest differs)")
 
 
 def test_redis_killed_and_restarted_loses_no_run(faults):
