@@ -9,17 +9,18 @@ connection each, loopback only) alternate ``GET /api/v1/leaderboard?metric=rte_t
 ``GET /api/v1/experiments/{id}`` for ``--seconds`` (and at most ``--max-requests``):
 
 * *idle*: the worker has nothing to do (the baseline);
-* *workers running*: the worker computes a 12-run grid sized to outlast the phase; every completion
-  bumps the results version, so leaderboard answers are recomputed, not served from the cache.
+* *workers running*: the worker computes a 12-run grid sized to outlast the phase (the phase starts once
+  a grid run is running); every completion bumps the results version, so leaderboard answers are
+  recomputed, not served from the cache.
 
 Reported per phase and endpoint: requests, requests/s, p50/p95/p99 latency, errors (anything but a 200, or
-no answer), runs finished during the phase, and the load average. The load generator runs on the same
+no answer), grid runs finished and scans computed during the phase, and the load average. The load generator runs on the same
 2 cores as the server, the worker and PostgreSQL: its own CPU share is printed too.
 
     python bench/load.py                       # ~2 min on 2 cores
     python bench/load.py --clients 16 --seconds 30
 
-Exits 1 on any error, or if the worker finished no run during the second phase (then it was not loaded).
+Exits 1 on any error, or if the worker computed no scan during the second phase (then it was not loaded).
 """
 
 from __future__ import annotations
@@ -124,12 +125,20 @@ def run_load(base_url: str, paths: dict[str, str], clients: int, seconds: float,
     return asyncio.run(_hammer(base_url, paths, clients, seconds, max_requests, headers or {}, transport))
 
 
-def runs_done(database_url: str, experiment_id: int) -> int:
-    from service import crud
+def grid_progress(database_url: str, experiment_id: int) -> tuple[int, int, int]:
+    """(runs done, runs running, scans computed so far: the heartbeats' count for running runs)."""
+    from sqlalchemy import func, select
+
     from service.core.db import session_factory
+    from service.models import ExperimentRun, Run, RunState
 
     with session_factory(database_url)() as session:
-        return crud.progress_counts(session, experiment_id)["done"]
+        runs = (select(Run.state, Run.scans_done).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+                .where(ExperimentRun.experiment_id == experiment_id).subquery())
+        done, running, scans = session.execute(select(
+            func.count().filter(runs.c.state == RunState.done), func.count().filter(runs.c.state == RunState.running),
+            func.coalesce(func.sum(runs.c.scans_done), 0))).one()
+    return done, running, scans
 
 
 def main(argv=None) -> int:
@@ -150,7 +159,7 @@ def main(argv=None) -> int:
     parser.add_argument("--timeout", type=float, default=600.0, help="for the warm-up experiment")
     args = parser.parse_args(argv)
 
-    rows, results, finished = [], {}, {}
+    rows, results, computed = [], {}, {}
     with tempfile.TemporaryDirectory() as tmp, svc.redis_db() as broker_url, \
             svc.postgres_database("lobench_load") as database_url:
         tmp = Path(tmp)
@@ -176,15 +185,20 @@ def main(argv=None) -> int:
                 scans = min(150, max(40, math.ceil(40 * 2 * args.seconds / (len(EPSILONS) * run_s))))
                 _, grid = svc.submit_spec(client, url, token, grid_spec("load-grid", len(EPSILONS), scans))
                 paths["experiment status"] = f"/api/v1/experiments/{grid['id']}"
-                time.sleep(1.0)  # the worker picks up the first run
-                before, load["workers running"] = runs_done(database_url, grid["id"]), svc.load_average()
+                started = time.monotonic()
+                while grid_progress(database_url, grid["id"])[1] == 0 and time.monotonic() - started < 60:
+                    time.sleep(0.2)  # the loaded phase starts with the worker computing
+                before, load["workers running"] = grid_progress(database_url, grid["id"]), svc.load_average()
                 results["workers running"] = run_load(url, paths, args.clients, args.seconds, args.max_requests)
                 load["workers running"] += f" -> {svc.load_average()}"
-                finished["workers running"] = runs_done(database_url, grid["id"]) - before
-                finished["idle"] = 0
+                after = grid_progress(database_url, grid["id"])
+                computed["workers running"] = (after[0] - before[0], after[2] - before[2])
+                computed["idle"] = (0, 0)
                 total = len(EPSILONS)
             finally:
                 svc.stop(worker, 60)
+                worker_log.flush()
+                worker_tail = (tmp / "worker.log").read_text()[-3000:]
         svc.dispose_engine(database_url)
 
     for phase, result in results.items():
@@ -193,17 +207,21 @@ def main(argv=None) -> int:
           f"loopback, one uvicorn process, one Celery worker (-c 1, 1 numba thread); grid {total} runs x {scans} scans\n")
     print(svc.table(["phase", "endpoint", "requests", "req/s", "p50 ms", "p95 ms", "p99 ms", "errors"], rows))
     print()
-    print(svc.table(["phase", "requests/s (all)", "errors", "grid runs finished meanwhile", "load generator CPU share",
-                     "load average before -> after"],
-                    [[phase, f"{r.requests / r.seconds:.1f}", r.total_errors, finished[phase],
+    print(svc.table(["phase", "requests/s (all)", "errors", "grid runs finished meanwhile", "grid scans computed meanwhile",
+                     "load generator CPU share", "load average before -> after"],
+                    [[phase, f"{r.requests / r.seconds:.1f}", r.total_errors, *computed[phase],
                       f"{r.cpu_s / r.seconds:.2f} cores", load[phase]] for phase, r in results.items()]))
+    print("(scans computed: the runs' heartbeat counts, every 5 s, so a lower bound)")
     errors = sum(r.total_errors for r in results.values())
     for phase, result in results.items():
         for sample in result.error_samples[:5]:
             print(f"{phase}: {sample}")
-    ok = errors == 0 and finished["workers running"] > 0
+    scans_meanwhile = computed["workers running"][1]
+    ok = errors == 0 and scans_meanwhile > 0
+    if not scans_meanwhile:
+        print(f"the worker computed nothing during the loaded phase; its log ends:\n{worker_tail}")
     print(f"\nclaim 'no errors under load while a worker runs': {'HOLDS' if ok else 'FAILS'} "
-          f"({errors} errors; {finished['workers running']} runs finished during the loaded phase)")
+          f"({errors} errors; {scans_meanwhile} grid scans computed during the loaded phase)")
     return 0 if ok else 1
 
 
