@@ -192,6 +192,11 @@ def test_cors_is_closed_by_default_and_open_only_to_configured_origins(postgres_
         assert "access-control-allow-origin" not in elsewhere.headers
         refused = client.options("/api/v1/experiments", headers={**preflight, "Origin": "https://evil.example.net"})
         assert refused.status_code == 400 and "access-control-allow-origin" not in refused.headers
+        # the API's own refusals reach the allowed page too, so it can show them
+        too_large = client.post("/api/v1/experiments", content=b"x" * 2_000_000,
+                                headers={"Origin": "https://dash.example.org"})
+        assert too_large.status_code == 413
+        assert too_large.headers["access-control-allow-origin"] == "https://dash.example.org"
 
 
 # --------------------------------------------------------------------------- secrets
