@@ -64,7 +64,10 @@ def execute_run(
             raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
         spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads)
         beat = _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress)
-        odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)
+        try:
+            odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)
+        finally:
+            beat.close()
         if beat.stop:
             store(crud.finish_cancelled, len(odometry.reports))
             return "cancelled"
@@ -161,7 +164,9 @@ class _Heartbeat:
     """The progress callback: records progress every ``period`` seconds, and before each scan learns
     whether to stop, so a cancelled run stops at its next scan rather than its next beat.
 
-    While the database is unreachable only the beats try it: a scan never waits on a dead connection.
+    The check before each scan reads on one autocommit session kept for the run (~0.2 ms; a fresh
+    session costs ~1 ms in pool checkout and ping). While the database is unreachable only the beats
+    try it, so a scan never waits on a dead connection.
     """
 
     def __init__(self, sessions, run_id: int, worker: str, period: float, on_progress=None):
@@ -170,6 +175,8 @@ class _Heartbeat:
         self.last = time.monotonic()
         self.stop = False
         self.reachable = True
+        self._still_mine = select(Run.id).where(Run.id == run_id, Run.state == RunState.running, Run.worker == worker)
+        self._watch: Session | None = None
 
     def __call__(self, done: int, total: int) -> None:
         if self.on_progress:
@@ -189,13 +196,19 @@ class _Heartbeat:
         if self.stop or not self.reachable:
             return self.stop
         try:
-            with self.sessions() as session:
-                self.stop = session.scalar(
-                    select(Run.id).where(Run.id == self.run_id, Run.state == RunState.running, Run.worker == self.worker)
-                ) is None
+            if self._watch is None:
+                self._watch = self.sessions()
+                self._watch.connection(execution_options={"isolation_level": "AUTOCOMMIT"})
+            self.stop = self._watch.scalar(self._still_mine) is None
         except OperationalError:
             self.reachable = False
+            self.close()
         return self.stop
+
+    def close(self) -> None:
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
 
 
 def _store_with_patience(sessions, run_id: int, worker: str, period: float, write: Callable, *args) -> None:
