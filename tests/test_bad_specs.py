@@ -118,7 +118,10 @@ def test_nul_in_the_address_is_refused_before_the_database(api):
 
 @pytest.mark.parametrize("path", ["/api/v1/experiments/2147483648", "/api/v1/runs/2147483648/scans",
                                   "/api/v1/experiments?offset=100000000000000000000",
-                                  "/api/v1/leaderboard?offset=9223372036854775808"])
+                                  "/api/v1/leaderboard?offset=9223372036854775808",
+                                  # the dashboard's pages too
+                                  "/experiments/2147483648", "/runs/99999999999",
+                                  "/leaderboard?offset=100000000000000000000", "/?offset=100000000000000000000"])
 def test_numbers_past_the_columns_are_a_422_not_a_database_error(api, path):
     response = api["client"].get(path)
     assert response.status_code == 422, response.text

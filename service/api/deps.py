@@ -31,7 +31,7 @@ MISSING_TOKEN = ("a valid API token is required: 'Authorization: Bearer <token>'
                  "(create one with 'lobench token create')")
 
 
-def _bearer(authorization: str | None) -> str:
+def bearer_token(authorization: str | None) -> str:
     scheme, _, token = (authorization or "").partition(" ")
     return token.strip() if scheme.lower() == "bearer" else ""
 
@@ -51,7 +51,7 @@ def require_token(session: SessionDep,
 def read_access(request: Request, session: SessionDep, settings: SettingsDep) -> None:
     # not declared as security in the OpenAPI document: reads are open unless the setting says otherwise
     if settings.read_token_required:
-        _valid_token(session, _bearer(request.headers.get("authorization")))
+        _valid_token(session, bearer_token(request.headers.get("authorization")))
 
 
 def get_or_404(session: Session, model, key: int, what: str):

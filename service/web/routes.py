@@ -37,7 +37,7 @@ from lo_core.types import Trajectory
 from service import crud
 from service.ablation import parse_spec
 from service.analysis import ablation, describe_config, leaderboard, leaderboard_choices
-from service.api.deps import SessionDep, SettingsDep, _bearer
+from service.api.deps import PageLimit, PageOffset, RowId, SessionDep, SettingsDep, bearer_token
 from service.api.routes.runs import stored_trajectory
 from service.core.security import verify_token
 from service.jobs import unpack_arrays
@@ -100,7 +100,7 @@ def _denied(request: Request, session, settings) -> Response | None:
     if not settings.read_token_required:
         return None
     from_query = request.query_params.get("token")
-    token = from_query or _bearer(request.headers.get("authorization")) or request.cookies.get(TOKEN_COOKIE, "")
+    token = from_query or bearer_token(request.headers.get("authorization")) or request.cookies.get(TOKEN_COOKIE, "")
     if verify_token(session, token) is None:
         return _message(401, "A token is needed",
                         "This service requires an API token to read. Open this page once with ?token=YOUR_TOKEN "
@@ -164,7 +164,7 @@ def static_file(name: str):
 
 @router.get("/", response_class=HTMLResponse)
 def experiments_page(request: Request, session: SessionDep, settings: SettingsDep,
-                     limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0),
+                     limit: PageLimit = 50, offset: PageOffset = 0,
                      refresh: int = Query(DEFAULT_REFRESH_S, ge=1, le=3600)):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
@@ -177,7 +177,7 @@ def experiments_page(request: Request, session: SessionDep, settings: SettingsDe
 
 
 @router.get("/experiments/{experiment_id}", response_class=HTMLResponse)
-def experiment_page(request: Request, session: SessionDep, settings: SettingsDep, experiment_id: int,
+def experiment_page(request: Request, session: SessionDep, settings: SettingsDep, experiment_id: RowId,
                     metric: str | None = None, refresh: int = Query(DEFAULT_REFRESH_S, ge=1, le=3600)):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
@@ -229,7 +229,7 @@ def _ground_truth(sequence: str) -> Trajectory:
 
 
 @router.get("/runs/{run_id}", response_class=HTMLResponse)
-def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_id: int,
+def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_id: RowId,
              refresh: int = Query(DEFAULT_REFRESH_S, ge=1, le=3600)):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
@@ -278,8 +278,7 @@ def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_i
 
 @router.get("/leaderboard", response_class=HTMLResponse)
 def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, metric: str = DEFAULT_METRIC,
-                     dataset: str | None = None, limit: int = Query(100, ge=1, le=500),
-                     offset: int = Query(0, ge=0)):
+                     dataset: str | None = None, limit: PageLimit = 100, offset: PageOffset = 0):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
     try:
