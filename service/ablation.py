@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator, model_validator
 
 from lo_core import __version__ as ALGORITHM_VERSION
 from lo_core.catalogue import expand as expand_sequences
@@ -59,7 +59,7 @@ class AblationSpec(BaseModel):
     #: out are compared within their own value (e.g. per feature set)
     baseline: dict[str, Any] = Field(default_factory=dict)
     metrics: list[str] = Field(default_factory=lambda: ["rte_trans_m@10s"], min_length=1, max_length=50)
-    scans: int | None = Field(None, ge=1, le=1_000_000, description="at most this many scans per sequence")
+    scans: StrictInt | None = Field(None, ge=1, le=1_000_000, description="at most this many scans per sequence")
 
     @field_validator("pipeline")
     @classmethod
@@ -157,7 +157,9 @@ def parse_spec(data: Any) -> AblationSpec:
         ctx_error = (first.get("ctx") or {}).get("error")
         if isinstance(ctx_error, SpecError):
             raise ctx_error from None
-        raise SpecError(".".join(str(p) for p in first["loc"]) or "spec", first["msg"]) from None
+        # pydantic names the union member that failed (``list[any]``); the user's path has no such part
+        path = [str(p) for p in first["loc"] if "[" not in str(p)]
+        raise SpecError(".".join(path) or "spec", first["msg"]) from None
 
 
 def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:

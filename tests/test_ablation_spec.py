@@ -94,6 +94,9 @@ def test_baseline_point_replaces_only_the_baseline_axes():
     ({"pipeline": "loam"}, "pipeline", "must be one of"),
     ({"colour": "red"}, "colour", "Extra inputs"),
     ({"scans": 0}, "scans", "greater than or equal to 1"),
+    ({"scans": True}, "scans", "valid integer"),
+    ({"grid": {"dewarp.method": 3}}, "grid.dewarp.method", "valid list"),
+    ({"base": {"registration": {"robust_scale": float("inf")}}}, "base.registration.robust_scale", "finite number"),
     ({"grid": {"kiss_icp.voxel": {"a": 1}, "pipeline": ["kiss_icp"]}}, "grid.kiss_icp.voxel", "kiss_icp fields"),
 ])
 def test_bad_specs_name_the_field(fields, field, words):
