@@ -190,11 +190,13 @@ class Service:
 
         return wait_for(finished, timeout, f"experiment {experiment_id} to finish; logs in {self.logs}", interval=0.2)
 
-    def wait_until_running(self, experiment_id: int, scans_done: int = 0, timeout: float = 60) -> Run:
-        """The first run of the experiment seen running with at least ``scans_done`` scans done."""
+    def wait_until_running(self, experiment_id: int, scans_done: int = 0, timeout: float = 60,
+                           besides: tuple[int, ...] = ()) -> Run:
+        """The first run of the experiment (other than those ``besides``) seen running with at least
+        ``scans_done`` scans done."""
         def running():
-            return next((r for r in self.runs(experiment_id)
-                         if r.state == RunState.running and r.scans_done >= scans_done), None)
+            return next((r for r in self.runs(experiment_id) if r.id not in besides
+                         and r.state == RunState.running and r.scans_done >= scans_done), None)
 
         return wait_for(running, timeout, f"a run of experiment {experiment_id} to get going", interval=0.05)
 
@@ -211,6 +213,12 @@ class Service:
         if self._worker is not None and self._worker.poll() is None:
             os.killpg(self._worker.pid, sig)
             self._worker.wait(timeout=30)
+
+    def kill_pool_process(self) -> None:
+        """SIGKILL the worker's pool process, the one computing, as the OOM killer would; the worker's
+        main process lives on and starts another."""
+        (child,) = Path(f"/proc/{self._worker.pid}/task/{self._worker.pid}/children").read_text().split()
+        os.kill(int(child), signal.SIGKILL)
 
     def worker_log(self) -> str:
         return (self.logs / f"worker-{self._started}.log").read_text() if self._started else ""

@@ -144,25 +144,30 @@ def test_failing_runs_are_failed_with_their_message_and_the_others_finish(faults
     assert_stored_once(faults, retried)
 
 
-def test_worker_killed_mid_run_the_run_is_finished_once_by_another(faults):
+def test_workers_killed_mid_run_their_runs_are_finished_once_by_another(faults):
     svc = faults.service
     experiment = svc.submit(spec("sigkill", "synthetic_short/indoor_handheld_xt32", 15, [4, 6]))
     svc.worker()
-    victim = svc.wait_until_running(experiment, scans_done=2)
-    svc.stop_worker(signal.SIGKILL)
-    with svc.sessions() as s:
-        killed = s.get(Run, victim.id)
-        assert killed.state == RunState.running and 2 <= killed.scans_done < 15, "the kill came too late"
-    svc.worker()  # a fresh worker; the reconciler hands it the run once its heartbeat has expired
 
-    runs = {r.id: r for r in svc.wait_until_finished(experiment, FINISH_S)}
-    assert [r.state for r in runs.values()] == [RunState.done, RunState.done], svc.worker_log()[-3000:]
-    again = runs.pop(victim.id)
-    (other,) = runs.values()
-    assert (again.attempts, again.scans_done) == (2, 15) and again.enqueues >= 2  # sent again by the reconciler
-    assert (other.attempts, other.enqueues) == (1, 1)
-    assert_stored_once(faults, again)
-    assert_stored_once(faults, other)
+    def killed_mid_run(run_id: int) -> None:
+        with svc.sessions() as s:
+            run = s.get(Run, run_id)
+            assert run.state == RunState.running and 2 <= run.scans_done < 15, f"run {run_id}: the kill came too late"
+
+    first = svc.wait_until_running(experiment, scans_done=2)
+    svc.kill_pool_process()  # the computing process dies; the worker takes the next run with a new one
+    killed_mid_run(first.id)
+    second = svc.wait_until_running(experiment, scans_done=2, besides=(first.id,))
+    svc.stop_worker(signal.SIGKILL)  # now the whole worker
+    killed_mid_run(second.id)
+    svc.worker()  # a fresh worker; the reconciler hands it each run once its heartbeat has expired
+
+    runs = svc.wait_until_finished(experiment, FINISH_S)
+    assert [r.state for r in runs] == [RunState.done, RunState.done], svc.worker_log()[-3000:]
+    assert {r.id for r in runs} == {first.id, second.id}
+    for run in runs:
+        assert (run.attempts, run.scans_done) == (2, 15) and run.enqueues >= 2  # sent again by the reconciler
+        assert_stored_once(faults, run)
 
 
 def test_cancel_queued_runs_never_start_and_the_running_one_stops(faults):
@@ -239,11 +244,13 @@ def test_redis_killed_and_restarted_loses_no_run(faults):
     svc.worker()
     running = svc.wait_until_running(experiment, scans_done=1)
     faults.broker.kill()  # the queued runs' messages, and the running one's, die with it
-    health = httpx.get(f"{svc.base}/health", timeout=20)
-    assert health.status_code == 503 and health.json() == {"status": "degraded", "database": True, "broker": False}
-    # submitting needs only the database: the run is stored now and sent once the broker is back
-    during = svc.submit(spec("during the outage", "synthetic_short/forest_trail_atv_vlp16", 12, [10]))
-    faults.broker.start()
+    try:
+        health = httpx.get(f"{svc.base}/health", timeout=20)
+        assert health.status_code == 503 and health.json() == {"status": "degraded", "database": True, "broker": False}
+        # submitting needs only the database: the run is stored now and sent once the broker is back
+        during = svc.submit(spec("during the outage", "synthetic_short/forest_trail_atv_vlp16", 12, [10]))
+    finally:
+        faults.broker.start()
 
     runs = svc.wait_until_finished(experiment, FINISH_S)
     (late,) = svc.wait_until_finished(during, FINISH_S)  # sent by the API's own retry, or by the reconciler
