@@ -26,7 +26,7 @@ from sqlalchemy import func, select
 from sqlalchemy.engine import make_url
 
 from conftest import POSTGRES_ADMIN
-from service.core.db import session_factory, upgrade
+from service.core.db import engine_for, session_factory, upgrade
 from service.core.security import create_token
 from service.models import ExperimentRun, LeaderboardCell, Metric, Run, RunArtifacts, RunState
 from tests.service_processes import api_server, free_port, process, service_env, wait_for
@@ -41,9 +41,11 @@ def scratch_database():
     admin = "host=127.0.0.1 port=5432 user=postgres dbname=test"
     with psycopg.connect(admin, autocommit=True) as conn:
         conn.execute(f'CREATE DATABASE "{name}"')
+    url = make_url(POSTGRES_ADMIN).set(database=name).render_as_string(hide_password=False)
     try:
-        yield make_url(POSTGRES_ADMIN).set(database=name).render_as_string(hide_password=False)
+        yield url
     finally:
+        engine_for(url).dispose()
         with psycopg.connect(admin, autocommit=True) as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
@@ -63,10 +65,10 @@ class RedisServer:
 
     def start(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
-        log = open(self.workdir / f"redis-{self.port}.log", "a")
-        self.proc = subprocess.Popen(
-            ["redis-server", "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
-             "--dir", str(self.workdir)], stdout=log, stderr=subprocess.STDOUT)
+        with open(self.workdir / f"redis-{self.port}.log", "a") as log:
+            self.proc = subprocess.Popen(
+                ["redis-server", "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+                 "--dir", str(self.workdir)], stdout=log, stderr=subprocess.STDOUT)
         client = redis.Redis(port=self.port, socket_connect_timeout=1)
         deadline = time.monotonic() + 10
         while True:

@@ -14,6 +14,7 @@ import shutil
 import signal
 import time
 from contextlib import closing
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
@@ -33,7 +34,7 @@ from service.core.config import Settings
 from service.core.db import session_factory, upgrade
 from service.jobs import execute_run
 from service.models import Experiment, Run, RunState
-from tests.faults import RedisServer, TcpProxy, scratch_database, service, stored_results
+from tests.faults import RedisServer, Service, TcpProxy, scratch_database, service, stored_results
 from tests.service_processes import wait_for
 
 SETTINGS = {
@@ -43,7 +44,9 @@ SETTINGS = {
     "LOBENCH_ENQUEUE_GRACE_S": "2",
     "LOBENCH_MAX_ATTEMPTS": "3",
 }
-STANDARD_METRICS = {*ATE_METRICS, *(metric_name(m, parse_window(w).label) for w in STANDARD_WINDOWS for m in RTE_METRICS)}
+#: what every completed run stores: the ATE pair and the RTE pair at every standard window
+STANDARD_METRICS = {*ATE_METRICS, *(metric_name(m, parse_window(w).label) for w in STANDARD_WINDOWS
+                                    for m in RTE_METRICS)}
 FINISH_S = 90
 
 
@@ -51,9 +54,14 @@ def spec(name: str, sequence: str, scans: int, sectors: list[int]) -> dict:
     return {"name": name, "sequences": [sequence], "scans": scans, "grid": {"features.sectors": sectors}}
 
 
+@dataclass
 class Faults:
-    def __init__(self, service, broker: RedisServer, database: TcpProxy, data: Path):
-        self.service, self.broker, self.database, self.data = service, broker, database, data
+    service: Service
+    broker: RedisServer
+    #: the proxy the service reaches PostgreSQL through
+    database: TcpProxy
+    #: LOBENCH_DATA of the service's processes
+    data: Path
 
 
 @pytest.fixture(scope="module")
