@@ -18,6 +18,9 @@ celery_app.conf.update(
     # a task is acknowledged when it finishes, and given back if its worker dies: runs survive crashes
     task_acks_late=True,
     task_reject_on_worker_lost=True,
+    # a run in progress goes on when Redis goes away: it reports to the database, not the broker (Celery 6
+    # would cancel it by default; tests/test_faults.py::test_redis_killed_and_restarted_loses_no_run)
+    worker_cancel_long_running_tasks_on_connection_loss=False,
     worker_prefetch_multiplier=1,
     broker_transport_options={"visibility_timeout": settings.visibility_timeout_s},
     task_ignore_result=True,
