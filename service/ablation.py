@@ -200,8 +200,16 @@ def baseline_point(spec: AblationSpec, point: dict[str, str]) -> dict[str, str]:
     return {**point, **{axis: value_label(label) for axis, label in spec.baseline.items()}}
 
 
-@lru_cache(maxsize=4096)
 def sequence_identity(name: str) -> SequenceIdentity:
+    """Name, dataset, data digest and length; computed again when a dataset's files change (a digest
+    hashes whole bags, so it is remembered for as long as their sizes and modification times hold)."""
+    from lo_core.datasets import file_stamps
+
+    return _identity(name, file_stamps(name))
+
+
+@lru_cache(maxsize=4096)
+def _identity(name: str, file_stamps: tuple) -> SequenceIdentity:
     seq = open_sequence(name)
     return SequenceIdentity(name, seq.dataset, seq.digest(), seq.scan_count())
 

@@ -15,7 +15,6 @@ import time
 import traceback as tb
 from collections.abc import Callable
 from functools import lru_cache, partial
-from pathlib import Path
 
 import numpy as np
 from sqlalchemy import select
@@ -130,7 +129,9 @@ def prepared_sequence(name: str) -> Sequence:
     from lo_core.imu_graph import cache_dir
     from lo_core.sources.scan_cache import CachedScans
 
-    sequence = _opened(name, _file_stamps(name))
+    from lo_core.datasets import file_stamps
+
+    sequence = _opened(name, file_stamps(name))
     return CachedScans(sequence, cache_dir()) if hasattr(sequence, "render") else sequence
 
 
@@ -141,23 +142,6 @@ def _opened(name: str, file_stamps: tuple) -> Sequence:
     from lo_core.catalogue import open_sequence
 
     return open_sequence(name)
-
-
-def _file_stamps(name: str) -> tuple[tuple[str, int, int], ...]:
-    """(file, size, modification time) of a public-dataset sequence's files; () for the simulated ones."""
-    from lo_core.datasets import UnknownPublicSequence, availability
-
-    try:
-        found = availability(name)
-    except UnknownPublicSequence:
-        return ()
-    folder = Path(found["path"])
-    stamps = []
-    for file, present in sorted(found["files"].items()):
-        if present:
-            stat = (folder / file).stat()
-            stamps.append((file, stat.st_size, stat.st_mtime_ns))
-    return tuple(stamps)
 
 
 class _Heartbeat:

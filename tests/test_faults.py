@@ -244,6 +244,11 @@ def test_a_run_on_files_replaced_since_submission_is_failed_not_computed(postgre
     with sessions() as s:
         assert s.get(Run, second).error == ("RuntimeError: newer_college_2021/maths_medium: its data changed since "
                                             "the run was submitted (digest differs)")
+    # submitted again, without restarting anything, the spec names the new data: new runs, computed on it
+    with sessions() as s:
+        again = crud.submit_experiment(s, parsed, expand(parsed, 10))
+    assert (again.runs, again.already_known) == (2, 0)
+    assert execute_run(again.to_enqueue[0][0], sessions, settings) == "done"
 
 
 def test_redis_killed_and_restarted_loses_no_run(faults):

@@ -47,7 +47,7 @@ from lo_core.types import NS_PER_S, Scan
 __all__ = [
     "DATASETS", "DatasetBagSequence", "DatasetDefinition", "DatasetFilesMissing", "DatasetFormatError",
     "Location", "SensorSetup", "SequenceFiles", "UnknownPublicSequence", "availability", "check", "data_roots",
-    "describe", "lookup", "open_public", "public_sequence_names", "public_sequences",
+    "describe", "file_stamps", "lookup", "open_public", "public_sequence_names", "public_sequences",
 ]
 
 
@@ -139,6 +139,22 @@ def availability(name: str) -> dict[str, Any]:
         "missing": location.missing,
         "looked_at": [str(p) for p in location.looked_at],
     }
+
+
+def file_stamps(name: str) -> tuple[tuple[str, int, int], ...]:
+    """(file, size, modification time) of a public-dataset sequence's present files; () for any other
+    name. What changes when the data does, at the cost of a few stats rather than hashing the bags."""
+    try:
+        found = availability(name)
+    except UnknownPublicSequence:
+        return ()
+    folder = Path(found["path"])
+    stamps = []
+    for file, present in sorted(found["files"].items()):
+        if present:
+            stat = (folder / file).stat()
+            stamps.append((file, stat.st_size, stat.st_mtime_ns))
+    return tuple(stamps)
 
 
 def describe(name: str) -> dict[str, Any]:

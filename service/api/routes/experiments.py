@@ -107,7 +107,7 @@ def get_experiment(session: SessionDep, experiment_id: RowId):
 
 @router.post("/{experiment_id}/cancel", response_model=CancelOut, responses=NOT_FOUND)
 def cancel(session: SessionDep, experiment_id: RowId, _token: WriteToken):
-    """Queued runs never start; running ones stop at their next heartbeat. Runs another
+    """Queued runs never start; running ones stop before their next scan. Runs another
     experiment still needs go on."""
     experiment = _experiment_or_404(session, experiment_id)
     return CancelOut(id=experiment_id, cancelled_runs=crud.cancel_experiment(session, experiment))
