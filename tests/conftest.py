@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from functools import lru_cache
 
 # Before anything reads the service's settings: this process's Celery client talks to the
@@ -66,28 +67,34 @@ POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 REDIS_TEST_URL = os.environ["LOBENCH_BROKER_URL"]
 
 
-def _admin_execute(sql: str) -> None:
-    import psycopg
+@contextmanager
+def scratch_database():
+    """A fresh, empty PostgreSQL database (its URL yielded), dropped at the end."""
+    import uuid
 
-    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as conn:
-        conn.execute(sql)
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    from service.core.db import engine_for
+
+    name = f"lobench_test_{uuid.uuid4().hex[:10]}"
+    admin = "host=127.0.0.1 port=5432 user=postgres dbname=test"
+    with psycopg.connect(admin, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    url = make_url(POSTGRES_ADMIN).set(database=name).render_as_string(hide_password=False)
+    try:
+        yield url
+    finally:
+        engine_for(url).dispose()
+        with psycopg.connect(admin, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 @pytest.fixture
 def postgres_url():
-    """A fresh, empty PostgreSQL database for one test, dropped afterwards."""
-    import uuid
-
-    from sqlalchemy.engine import make_url
-
-    name = f"lobench_test_{uuid.uuid4().hex[:10]}"
-    _admin_execute(f'CREATE DATABASE "{name}"')
-    url = make_url(POSTGRES_ADMIN).set(database=name).render_as_string(hide_password=False)
-    yield url
-    from service.core.db import engine_for
-
-    engine_for(url).dispose()
-    _admin_execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    """A fresh, empty PostgreSQL database for one test."""
+    with scratch_database() as url:
+        yield url
 
 
 @pytest.fixture

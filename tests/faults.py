@@ -1,5 +1,5 @@
 """Faults made real for the fault tests: a private Redis server to kill and restart, a TCP proxy in
-front of PostgreSQL to cut and restore, and a scratch database that lives as long as a test module.
+front of PostgreSQL to cut and restore, and checks of what a run stored.
 
 Nothing here touches the machine's own Redis or PostgreSQL server: the faults happen to a private
 redis-server and to the proxy, which the service under test is pointed at instead.
@@ -14,40 +14,20 @@ import struct
 import subprocess
 import threading
 import time
-import uuid
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from select import select as wait_readable
 
 import httpx
-import psycopg
 import redis
 from sqlalchemy import func, select
-from sqlalchemy.engine import make_url
 
-from conftest import POSTGRES_ADMIN
-from service.core.db import engine_for, session_factory, upgrade
+from service.core.db import session_factory, upgrade
 from service.core.security import create_token
 from service.models import ExperimentRun, LeaderboardCell, Metric, Run, RunArtifacts, RunState
 from tests.service_processes import api_server, free_port, process, service_env, wait_for
 
 POSTGRES = ("127.0.0.1", 5432)
-
-
-@contextmanager
-def scratch_database():
-    """A fresh PostgreSQL database (URL yielded), dropped at the end; for module-scoped fixtures."""
-    name = f"lobench_faults_{uuid.uuid4().hex[:10]}"
-    admin = "host=127.0.0.1 port=5432 user=postgres dbname=test"
-    with psycopg.connect(admin, autocommit=True) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    url = make_url(POSTGRES_ADMIN).set(database=name).render_as_string(hide_password=False)
-    try:
-        yield url
-    finally:
-        engine_for(url).dispose()
-        with psycopg.connect(admin, autocommit=True) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 class RedisServer:

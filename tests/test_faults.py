@@ -34,7 +34,8 @@ from service.core.config import Settings
 from service.core.db import session_factory, upgrade
 from service.jobs import execute_run
 from service.models import Experiment, Run, RunState
-from tests.faults import RedisServer, Service, TcpProxy, scratch_database, service, stored_results
+from conftest import scratch_database
+from tests.faults import RedisServer, Service, TcpProxy, service, stored_results
 from tests.service_processes import wait_for
 
 SETTINGS = {
