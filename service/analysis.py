@@ -93,6 +93,8 @@ _DERIVED_KEPT = 256
 def _until_results_change(session: Session, key: tuple, compute):
     """``compute()``, or its earlier answer if no run has completed since (the results version says)."""
     version = session.scalar(select(ResultsVersion.version))
+    if version is None:  # a database without the counter's row (not made by the migrations): never cache
+        return compute()
     key = (str(session.get_bind().url), *key)
     cached = _derived.get(key)
     if cached is not None and cached[0] == version:
