@@ -29,7 +29,11 @@ def test_the_load_core_counts_answers_and_errors_within_its_bounds(postgres_url,
     assert abs(timed.errors["missing experiment"] - timed.requests / 2) <= 4
     assert "missing experiment: 404" in timed.error_samples[0]
     assert counted.requests == 10 and counted.seconds < 10
-    assert [row[1:3] for row in counted.rows("p")] == [["leaderboard", 5], ["missing experiment", 5]]
+    # where the cap cuts each client's alternation is up to the scheduler: each of the 4 clients may end
+    # one request into its pair, so the two paths differ by at most 2
+    (leaderboard, first), (missing, second) = [row[1:3] for row in counted.rows("p")]
+    assert (leaderboard, missing) == ("leaderboard", "missing experiment")
+    assert first + second == 10 and abs(first - second) <= 2
 
 
 @pytest.mark.parametrize("url", ["http://10.0.0.8:8000", "http://example.org", "http://192.168.1.2"])
