@@ -150,6 +150,7 @@ def parse_spec(data: Any) -> AblationSpec:
     """Validate a spec from parsed YAML/JSON; errors name the field path."""
     if not isinstance(data, dict):
         raise SpecError("spec", "must be a mapping with at least 'name' and 'sequences'")
+    _refuse_unstorable(data)
     try:
         return AblationSpec.model_validate(data)
     except ValidationError as e:
@@ -215,6 +216,26 @@ def _identity(name: str, file_stamps: tuple) -> SequenceIdentity:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _refuse_unstorable(spec: dict[str, Any]) -> None:
+    """A SpecError at the first value JSON cannot carry (NaN, Infinity: Python's parser lets them through,
+    and turns 1e999 into one) or PostgreSQL cannot store (NUL in a string or key)."""
+    todo: list[tuple[Any, str]] = [(spec, "")]
+    while todo:  # not recursive: the nesting is as deep as the client made it
+        value, path = todo.pop()
+        if isinstance(value, dict):
+            for key, item in value.items():
+                where = f"{path}.{key}" if path else str(key)
+                if "\x00" in str(key):
+                    raise SpecError(where.replace("\x00", "\\0"), "NUL characters are not accepted")
+                todo.append((item, where))
+        elif isinstance(value, list):
+            todo.extend((item, f"{path}.{i}") for i, item in enumerate(value))
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise SpecError(path, f"must be a finite number, not {value}")
+        elif isinstance(value, str) and "\x00" in value:
+            raise SpecError(path, "NUL characters are not accepted")
 
 
 def value_label(value: Any) -> str:

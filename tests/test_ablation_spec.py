@@ -97,6 +97,7 @@ def test_baseline_point_replaces_only_the_baseline_axes():
     ({"scans": True}, "scans", "valid integer"),
     ({"grid": {"dewarp.method": 3}}, "grid.dewarp.method", "valid list"),
     ({"base": {"registration": {"robust_scale": float("inf")}}}, "base.registration.robust_scale", "finite number"),
+    ({"description": "a\x00b"}, "description", "NUL characters"),  # from any entry point, not only HTTP
     ({"grid": {"kiss_icp.voxel": {"a": 1}, "pipeline": ["kiss_icp"]}}, "grid.kiss_icp.voxel", "kiss_icp fields"),
 ])
 def test_bad_specs_name_the_field(fields, field, words):

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from fastapi import APIRouter, BackgroundTasks, Body, HTTPException, Query
 from sqlalchemy import func, select
 
 from service import crud, queue
-from service.ablation import AblationSpec, SpecError, expand, parse_spec
+from service.ablation import AblationSpec, expand, parse_spec
 from service.analysis import ablation
 from service.api.deps import (
     PageLimit,
@@ -50,32 +49,11 @@ def _summary(session, experiment: Experiment) -> dict:
             "cancelled": experiment.cancelled, "progress": crud.progress_counts(session, experiment.id)}
 
 
-def refuse_unstorable(spec: dict[str, Any]) -> None:
-    """A SpecError at the first value JSON cannot carry (NaN, Infinity: Python's parser lets them through,
-    and turns 1e999 into one) or PostgreSQL cannot store (NUL in a string or key)."""
-    todo: list[tuple[Any, str]] = [(spec, "")]
-    while todo:  # not recursive: the nesting is as deep as the client made it
-        value, path = todo.pop()
-        if isinstance(value, dict):
-            for key, item in value.items():
-                where = f"{path}.{key}" if path else str(key)
-                if "\x00" in str(key):
-                    raise SpecError(where.replace("\x00", "\\0"), "NUL characters are not accepted")
-                todo.append((item, where))
-        elif isinstance(value, list):
-            todo.extend((item, f"{path}.{i}") for i, item in enumerate(value))
-        elif isinstance(value, float) and not math.isfinite(value):
-            raise SpecError(path, f"must be a finite number, not {value}")
-        elif isinstance(value, str) and "\x00" in value:
-            raise SpecError(path, "NUL characters are not accepted")
-
-
 @router.post("", response_model=SubmissionOut, status_code=201, openapi_extra=SPEC_BODY,
              responses={413: {"model": ErrorBody, "description": "body above LOBENCH_MAX_REQUEST_BYTES"}})
 def submit(session: SessionDep, settings: SettingsDep, _token: WriteToken, background: BackgroundTasks,
            spec: dict[str, Any] = Body(..., description="an ablation spec; see examples/ and GET /config-schema")):
     """Validate, expand and deduplicate the spec; its new runs are queued after the answer is sent."""
-    refuse_unstorable(spec)
     parsed = parse_spec(spec)
     planned = expand(parsed, settings.max_runs)
     submission = crud.submit_experiment(session, parsed, planned)
