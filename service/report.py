@@ -323,14 +323,22 @@ def window_figure(data: ReportData):
     return fig
 
 
+def save_png(fig, path: Path) -> None:
+    """The figure as a PNG, closed afterwards; no software tag, so the same data gives the same bytes."""
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=150, bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)
+
+
 def _render(fig, stem: Path) -> bytes:
     """Write ``stem.png`` and ``stem.svg``; returns the SVG. Fixed ids and no date: same data, same bytes."""
     from matplotlib import rc_context
 
     with rc_context({"svg.hashsalt": "lo-bench", "svg.fonttype": "path"}):
-        fig.savefig(stem.with_suffix(".png"), dpi=150, bbox_inches="tight", metadata={"Software": None})
         buffer = io.BytesIO()
         fig.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None, "Creator": None})
+    save_png(fig, stem.with_suffix(".png"))
     svg = buffer.getvalue()
     stem.with_suffix(".svg").write_bytes(svg)
     return svg

@@ -358,6 +358,30 @@ def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show
     return records
 
 
+def write_figures(records: list[ExperimentRecord], settings, metric: str, directory: Path) -> dict[str, str]:
+    """The paper-style figure of each experiment as ``directory/<stem>.png`` (all at once, replacing what
+    was there): percent change per sequence, or RTE against window length for the window experiment.
+    Returns each figure's path relative to the findings file, by experiment."""
+    from lo_core.sources.atomic import staged_directory
+    from service.core.db import session_factory
+    from service.report import ReportError, ablation_figure, collect, save_png, window_figure
+
+    figures = {}
+    with staged_directory(directory, replace=True) as staged, session_factory(settings.database_url)() as session:
+        for record in records:
+            window = record.stem == "8_window"
+            try:
+                data = collect(session, record.experiment_id, record.spec.primary_metric if window else metric)
+            except ReportError:
+                continue
+            draw = window_figure if window else ablation_figure
+            if not (data.windows if window else data.compared_variants):
+                continue
+            save_png(draw(data), staged / f"{record.stem}.png")
+            figures[record.stem] = f"{directory.name}/{record.stem}.png"
+    return figures
+
+
 def window_table(record: ExperimentRecord, settings) -> str:
     """RTE against window length, per sequence, for the window experiment."""
     from service.core.db import session_factory
@@ -388,7 +412,7 @@ def _cpu_seconds() -> float:
 
 def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], command: str, metric: str,
                       total_seconds: float, window: str = "", reduced: bool = False,
-                      cpu_seconds: float | None = None) -> str:
+                      cpu_seconds: float | None = None, figures: dict[str, str] | None = None) -> str:
     from lo_core import __version__
     from service.report import grouped, markdown_table, summary_rows
 
@@ -451,8 +475,10 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
         lines.append(f"Experiment {record.experiment_id} (`{record.stem}.yaml`, `{record.spec.name}`): "
                      f"{record.runs} runs ({record.already_known} already known), "
                      f"{record.seconds:.0f} s{f', {failed} failed' if failed else ''}. "
-                     f"Figures: `lobench report {record.experiment_id} --out DIR` on the same database.")
+                     f"All figures: `lobench report {record.experiment_id} --out DIR` on the same database.")
         lines.append("")
+        if record.stem in (figures or {}):
+            lines += [f"![{record.spec.name}: percent change in {metric} per sequence]({figures[record.stem]})", ""]
         from service.report import variant_order
 
         table = grouped(record.table, variant_order(record.spec))
@@ -468,6 +494,8 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
         if window_record is not None:
             lines.append(f"Experiment {window_record.experiment_id} (`8_window.yaml`), the paper's base case:")
             lines.append("")
+        if "8_window" in (figures or {}):
+            lines += [f"![RTE against window length]({figures['8_window']})", ""]
         lines.append(window)
     lines += ["### Time per experiment", "",
               markdown_table(["experiment", "runs", "already known", "seconds"],
@@ -496,6 +524,8 @@ def reproduce(settings, out: Path, command: str, sequences: list[str] | None = N
     findings = judge({r.stem: r.table for r in records})
     window_record = next((r for r in records if r.stem == "8_window"), None)
     window = window_table(window_record, settings) if window_record else ""
-    write_text_atomically(Path(out), findings_markdown(findings, records, command, metric, total, window, reduced,
-                                                          cpu))
+    out = Path(out)
+    figures = write_figures(records, settings, metric, out.with_name(out.stem))
+    write_text_atomically(out, findings_markdown(findings, records, command, metric, total, window, reduced,
+                                                 cpu, figures))
     return findings

@@ -199,6 +199,18 @@ def test_reproduce_writes_one_row_per_conclusion(reproduced):
     assert "### Time per experiment" in text and "8_window" in text
 
 
+def test_reproduce_draws_each_experiment_beside_the_findings(reproduced):
+    _, _, out = reproduced
+    text = out.read_text()
+    stems = [f"{n}_{name}" for n, name in enumerate(["initialization", "dewarp", "curvature", "pseudo_epsilon",
+                                                     "plane_to_plane", "features_init", "edges"], start=1)]
+    linked = re.findall(r"!\[[^\]]*\]\((reproduction/[^)]+)\)", text)
+    assert sorted(linked) == [f"reproduction/{s}.png" for s in stems]  # 6 scans: no RTE-window figure
+    for link in linked:
+        png = (out.parent / link).read_bytes()
+        assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000
+
+
 def test_report_from_a_spec_file_runs_it_locally(reproduced):
     home, url, _ = reproduced
     spec = yaml.safe_load((PAPER_SPECS / "7_edges.yaml").read_text())
