@@ -358,40 +358,54 @@ def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show
     return records
 
 
-def write_figures(records: list[ExperimentRecord], settings, metric: str, directory: Path) -> dict[str, str]:
+#: the experiment drawn as RTE against window length rather than percent change
+WINDOW_EXPERIMENT = "8_window"
+
+
+def collect_reports(records: list[ExperimentRecord], settings, metric: str) -> dict[str, Any]:
+    """Each experiment's report data (``service.report.collect``), or the ReportError saying why there is
+    none; the window experiment on its own metric, the others on the claims' metric."""
+    from service.core.db import session_factory
+    from service.report import ReportError, collect
+
+    reports: dict[str, Any] = {}
+    with session_factory(settings.database_url)() as session:
+        for record in records:
+            own = record.spec.primary_metric if record.stem == WINDOW_EXPERIMENT else metric
+            try:
+                reports[record.stem] = collect(session, record.experiment_id, own)
+            except ReportError as e:
+                reports[record.stem] = e
+    return reports
+
+
+def write_figures(reports: dict[str, Any], directory: Path) -> dict[str, str]:
     """The paper-style figure of each experiment as ``directory/<stem>.png`` (all at once, replacing what
     was there): percent change per sequence, or RTE against window length for the window experiment.
     Returns each figure's path relative to the findings file, by experiment."""
     from lo_core.sources.atomic import staged_directory
-    from service.core.db import session_factory
-    from service.report import ReportError, ablation_figure, collect, save_png, window_figure
+    from service.report import ReportError, ablation_figure, save_png, window_figure
 
     figures = {}
-    with staged_directory(directory, replace=True) as staged, session_factory(settings.database_url)() as session:
-        for record in records:
-            window = record.stem == "8_window"
-            try:
-                data = collect(session, record.experiment_id, record.spec.primary_metric if window else metric)
-            except ReportError:
+    with staged_directory(directory, replace=True) as staged:
+        for stem, data in reports.items():
+            if isinstance(data, ReportError):
                 continue
-            draw = window_figure if window else ablation_figure
+            window = stem == WINDOW_EXPERIMENT
             if not (data.windows if window else data.compared_variants):
                 continue
-            save_png(draw(data), staged / f"{record.stem}.png")
-            figures[record.stem] = f"{directory.name}/{record.stem}.png"
+            save_png((window_figure if window else ablation_figure)(data), staged / f"{stem}.png")
+            figures[stem] = f"{directory.name}/{stem}.png"
     return figures
 
 
-def window_table(record: ExperimentRecord, settings) -> str:
-    """RTE against window length, per sequence, for the window experiment."""
-    from service.core.db import session_factory
-    from service.report import ReportError, collect, markdown_table
+def window_table(data) -> str:
+    """RTE against window length, per sequence, for the window experiment (its report data, or the
+    ReportError saying why there is none)."""
+    from service.report import ReportError, markdown_table
 
-    try:
-        with session_factory(settings.database_url)() as session:
-            data = collect(session, record.experiment_id, record.spec.primary_metric)
-    except ReportError as e:
-        return f"No RTE against window length: {e}.\n"
+    if isinstance(data, ReportError):
+        return f"No RTE against window length: {data}.\n"
     if not data.windows:
         return "No RTE against window length: no run has two windows.\n"
     windows = sorted({w for points in data.windows.values() for w, _ in points})
@@ -489,13 +503,13 @@ def findings_markdown(findings: list[Finding], records: list[ExperimentRecord], 
         else:
             lines += ["No percent changes: no run has a value of the metric.", ""]
     if window:
-        window_record = next((r for r in records if r.stem == "8_window"), None)
+        window_record = by_stem.get(WINDOW_EXPERIMENT)
         lines += ["### RTE against window length", ""]
         if window_record is not None:
             lines.append(f"Experiment {window_record.experiment_id} (`8_window.yaml`), the paper's base case:")
             lines.append("")
-        if "8_window" in (figures or {}):
-            lines += [f"![RTE against window length]({figures['8_window']})", ""]
+        if WINDOW_EXPERIMENT in (figures or {}):
+            lines += [f"![RTE against window length]({figures[WINDOW_EXPERIMENT]})", ""]
         lines.append(window)
     lines += ["### Time per experiment", "",
               markdown_table(["experiment", "runs", "already known", "seconds"],
@@ -522,10 +536,10 @@ def reproduce(settings, out: Path, command: str, sequences: list[str] | None = N
     records = run_experiments(specs, settings, workers, show_progress, metric)
     total, cpu = time.perf_counter() - started, _cpu_seconds() - cpu_started
     findings = judge({r.stem: r.table for r in records})
-    window_record = next((r for r in records if r.stem == "8_window"), None)
-    window = window_table(window_record, settings) if window_record else ""
+    reports = collect_reports(records, settings, metric)
+    window = window_table(reports[WINDOW_EXPERIMENT]) if WINDOW_EXPERIMENT in reports else ""
     out = Path(out)
-    figures = write_figures(records, settings, metric, out.with_name(out.stem))
+    figures = write_figures(reports, out.with_name(out.stem))
     write_text_atomically(out, findings_markdown(findings, records, command, metric, total, window, reduced,
                                                  cpu, figures))
     return findings
