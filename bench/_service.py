@@ -191,3 +191,9 @@ def table(headers: list[str], rows: list[list]) -> str:
     widths = [max(len(h), *(len(r[i]) for r in cells)) for i, h in enumerate(headers)]
     line = lambda row: "| " + " | ".join(c.ljust(w) for c, w in zip(row, widths)) + " |"
     return "\n".join([line(headers), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *map(line, cells)])
+
+
+def verdict(claim: str, holds: bool, measured: str) -> int:
+    """Print the claim's verdict with what was measured; the script's exit code (1 when it fails)."""
+    print(f"\nclaim '{claim}': {'HOLDS' if holds else 'FAILS'} ({measured})")
+    return 0 if holds else 1

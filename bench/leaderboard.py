@@ -486,10 +486,8 @@ def main(argv=None) -> int:
         print(f"\nin-process (no HTTP), {args.repeats} calls each, ms:\n")
         print(svc.table(["leaderboard", "request", "p50", "p95"], rows))
     worst = max(v["p95"] for k, v in http.items() if "leaderboard" in k)
-    ok = worst < CLAIM_MS
-    print(f"\nclaim 'the leaderboard over 100,000 stored runs answers in under {CLAIM_MS:.0f} ms (p95)': "
-          f"{'HOLDS' if ok else 'FAILS'} (worst p95 {worst:.0f} ms)")
-    return 0 if ok else 1
+    return svc.verdict(f"the leaderboard over 100,000 stored runs answers in under {CLAIM_MS:.0f} ms (p95)",
+                       worst < CLAIM_MS, f"worst p95 {worst:.0f} ms")
 
 
 if __name__ == "__main__":

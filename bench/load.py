@@ -220,9 +220,8 @@ def main(argv=None) -> int:
     ok = errors == 0 and scans_meanwhile > 0
     if not scans_meanwhile:
         print(f"the worker computed nothing during the loaded phase; its log ends:\n{worker_tail}")
-    print(f"\nclaim 'no errors under load while a worker runs': {'HOLDS' if ok else 'FAILS'} "
-          f"({errors} errors; {scans_meanwhile} grid scans computed during the loaded phase)")
-    return 0 if ok else 1
+    return svc.verdict("no errors under load while a worker runs", ok,
+                       f"{errors} errors; {scans_meanwhile} grid scans computed during the loaded phase")
 
 
 if __name__ == "__main__":

@@ -192,10 +192,8 @@ def main(argv=None) -> int:
           f"background enqueue drains in {statistics.median(drains):.2f} s (median)")
     print("\nwhere a 10,000-run submission spends its time (in-process; PostgreSQL is the server's database):\n")
     print(svc.table(["part", *(f"{v} s" for v in breakdown[1])], breakdown[0]))
-    ok = median < CLAIM_S
-    print(f"\nclaim 'a 10,000-run spec answers in under {CLAIM_S:.0f} s': {'HOLDS' if ok else 'FAILS'} "
-          f"(median {median:.2f} s)")
-    return 0 if ok else 1
+    return svc.verdict(f"a 10,000-run spec answers in under {CLAIM_S:.0f} s", median < CLAIM_S,
+                       f"median {median:.2f} s")
 
 
 if __name__ == "__main__":

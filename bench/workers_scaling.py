@@ -240,10 +240,8 @@ def main(argv=None) -> int:
         print(f"lobench run, whole command: --workers 1 / --workers 2 = "
               f"{results['local 1']['wall_s'] / results['local 2']['wall_s']:.2f}x; first start to last end: "
               f"{results['local 1']['span_s'] / results['local 2']['span_s']:.2f}x")
-    ok = celery_ratio >= CLAIM_RATIO
-    print(f"\nclaim '2 workers finish a grid at least {CLAIM_RATIO}x faster than 1 worker': "
-          f"{'HOLDS' if ok else 'FAILS'} ({celery_ratio:.2f}x with Celery)")
-    return 0 if ok else 1
+    return svc.verdict(f"2 workers finish a grid at least {CLAIM_RATIO}x faster than 1 worker",
+                       celery_ratio >= CLAIM_RATIO, f"{celery_ratio:.2f}x with Celery")
 
 
 if __name__ == "__main__":
