@@ -77,6 +77,29 @@ class Solver(str, Enum):
     levenberg_marquardt = "levenberg_marquardt"
 
 
+class PlaneAnchor(str, Enum):
+    """Where a planar residual measures from on the target plane."""
+
+    fit = "fit"  # the plane fitted to the target's neighbourhood (its centroid): lo_core's default
+    nearest_point = "nearest_point"  # the nearest target planar point, with the fit's normal: the reference
+
+
+class UnfittedSource(str, Enum):
+    """What plane-to-plane does with a source point whose own plane fit failed."""
+
+    skip = "skip"  # drop the point: the reference
+    point_to_plane = "point_to_plane"  # keep it with the target normal alone
+
+
+class ImuIntegration(str, Enum):
+    """How IMU samples are integrated between two instants."""
+
+    exact = "exact"  # the whole span, samples interpolated at its ends (trapezoidal)
+    # the reference's integrate_along_lidarscans: each sample held back to the previous one, up to
+    # the last sample before the end, so the last IMU period of every span is never integrated
+    reference = "reference"
+
+
 class PreprocessConfig(_Strict):
     min_range: float | None = Field(None, ge=0.0, description="metres; None uses the sensor's")
     max_range: float | None = Field(None, gt=0.0, description="metres; None uses the sensor's")
@@ -116,16 +139,22 @@ class RegistrationConfig(_Strict):
     robust: RobustKernel = RobustKernel.cauchy
     robust_scale: float = Field(0.05, gt=0.0, description="m")
     solver: Solver = Solver.gauss_newton
-    max_iterations: int = Field(20, ge=1, le=1000)
+    max_iterations: int = Field(20, ge=1, le=1000, description="association rounds")
+    inner_iterations: int = Field(1, ge=1, le=100, description="solver steps per association round (reference: 4)")
     convergence_rotation: float = Field(1e-3, gt=0.0, description="rad")
     convergence_translation: float = Field(1e-2, gt=0.0, description="m")
     min_associations: int = Field(100, ge=6)
     max_correspondence_distance: float = Field(2.0, gt=0.0, description="m, for point matches")
+    plane_radius: float = Field(2.0, gt=0.0, description="m, for planar matches and plane fits")
+    edge_radius: float = Field(1.0, gt=0.0, description="m, for edge matches and line fits")
+    plane_anchor: PlaneAnchor = PlaneAnchor.fit
+    unfitted_source: UnfittedSource = UnfittedSource.skip
 
 
 class DewarpConfig(_Strict):
     method: DewarpMethod = DewarpMethod.none
     velocity_source: Motion = Motion.ground_truth
+    imu_integration: ImuIntegration = ImuIntegration.exact
 
 
 class InitializationConfig(_Strict):
@@ -133,6 +162,7 @@ class InitializationConfig(_Strict):
     velocity_source: Motion = Motion.ground_truth
     #: with method "none", the guess that is reported as the estimate
     guess: InitMethod = InitMethod.constant_velocity
+    imu_integration: ImuIntegration = ImuIntegration.exact
 
 
 class PipelineConfig(_Strict):

@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 from lo_core.imu_graph import ImuStates
-from lo_core.imu_integration import integrate_imu
+from lo_core.imu_integration import integrate_imu, integrate_imu_reference
 from lo_core.se3 import se3_exp, se3_interpolate, se3_inverse, se3_log
 from lo_core.types import NS_PER_S, ImuMeasurements
 
@@ -98,6 +98,18 @@ def imu_samples_between(imu: ImuMeasurements, start_ns: int, end_ns: int):
     return times, gyro, accel
 
 
+def imu_samples_before(imu: ImuMeasurements, start_ns: int, end_ns: int):
+    """The reference's samples for [start, end]: the start, then every sample strictly
+    inside the span (times in seconds from start, gyro, accel); the span ends at the
+    last sample before ``end_ns``, one IMU period or less short of it."""
+    stamps = imu.stamps_ns
+    inner = np.flatnonzero((stamps > start_ns) & (stamps < end_ns))
+    times = np.concatenate([[0.0], (stamps[inner] - start_ns) / NS_PER_S])
+    first = max(int(inner[0]) - 1, 0) if len(inner) else max(int(np.searchsorted(stamps, start_ns)) - 1, 0)
+    rows = np.concatenate([[first], inner])
+    return times, imu.gyro[rows], imu.accel[rows]
+
+
 def imu_lidar_motion(
     world_T_imu_start: np.ndarray,
     start_ns: int,
@@ -105,16 +117,27 @@ def imu_lidar_motion(
     imu: ImuMeasurements,
     states: ImuStates,
     imu_T_lidar: np.ndarray,
+    integration: str = "exact",
 ) -> tuple[np.ndarray, np.ndarray]:
     """LiDAR motion ``X(t)`` from the stamp to ``end_ns`` by bias-corrected IMU integration.
 
     Integration starts from ``world_T_imu_start`` (its orientation fixes
     gravity's direction) with the graph's velocity and bias at the stamp.
+    ``integration`` is ``exact`` (the whole span) or ``reference`` (the paper's
+    code: up to the last sample before ``end_ns``, see
+    :func:`~lo_core.imu_integration.integrate_imu_reference`).
     Returns (times in seconds from the stamp, (M, 4, 4) relative LiDAR poses).
     """
     k = states.at(start_ns)
-    times, gyro, accel = imu_samples_between(imu, start_ns, end_ns)
-    poses, _ = integrate_imu(
+    if integration == "reference":
+        times, gyro, accel = imu_samples_before(imu, start_ns, end_ns)
+        integrate = integrate_imu_reference
+    elif integration == "exact":
+        times, gyro, accel = imu_samples_between(imu, start_ns, end_ns)
+        integrate = integrate_imu
+    else:
+        raise ValueError(f"unknown IMU integration {integration!r}; expected exact or reference")
+    poses, _ = integrate(
         world_T_imu_start[:3, :3].copy(), world_T_imu_start[:3, 3].copy(), states.velocities[k].copy(),
         times, gyro, accel, states.gyro_bias[k].copy(), states.accel_bias[k].copy(), states.gravity.copy(),
     )

@@ -36,9 +36,15 @@ def imu_guess(
     imu: ImuMeasurements,
     states: ImuStates,
     imu_T_lidar: np.ndarray,
+    integration: str = "exact",
 ) -> np.ndarray:
-    """Integrate bias-corrected IMU from the previous scan's stamp to this one's."""
-    _, relative = imu_lidar_motion(world_T_imu_previous, previous_ns, current_ns, imu, states, imu_T_lidar)
+    """Integrate bias-corrected IMU from the previous scan's stamp to this one's.
+
+    With ``integration="reference"`` the guess stops at the last IMU sample before
+    this scan, as the paper's code does: short by up to one IMU period of motion.
+    """
+    _, relative = imu_lidar_motion(world_T_imu_previous, previous_ns, current_ns, imu, states, imu_T_lidar,
+                                   integration)
     return relative[-1]
 
 

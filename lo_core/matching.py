@@ -4,7 +4,11 @@ at every iteration, and the solve that aligns them.
 The target (previous scan) offers planar features as fitted planes (centroid
 and normal), edge features as fitted lines (centroid and direction) and point
 features as points; each source feature is matched to the nearest target
-feature of its kind within that kind's radius.
+feature of its kind within that kind's radius. A planar residual measures from
+the fit's centroid or, as the reference LOAM does, from that nearest target
+point (``registration.plane_anchor``); with the fit's normal the two differ only
+by the nearest point's own offset from the plane, and for the pseudo residuals'
+in-plane directions the anchor is the whole difference.
 """
 
 from __future__ import annotations
@@ -13,39 +17,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lo_core.config import RegistrationConfig
 from lo_core.features import ScanFeatures
 from lo_core.neighbours import build_voxel_index, nearest_neighbour
 from lo_core.registration import (
+    LM_INITIAL_DAMPING,
     PLANE_TO_PLANE,
     POINT_TO_LINE,
+    POINT_TO_PLANE,
     POINT_TO_POINT,
     PSEUDO_PLANE_TO_PLANE,
+    PSEUDO_POINT_TO_PLANE,
     STATUS_CONVERGED,
     STATUS_DIVERGED,
     STATUS_MAX_ITERATIONS,
     STATUS_TOO_FEW_ASSOCIATIONS,
-    solve_pose,
+    registration_codes,
+    solve_pose_damped,
 )
 from lo_core.se3 import rotation_angle, transform_points
-
-@dataclass
-class MatchSettings:
-    planar_residual: int  # a registration residual code
-    epsilon: float
-    robust_code: int
-    robust_scale: float
-    solver_code: int
-    max_iterations: int
-    rotation_tolerance: float
-    translation_tolerance: float
-    min_associations: int
-    radius: dict[str, float]  # per kind: how far a match may be
-    use: tuple[str, ...]  # which kinds take part
-
-    @property
-    def needs_source_normals(self) -> bool:
-        return self.planar_residual in (PLANE_TO_PLANE, PSEUDO_PLANE_TO_PLANE)
-
 
 @dataclass
 class FeatureCloud:
@@ -107,50 +97,109 @@ class MatchResult:
     correspondences: dict[str, int]
 
 
-def _associate(pose, source: FeatureCloud, target: FeatureCloud, s: MatchSettings):
-    """Correspondence arrays for solve_pose at the current pose estimate."""
-    src, tgt, vec, nrm, types, counts = [], [], [], [], [], {}
-    for kind in s.use:
-        raw = source.raw[kind]
-        normals = source.raw_normals if kind == "planar" else np.zeros_like(raw)
-        if kind == "planar" and s.needs_source_normals:
-            keep = np.isfinite(normals[:, 0])
-            raw, normals = raw[keep], normals[keep]
-        if len(raw) == 0 or len(target.points[kind]) == 0:
-            counts[kind] = 0
-            continue
-        moved = transform_points(pose, raw)
-        idx, _ = nearest_neighbour(*target.index[kind], target.voxel[kind], moved, s.radius[kind])
-        hit = idx >= 0
-        counts[kind] = int(hit.sum())
-        src.append(raw[hit])
-        tgt.append(target.points[kind][idx[hit]])
-        vec.append(target.vectors[kind][idx[hit]])
-        nrm.append(np.nan_to_num(normals[hit]))
-        code = {"planar": s.planar_residual, "edge": POINT_TO_LINE, "point": POINT_TO_POINT}[kind]
-        types.append(np.full(int(hit.sum()), code, dtype=np.int64))
-    if not src:
-        empty = np.zeros((0, 3))
-        return empty, empty, empty, empty, np.zeros(0, dtype=np.int64), counts
-    return (np.concatenate(src), np.concatenate(tgt), np.concatenate(vec), np.concatenate(nrm),
-            np.concatenate(types), counts)
+@dataclass(frozen=True)
+class Registration:
+    """Scan-to-scan registration as configured (paper Sec. III-D), built once by :func:`get_registration`.
+
+    :meth:`register` is the reference's loop: up to ``max_iterations`` rounds,
+    each re-associating every feature at the current estimate and then taking
+    at most ``inner_iterations`` solver steps; it stops when a round moves the
+    pose less than the tolerances or too few associations are left. The
+    Levenberg-Marquardt damping is carried from round to round, so a rejected
+    step damps the next round harder instead of reading as convergence.
+    """
+
+    planar_residual: int  # a registration residual code
+    epsilon: float
+    robust_code: int
+    robust_scale: float
+    solver_code: int
+    max_iterations: int
+    inner_iterations: int
+    rotation_tolerance: float
+    translation_tolerance: float
+    min_associations: int
+    radius: dict[str, float]  # per kind: how far a match may be
+    use: tuple[str, ...]  # which kinds take part
+    anchor_at_nearest_point: bool  # planar residuals measured from the nearest target point, not the fit
+    keep_unfitted_sources: bool  # plane-to-plane keeps sources without a plane, as point-to-plane
+
+    @property
+    def needs_source_normals(self) -> bool:
+        return self.planar_residual in (PLANE_TO_PLANE, PSEUDO_PLANE_TO_PLANE)
+
+    def register(self, initial: np.ndarray, source: FeatureCloud, target: FeatureCloud) -> MatchResult:
+        """``target_T_source``, starting from ``initial``."""
+        pose = initial.copy()
+        damping = LM_INITIAL_DAMPING
+        status, cost, condition, counts = STATUS_MAX_ITERATIONS, np.nan, np.nan, {}
+        for iteration in range(1, self.max_iterations + 1):
+            src, tgt, vec, nrm, types, counts = self.associate(pose, source, target)
+            new_pose, round_status, _, cost, condition, damping, accepted = solve_pose_damped(
+                pose, src, tgt, vec, nrm, types, self.epsilon, self.robust_code, self.robust_scale,
+                self.solver_code, self.inner_iterations, self.rotation_tolerance, self.translation_tolerance,
+                self.min_associations, 1e3, damping,
+            )
+            if round_status in (STATUS_TOO_FEW_ASSOCIATIONS, STATUS_DIVERGED):
+                return MatchResult(pose, round_status, iteration, cost, condition, counts)
+            if accepted == 0:
+                if round_status == STATUS_CONVERGED:  # no downhill step at any damping: a minimum
+                    status = STATUS_CONVERGED
+                    break
+                continue  # every step rejected: the same associations again, damped harder
+            step = np.linalg.inv(pose) @ new_pose
+            pose = new_pose
+            if (rotation_angle(step[:3, :3].copy()) < self.rotation_tolerance
+                    and np.linalg.norm(step[:3, 3]) < self.translation_tolerance):
+                status = STATUS_CONVERGED
+                break
+        return MatchResult(pose, status, iteration, cost, condition, counts)
+
+    def associate(self, pose, source: FeatureCloud, target: FeatureCloud):
+        """Correspondence arrays for the solver at the current pose estimate."""
+        src, tgt, vec, nrm, types, counts = [], [], [], [], [], {}
+        for kind in self.use:
+            raw = source.raw[kind]
+            normals = source.raw_normals if kind == "planar" else np.zeros_like(raw)
+            codes = np.full(len(raw), {"planar": self.planar_residual, "edge": POINT_TO_LINE,
+                                       "point": POINT_TO_POINT}[kind], dtype=np.int64)
+            if kind == "planar" and self.needs_source_normals:
+                fitted = np.isfinite(normals[:, 0])
+                if self.keep_unfitted_sources:
+                    fallback = PSEUDO_POINT_TO_PLANE if self.planar_residual == PSEUDO_PLANE_TO_PLANE else POINT_TO_PLANE
+                    codes[~fitted] = fallback
+                else:
+                    raw, normals, codes = raw[fitted], normals[fitted], codes[fitted]
+            if len(raw) == 0 or len(target.points[kind]) == 0:
+                counts[kind] = 0
+                continue
+            moved = transform_points(pose, raw)
+            idx, _ = nearest_neighbour(*target.index[kind], target.voxel[kind], moved, self.radius[kind])
+            hit = idx >= 0
+            counts[kind] = int(hit.sum())
+            on_target = target.anchors if (kind == "planar" and self.anchor_at_nearest_point) else target.points
+            src.append(raw[hit])
+            tgt.append(on_target[kind][idx[hit]])
+            vec.append(target.vectors[kind][idx[hit]])
+            nrm.append(np.nan_to_num(normals[hit]))
+            types.append(codes[hit])
+        if not src:
+            empty = np.zeros((0, 3))
+            return empty, empty, empty, empty, np.zeros(0, dtype=np.int64), counts
+        return (np.concatenate(src), np.concatenate(tgt), np.concatenate(vec), np.concatenate(nrm),
+                np.concatenate(types), counts)
 
 
-def match_scans(initial: np.ndarray, source: FeatureCloud, target: FeatureCloud, s: MatchSettings) -> MatchResult:
-    """``target_T_source`` by re-associating and taking one solver step per iteration."""
-    pose = initial.copy()
-    status, cost, condition, counts = STATUS_MAX_ITERATIONS, np.nan, np.nan, {}
-    for iteration in range(1, s.max_iterations + 1):
-        src, tgt, vec, nrm, types, counts = _associate(pose, source, target, s)
-        new_pose, step_status, _, cost, condition = solve_pose(
-            pose, src, tgt, vec, nrm, types, s.epsilon, s.robust_code, s.robust_scale, s.solver_code,
-            1, s.rotation_tolerance, s.translation_tolerance, s.min_associations, 1e3,
-        )
-        if step_status in (STATUS_TOO_FEW_ASSOCIATIONS, STATUS_DIVERGED):
-            return MatchResult(pose, step_status, iteration, cost, condition, counts)
-        step = np.linalg.inv(pose) @ new_pose
-        pose = new_pose
-        if rotation_angle(step[:3, :3].copy()) < s.rotation_tolerance and np.linalg.norm(step[:3, 3]) < s.translation_tolerance:
-            status = STATUS_CONVERGED
-            break
-    return MatchResult(pose, status, iteration, cost, condition, counts)
+def get_registration(config: RegistrationConfig, use: tuple[str, ...]) -> Registration:
+    """The registration stage of a configuration, for the feature kinds in ``use``."""
+    planar, robust, solver = registration_codes(config.planar_residual, config.robust, config.solver)
+    return Registration(
+        planar_residual=planar, epsilon=config.epsilon, robust_code=robust, robust_scale=config.robust_scale,
+        solver_code=solver, max_iterations=config.max_iterations, inner_iterations=config.inner_iterations,
+        rotation_tolerance=config.convergence_rotation, translation_tolerance=config.convergence_translation,
+        min_associations=config.min_associations,
+        radius={"planar": config.plane_radius, "edge": config.edge_radius, "point": config.max_correspondence_distance},
+        use=tuple(use),
+        anchor_at_nearest_point=config.plane_anchor == "nearest_point",
+        keep_unfitted_sources=config.unfitted_source == "point_to_plane",
+    )

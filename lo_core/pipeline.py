@@ -21,9 +21,9 @@ from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lida
 from lo_core.features import extract_features
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
-from lo_core.matching import FeatureCloud, MatchSettings, feature_cloud, match_scans
+from lo_core.matching import FeatureCloud, feature_cloud, get_registration
 from lo_core.odometry import ScanReport
-from lo_core.registration import STATUS_NAMES, registration_codes
+from lo_core.registration import STATUS_NAMES
 from lo_core.sequence import Sequence
 from lo_core.types import NS_PER_S, Scan
 
@@ -44,17 +44,7 @@ class LidarOdometry:
         needs_imu = "imu" in (config.dewarp.method, config.initialization.method, config.initialization.guess)
         self._imu = sequence.imu() if needs_imu else None
         self._states: ImuStates | None = imu_states_for(sequence) if needs_imu else None
-        reg = config.registration
-        planar, robust, solver = registration_codes(reg.planar_residual, reg.robust, reg.solver)
-        feats = config.features
-        self._match = MatchSettings(
-            planar_residual=planar, epsilon=reg.epsilon, robust_code=robust, robust_scale=reg.robust_scale,
-            solver_code=solver, max_iterations=reg.max_iterations,
-            rotation_tolerance=reg.convergence_rotation, translation_tolerance=reg.convergence_translation,
-            min_associations=reg.min_associations,
-            radius={"planar": 2.0, "edge": 1.0, "point": reg.max_correspondence_distance},
-            use=tuple(feats.types),
-        )
+        self.registration = get_registration(config.registration, tuple(config.features.types))
         # state carried from the previous scan
         self._pose: np.ndarray | None = None  # first_lidar_T_lidar
         self._stamp_ns: int | None = None
@@ -95,7 +85,8 @@ class LidarOdometry:
             return constant_velocity_guess(self._step, self._step_dt, dt)
         if method == "imu":
             start = self._world_T_imu(self._pose, init.velocity_source, self._stamp_ns)
-            return imu_guess(start, self._stamp_ns, scan.stamp_ns, self._imu, self._states, self.imu_T_lidar)
+            return imu_guess(start, self._stamp_ns, scan.stamp_ns, self._imu, self._states, self.imu_T_lidar,
+                             init.imu_integration)
         raise ValueError(f"unknown initialization {method!r}")
 
     def dewarp(self, scan: Scan, guess_pose: np.ndarray) -> np.ndarray:
@@ -113,7 +104,8 @@ class LidarOdometry:
             return dewarp_constant_velocity(scan.points, scan.t, twist_of_step(step, dt), sweep)
         start = self._world_T_imu(guess_pose, d.velocity_source, scan.stamp_ns)
         end_ns = scan.stamp_ns + int(round(sweep * NS_PER_S))
-        times, relative = imu_lidar_motion(start, scan.stamp_ns, end_ns, self._imu, self._states, self.imu_T_lidar)
+        times, relative = imu_lidar_motion(start, scan.stamp_ns, end_ns, self._imu, self._states, self.imu_T_lidar,
+                                           d.imu_integration)
         return dewarp_with_poses(scan.points, scan.t, times, relative, sweep)
 
     def features(self, scan: Scan, points: np.ndarray) -> FeatureCloud:
@@ -125,10 +117,11 @@ class LidarOdometry:
             occlusion_threshold=p.occlusion_threshold, parallel_threshold=p.parallel_threshold,
             min_range=self.lidar.min_range if p.min_range is None else p.min_range,
             max_range=self.lidar.max_range if p.max_range is None else p.max_range,
+            plane_radius=self.config.registration.plane_radius, edge_radius=self.config.registration.edge_radius,
         )
         if f.all_points:
             feats = replace(feats, point_idx=np.flatnonzero(feats.valid))
-        return feature_cloud(points, feats, self._match.radius)
+        return feature_cloud(points, feats, self.registration.radius)
 
     # ------------------------------------------------------------------ one scan
 
@@ -164,7 +157,7 @@ class LidarOdometry:
             return self._advance(scan, guess_pose, cloud), report
 
         t = time.perf_counter()
-        result = match_scans(np.linalg.inv(self._target_pose) @ guess_pose, cloud, self._target, self._match)
+        result = self.registration.register(np.linalg.inv(self._target_pose) @ guess_pose, cloud, self._target)
         stages["registration"] = time.perf_counter() - t
         report.iterations, report.cost, report.condition = result.iterations, result.cost, result.condition
         report.correspondences = result.correspondences

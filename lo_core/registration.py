@@ -29,8 +29,10 @@ IRLS weight ``w(s) = rho'(s) / s`` in ``H = sum w J^T Lambda J`` and
 
 **Division of labour.** :func:`solve_pose` works on *fixed* correspondences:
 re-association is the caller's outer loop (match, solve, re-match with the new
-pose, ...). A caller that wants LOAM-style "re-match every iteration" calls it
-with ``max_iterations=1`` per round. This keeps every kernel free of callbacks.
+pose, ...): :class:`lo_core.matching.Registration` runs that loop, as the
+reference does (re-associate, then at most a few solver steps), carrying the
+Levenberg-Marquardt damping from round to round through
+:func:`solve_pose_damped`. This keeps every kernel free of callbacks.
 
 Codes, not strings, cross into Numba; :func:`registration_codes` maps names.
 """
@@ -91,7 +93,8 @@ STATUS_NAMES = {
 # Eigenvalues below this fraction of the largest are treated as zero by the
 # step: the pose is left unchanged along directions the data does not see.
 _RELATIVE_EIGEN_FLOOR = 1e-12
-_LM_INITIAL_LAMBDA = 1e-4
+#: Levenberg-Marquardt's first damping: Ceres' default trust region radius 1e4, as 1 / radius
+LM_INITIAL_DAMPING = 1e-4
 _LM_MAX_LAMBDA = 1e12
 
 
@@ -494,7 +497,7 @@ def solve_pose(
     ``source_normals`` and the (N,) ``residual_types`` describe correspondence k
     (see :func:`weight_matrices`). Gauss-Newton (``solver_code`` 0) takes every
     step; Levenberg-Marquardt (1) damps ``H + lambda diag(H)`` and keeps only
-    steps that do not raise the cost. Iteration stops once a step has
+    steps that do not raise the cost. Iteration stops once an accepted step has
     ``|phi| < rotation_tolerance`` (rad) and ``|rho| < translation_tolerance`` (m).
 
     Returns ``(pose, status, iterations, cost, condition)``: ``cost`` and the
@@ -503,7 +506,43 @@ def solve_pose(
     success. With fewer than ``min_associations`` finite correspondences it is
     STATUS_TOO_FEW_ASSOCIATIONS, and STATUS_DIVERGED when the pose or cost
     turns non-finite or the cost exceeds ``divergence_factor`` times its initial
-    value; both rejections return the initial pose.
+    value; both rejections return the initial pose. Levenberg-Marquardt starts
+    from a fresh damping; :func:`solve_pose_damped` carries it across calls.
+    """
+    pose, status, iterations, cost, condition, _, _ = solve_pose_damped(
+        initial_pose, source_points, target_points, target_vectors, source_normals, residual_types,
+        eps, robust_code, robust_scale, solver_code, max_iterations, rotation_tolerance,
+        translation_tolerance, min_associations, divergence_factor, LM_INITIAL_DAMPING,
+    )
+    return pose, status, iterations, cost, condition
+
+
+@njit(cache=True)
+def solve_pose_damped(
+    initial_pose,
+    source_points,
+    target_points,
+    target_vectors,
+    source_normals,
+    residual_types,
+    eps,
+    robust_code,
+    robust_scale,
+    solver_code,
+    max_iterations,
+    rotation_tolerance,
+    translation_tolerance,
+    min_associations,
+    divergence_factor,
+    damping,
+):
+    """:func:`solve_pose` from a given Levenberg-Marquardt ``damping``, for a caller
+    that re-associates between calls and keeps the damping across its rounds.
+
+    Returns ``(pose, status, iterations, cost, condition, damping, accepted)``:
+    the damping to start the next call from, and how many steps were taken.
+    A rejected step is never read as convergence; STATUS_CONVERGED with no
+    accepted step means no downhill step is left at any damping.
     """
     pose = initial_pose.copy()
     H, g, cost, used = linearize(
@@ -511,13 +550,13 @@ def solve_pose(
         residual_types, eps, robust_code, robust_scale,
     )
     if used < min_associations or used == 0:
-        return pose, STATUS_TOO_FEW_ASSOCIATIONS, 0, cost, condition_number(H)
+        return pose, STATUS_TOO_FEW_ASSOCIATIONS, 0, cost, condition_number(H), damping, 0
     if not (np.isfinite(cost) and _all_finite(H) and _all_finite(g) and _all_finite(pose)):
-        return pose, STATUS_DIVERGED, 0, cost, np.inf
+        return pose, STATUS_DIVERGED, 0, cost, np.inf, damping, 0
     initial_cost = cost
-    damping = _LM_INITIAL_LAMBDA
     status = STATUS_MAX_ITERATIONS
     iterations = 0
+    accepted = 0
     for _ in range(max_iterations):
         iterations += 1
         A = H.copy()
@@ -540,20 +579,21 @@ def solve_pose(
             if damping > _LM_MAX_LAMBDA:
                 status = STATUS_CONVERGED  # no downhill step left at any damping
                 break
-        else:
-            # The floor keeps an already perfect alignment (cost 0) from reading as divergence.
-            exploded = cost_new > divergence_factor * max(initial_cost, 1e-9)
-            if not finite or used_new < min_associations or exploded:
-                return initial_pose.copy(), STATUS_DIVERGED, iterations, cost_new, np.inf
-            pose = candidate
-            H = H_new
-            g = g_new
-            cost = cost_new
-            if solver_code == LEVENBERG_MARQUARDT:
-                damping = max(damping * 0.1, 1e-12)
+            continue
+        # The floor keeps an already perfect alignment (cost 0) from reading as divergence.
+        exploded = cost_new > divergence_factor * max(initial_cost, 1e-9)
+        if not finite or used_new < min_associations or exploded:
+            return initial_pose.copy(), STATUS_DIVERGED, iterations, cost_new, np.inf, damping, accepted
+        pose = candidate
+        H = H_new
+        g = g_new
+        cost = cost_new
+        accepted += 1
+        if solver_code == LEVENBERG_MARQUARDT:
+            damping = max(damping * 0.1, 1e-12)
         rotation_step = np.sqrt(delta[3] ** 2 + delta[4] ** 2 + delta[5] ** 2)
         translation_step = np.sqrt(delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2)
         if rotation_step < rotation_tolerance and translation_step < translation_tolerance:
             status = STATUS_CONVERGED
             break
-    return pose, status, iterations, cost, condition_number(H)
+    return pose, status, iterations, cost, condition_number(H), damping, accepted

@@ -66,14 +66,38 @@ def test_planar_residuals_recover_a_known_relative_pose(residual, features):
                               registration__convergence_translation=1e-5), seq)
     gt = seq.ground_truth_lidar().poses
     a, b = seq.render(20, static=True), seq.render(22, static=True)
-    from lo_core.matching import match_scans
-
     truth = se3_inverse(gt[20]) @ gt[22]
-    result = match_scans(np.eye(4), lo.features(b, b.points), lo.features(a, a.points), lo._match)
+    result = lo.registration.register(np.eye(4), lo.features(b, b.points), lo.features(a, a.points))
     err = se3_inverse(truth) @ result.pose
     assert np.linalg.norm(truth[:3, 3]) > 0.15  # there was something to recover
     assert np.linalg.norm(err[:3, 3]) < 0.01
     assert np.degrees(rotation_angle(err[:3, :3].copy())) < 0.1
+
+
+@pytest.mark.parametrize("inner", [1, 4])
+@pytest.mark.parametrize("robust, scale", [("cauchy", 0.05), ("huber", 1.0)])
+def test_levenberg_marquardt_through_the_matching_loop_reaches_gauss_newtons_pose(robust, scale, inner):
+    """LM end to end: from a guess 0.4 m and 3 deg off, the rounds of re-association and
+    damped steps must reach the pose Gauss-Newton reaches, not stop where a step was rejected."""
+    seq = open_sequence("synthetic_short/campus_handheld_os1_64")
+    gt = seq.ground_truth_lidar().poses
+    a, b = seq.render(20, static=True), seq.render(22, static=True)
+    truth = se3_inverse(gt[20]) @ gt[22]
+    from lo_core.se3 import se3_exp
+
+    guess = truth @ se3_exp(np.r_[0.3, -0.25, 0.1, 0.02, -0.03, 0.04])
+    poses = {}
+    for solver in ("gauss_newton", "levenberg_marquardt"):
+        lo = LidarOdometry(config(registration__solver=solver, registration__robust=robust,
+                                  registration__robust_scale=scale, registration__max_iterations=60,
+                                  registration__inner_iterations=inner), seq)
+        result = lo.registration.register(guess, lo.features(b, b.points), lo.features(a, a.points))
+        assert result.status == 0, solver  # converged
+        poses[solver] = result.pose
+    err = se3_inverse(truth) @ poses["levenberg_marquardt"]
+    assert np.linalg.norm(err[:3, 3]) < 0.02
+    between = se3_inverse(poses["gauss_newton"]) @ poses["levenberg_marquardt"]
+    assert np.linalg.norm(between[:3, 3]) < 0.01
 
 
 def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():

@@ -497,3 +497,31 @@ def test_levenberg_marquardt_never_goes_uphill():
         assert status in (reg.STATUS_CONVERGED, reg.STATUS_MAX_ITERATIONS)
         assert cost <= initial_cost
         assert cost == pytest.approx(reg.linearize(pose, *args)[2], rel=1e-12)
+
+
+def test_damping_carried_across_rounds_gets_past_a_rejected_step():
+    """The matching loop calls the solver one round at a time. A rejected step leaves the
+    pose where it was; with the damping reset every call the next round repeats the
+    same rejected step forever, and the loop once read that zero step as convergence.
+    Carried across calls, the damping grows until a downhill step exists."""
+    rng = np.random.default_rng(25)
+    source, target, normals, source_normals, types = exact_pairs(rng, 1000, "point_to_plane")
+    args = (source, target, normals, source_normals, types, 0.0, reg.ROBUST_GEMAN_MCCLURE, 0.05)
+    draw = np.random.default_rng(1)
+    start = se3_exp(np.r_[draw.normal(size=3), 0.5 * draw.normal(size=3)])  # ~1 m and ~50 deg off
+    initial_cost = reg.linearize(start, *args)[2]
+
+    def one_round(pose, damping):
+        return reg.solve_pose_damped(pose, *args, reg.LEVENBERG_MARQUARDT, 1, 1e-3, 1e-2, 100, 1e3, damping)
+
+    pose, status, _, cost, _, damping, accepted = one_round(start, reg.LM_INITIAL_DAMPING)
+    assert accepted == 0 and status == reg.STATUS_MAX_ITERATIONS  # rejected, and not called converged
+    np.testing.assert_array_equal(pose, start)
+    assert damping == pytest.approx(10 * reg.LM_INITIAL_DAMPING)
+    for _ in range(30):  # fresh damping every round: stuck at the start
+        pose, *_ = one_round(pose, reg.LM_INITIAL_DAMPING)
+    np.testing.assert_array_equal(pose, start)
+    pose, damping = start, reg.LM_INITIAL_DAMPING
+    for _ in range(30):  # carried damping: down to the answer
+        pose, status, _, cost, _, damping, accepted = one_round(pose, damping)
+    assert cost < 1e-12 * initial_cost and pose_error(pose)[0] < 1e-6
