@@ -29,6 +29,7 @@ from lo_core.catalogue import expand as expand_sequences
 from lo_core.catalogue import open_sequence
 from lo_core.config import PipelineConfig
 from lo_core.metrics import metric_name, parse_metric
+from lo_core.presets import load_preset, merged, preset_names
 from lo_core.run import PIPELINES, RunSpec
 
 #: fields of the kiss-icp baseline an ablation may set (``kiss_icp.deskew``)
@@ -53,6 +54,7 @@ class AblationSpec(BaseModel):
     description: str = Field("", max_length=5000)
     sequences: list[str] = Field(min_length=1, max_length=1000, description="catalogue names or globs")
     pipeline: str = Field("lo_core", description=f"one of {', '.join(PIPELINES)}")
+    preset: str | None = Field(None, description=f"a named partial lo_core configuration under base: {', '.join(preset_names())}")
     base: dict[str, Any] = Field(default_factory=dict, description="a partial lo_core configuration")
     grid: dict[str, list[Any] | dict[str, Any]] = Field(default_factory=dict, max_length=MAX_AXES)
     #: axis -> label of the grid point percent change is measured against; axes left
@@ -67,6 +69,17 @@ class AblationSpec(BaseModel):
         if v not in PIPELINES:
             raise ValueError(f"must be one of {', '.join(PIPELINES)}")
         return v
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, v: str | None) -> str | None:
+        if v is not None and v not in preset_names():
+            raise ValueError(f"must be one of {', '.join(preset_names())}")
+        return v
+
+    def base_config(self) -> dict[str, Any]:
+        """``base`` over the preset, if any: the partial configuration every grid point starts from."""
+        return merged(load_preset(self.preset), self.base) if self.preset else self.base
 
     @field_validator("metrics")
     @classmethod
@@ -300,7 +313,7 @@ def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, 
         return RunDefinition("kiss_icp", params)
     config_overrides = {k: v for k, v in overrides.items() if k != "pipeline" and not k.startswith("kiss_icp.")}
     try:
-        config = PipelineConfig.from_overrides(spec.base, config_overrides)
+        config = PipelineConfig.from_overrides(spec.base_config(), config_overrides)
     except ValidationError as e:
         first = e.errors()[0]
         path = ".".join(str(p) for p in first["loc"])

@@ -51,6 +51,27 @@ def test_named_variants_of_a_field_and_of_a_non_field_axis():
     assert p["registration"]["planar_residual"] == "pseudo_point_to_plane" and p["registration"]["epsilon"] == 0.1
 
 
+def test_a_preset_sets_the_base_and_the_base_overrides_it_field_by_field():
+    from lo_core.presets import load_preset
+
+    preset = load_preset("reference_loam")
+    plain = expand(spec(), 10)[0].definition.params
+    reference = expand(spec(preset="reference_loam"), 10)[0].definition.params
+    for section, fields in preset.items():
+        for name, value in fields.items():
+            assert reference[section][name] == value, f"{section}.{name}"
+    assert plain["registration"]["robust"] == "cauchy" != reference["registration"]["robust"]
+    tuned = expand(spec(preset="reference_loam", base={"registration": {"robust_scale": 0.5}},
+                        grid={"registration.inner_iterations": [1, 4]}), 10)
+    assert {p.definition.params["registration"]["inner_iterations"] for p in tuned} == {1, 4}
+    for p in tuned:
+        assert p.definition.params["registration"]["robust_scale"] == 0.5
+        assert p.definition.params["registration"]["robust"] == "huber"
+    with pytest.raises(SpecError) as e:
+        spec(preset="no_such_preset")
+    assert e.value.field == "preset" and "reference_loam" in e.value.message
+
+
 def test_identical_runs_share_a_key_and_kiss_icp_ignores_lo_core_axes():
     s = spec(grid={"pipeline": ["lo_core", "kiss_icp"], "dewarp.method": ["none", "imu"]})
     planned = expand(s, 100)
@@ -119,7 +140,20 @@ def test_not_a_mapping():
         parse_spec(["a", "list"])
 
 
-@pytest.mark.parametrize("path", sorted(EXAMPLES.rglob("*.yaml")), ids=lambda p: p.name)
+CONFIGS = EXAMPLES / "configs"
+
+
+@pytest.mark.parametrize("path", sorted(p for p in EXAMPLES.rglob("*.yaml") if CONFIGS not in p.parents),
+                         ids=lambda p: p.name)
 def test_every_example_spec_expands(path):
     planned = expand(parse_spec(yaml.safe_load(path.read_text())), 10_000)
     assert planned
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.name)
+def test_every_example_config_is_a_configuration_that_changes_something(path):
+    from lo_core.cli.odometry import load_config
+    from lo_core.config import PipelineConfig
+
+    config = load_config(path, [])  # what lobench odometry --config does
+    assert config != PipelineConfig()

@@ -99,3 +99,57 @@ def test_imu_dewarp_matches_the_true_motion(tmp_path):
     assert np.percentile(raw_error, 95) > 0.05
     assert np.percentile(error, 95) < 0.1 * np.percentile(raw_error, 95)
     assert error.max() < 0.02
+
+
+def slow_reference_integration(R0, p0, v0, times, gyro, accel, gravity):
+    """rpl-cmu/lidar-evaluations' NavState.update, written out with scipy."""
+    R, p, v, out = R0.copy(), p0.copy(), v0.copy(), [(R0.copy(), p0.copy())]
+    for k in range(1, len(times)):
+        dt = times[k] - times[k - 1]
+        a = R @ accel[k] + gravity
+        R = R @ expm(hat(gyro[k] * dt))
+        v = v + a * dt
+        p = p + v * dt + 0.5 * a * dt**2
+        out.append((R.copy(), p.copy()))
+    return out
+
+
+def test_reference_integration_matches_the_reference_update_rule():
+    from lo_core.imu_integration import integrate_imu_reference
+
+    times = np.cumsum(rng.uniform(0.004, 0.006, 30)) - 0.005
+    gyro, accel = rng.normal(0, 0.5, (30, 3)), rng.normal(0, 3.0, (30, 3)) + [0, 0, 9.81]
+    R0, p0, v0, g = expm(hat(rng.normal(0, 0.3, 3))), rng.normal(size=3), rng.normal(size=3), np.r_[0, 0, -9.81]
+    poses, _ = integrate_imu_reference(R0, p0, v0, times, gyro, accel, np.zeros(3), np.zeros(3), g)
+    for pose, (R, p) in zip(poses, slow_reference_integration(R0, p0, v0, times, gyro, accel, g)):
+        np.testing.assert_allclose(pose[:3, :3], R, atol=1e-12)
+        np.testing.assert_allclose(pose[:3, 3], p, atol=1e-12)
+
+
+def _constant_velocity_imu(rate_hz, seconds, offset_s=0.0):
+    from lo_core.types import ImuMeasurements
+
+    stamps = np.round((np.arange(int(seconds * rate_hz) + 1) / rate_hz + offset_s) * 1e9).astype(np.int64)
+    accel = np.tile([0.0, 0.0, 9.81], (len(stamps), 1))  # level, unaccelerated: the reaction to gravity
+    return ImuMeasurements(stamps, np.zeros((len(stamps), 3)), accel)
+
+
+def test_reference_integration_misses_the_last_imu_period_of_a_scan_interval():
+    """At 6 m/s, 10 Hz LiDAR and a 200 Hz IMU sampled in phase with it, the exact guess
+    covers the whole 0.6 m step and the reference's stops one IMU period (3 cm) short:
+    the samples it integrates end at the last one strictly before the next scan."""
+    from lo_core.imu_graph import ImuStates
+    from lo_core.initialization import imu_guess
+
+    imu = _constant_velocity_imu(200.0, 1.0)
+    speed = np.array([6.0, 0.0, 0.0])
+    states = ImuStates(np.array([0]), speed[None], np.zeros((1, 3)), np.zeros((1, 3)), np.r_[0.0, 0.0, -9.81])
+    start, end = 200_000_000, 300_000_000
+    exact = imu_guess(np.eye(4), start, end, imu, states, np.eye(4), "exact")
+    reference = imu_guess(np.eye(4), start, end, imu, states, np.eye(4), "reference")
+    np.testing.assert_allclose(exact[:3, 3], [0.6, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(reference[:3, 3], [0.6 - 6.0 / 200.0, 0, 0], atol=1e-9)
+    # Out of phase, the shortfall is the part of the last period after the last sample.
+    imu = _constant_velocity_imu(200.0, 1.0, offset_s=0.002)
+    reference = imu_guess(np.eye(4), start, end, imu, states, np.eye(4), "reference")
+    np.testing.assert_allclose(reference[:3, 3], [6.0 * (0.097 - 0.0), 0, 0], atol=1e-9)

@@ -2,6 +2,7 @@
 # (initialization.method: none reports the guess); CV uses ground-truth velocities, IMU
 # integrates on ground truth with the offline graph's velocities and biases.
 name: paper-initialization
+preset: reference_loam  # the reference LOAM's registration: Huber(1.0), 4 solver steps a round, ...
 sequences: [synthetic/*]
 scans: 3000
 base:

@@ -1,6 +1,7 @@
 # Paper Fig. "dewarp": percent change in RTE over no dewarping; CV and IMU dewarping from
 # ground-truth values, ground-truth initialization, planar + edge features.
 name: paper-dewarp
+preset: reference_loam  # the reference LOAM's registration: Huber(1.0), 4 solver steps a round, ...
 sequences: [synthetic/*]
 scans: 3000
 grid:

@@ -1,6 +1,7 @@
 # Paper Fig. "pseudo": pseudo-point-to-plane with growing epsilon (epsilon = 1 is point-to-point),
 # from ground-truth and from constant-velocity initialization.
 name: paper-pseudo-epsilon
+preset: reference_loam  # the reference LOAM's registration: Huber(1.0), 4 solver steps a round, ...
 sequences: [synthetic/*]
 scans: 3000
 base:

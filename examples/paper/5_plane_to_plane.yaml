@@ -1,5 +1,6 @@
 # Paper Fig. "plane-to-plane": point-to-plane against plane-to-plane residuals.
 name: paper-plane-to-plane
+preset: reference_loam  # the reference LOAM's registration: Huber(1.0), 4 solver steps a round, ...
 sequences: [synthetic/*]
 scans: 3000
 base:

@@ -1,0 +1,218 @@
+#!/usr/bin/env python
+"""lo_core's reference preset against the paper's own LOAM, compiled (evalio's ``loam``), on the same scans.
+
+For every sequence, each pipeline runs over the same cached scans with
+constant-velocity initialization from its own estimate and no dewarping
+(evalio's ``loam`` does exactly that: it starts each registration from its
+last step), and the script reports:
+
+* RTE over 10 s (translation and rotation) per pipeline, and lo_core's ratio to
+  the compiled reference (target: within 15 %);
+* per-scan relative-pose differences between lo_core's steps and the reference's
+  (median and 95th percentile), and each one's median step error against
+  ground truth;
+* median ms per scan (both single-threaded, in the same run).
+
+Pipelines (``--pipelines`` picks some):
+
+* ``loam s2s``: evalio ``loam``, scan-to-scan, with the parameters the paper's
+  runs set (rpl-cmu/lidar-evaluations ``params.py``) and, where it sets none,
+  the reference library's own defaults (contagon/loam ``registration.h``);
+* ``loam s2s evalio``: evalio ``loam`` with evalio's defaults but scan-to-scan;
+* ``loam map3``: evalio ``loam`` with all of evalio's defaults (a 3-scan local map);
+* ``lo_core reference``: ``examples/configs/reference_loam.yaml``;
+* ``lo_core default``: lo_core's own defaults, for what the preset changes.
+
+    python bench/reference_crosscheck.py                          # every short twin, 150 scans
+    python bench/reference_crosscheck.py --sequences 'synthetic/*' --scans 600
+    python bench/reference_crosscheck.py --json out.json --jobs 2
+
+Needs the ``evalio`` extra. Scans come from (and go to) the scan cache.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+PRESET = ROOT / "examples" / "configs" / "reference_loam.yaml"
+CV_FROM_ESTIMATE = {"initialization.method": "constant_velocity", "initialization.velocity_source": "estimate"}
+#: evalio ``loam`` set to the paper's runs: params.py's feature and iteration values, the rest from
+#: contagon/loam's RegistrationParams defaults (evalio's own defaults differ in the lines marked)
+PAPER_LOAM = {
+    "num_local_map_scans": 1,
+    "neighbor_points": 4,  # evalio 3
+    "number_sectors": 6,
+    "max_edge_feats_per_sector": 10,  # evalio 5
+    "max_planar_feats_per_sector": 50,
+    "edge_feat_threshold": 50.0,  # evalio 100
+    "planar_feat_threshold": 1.0,
+    "occlusion_thresh": 0.9,  # evalio 0.5
+    "parallel_thresh": 0.01,  # evalio 1.0
+    "max_icf_iterations": 20,
+    "rotation_convergence_thresh": 1e-3,  # evalio 1e-4
+    "position_convergence_thresh": 1e-2,  # evalio 1e-3
+    "num_edge_neighbors": 5,
+    "max_edge_neighbor_dist": 1.0,  # evalio 2.0
+    "min_line_fit_points": 3,
+    "min_line_condition_number": 10.0,  # evalio 5.0
+    "num_plane_neighbors": 5,
+    "max_plane_neighbor_dist": 2.0,  # evalio 4.0
+    "min_plane_fit_points": 4,
+    "max_avg_point_plane_dist": 0.1,  # evalio 0.2
+}
+PIPELINES = {
+    "loam s2s": ("evalio", PAPER_LOAM),
+    "loam s2s evalio": ("evalio", {"num_local_map_scans": 1}),
+    "loam map3": ("evalio", {}),
+    "lo_core reference": ("lo_core", "preset"),
+    "lo_core default": ("lo_core", {}),
+}
+REFERENCE = "loam s2s"
+
+
+def lo_core_config(params):
+    import yaml
+
+    from lo_core.config import PipelineConfig
+
+    base = yaml.safe_load(PRESET.read_text()) if params == "preset" else {}
+    return PipelineConfig.from_overrides(base, {**(params if isinstance(params, dict) else {}), **CV_FROM_ESTIMATE})
+
+
+def run_one(task):
+    """One (sequence, pipeline) in a worker process: poses, step errors, timing, RTE."""
+    name, label, scans = task
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    from lo_core.catalogue import open_sequence
+    from lo_core.evalio_pipeline import EvalioPipeline
+    from lo_core.imu_graph import cache_dir
+    from lo_core.metrics import evaluate
+    from lo_core.odometry import run_odometry
+    from lo_core.pipeline import LidarOdometry
+    from lo_core.sources.scan_cache import CachedScans
+
+    sequence = CachedScans(open_sequence(name), cache_dir())
+    kind, params = PIPELINES[label]
+    make = (lambda: EvalioPipeline("loam", sequence, params)) if kind == "evalio" else (
+        lambda: LidarOdometry(lo_core_config(params), sequence))
+    run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
+    started = time.perf_counter()
+    run = run_odometry(sequence, make(), limit=scans)
+    metrics = evaluate(run.trajectory, sequence.ground_truth(), window="10s")
+    lidar = run.trajectory.poses @ sequence.imu_T_lidar
+    truth = sequence.ground_truth_lidar().interpolate(run.trajectory.stamps_ns)
+    return {
+        "sequence": name, "pipeline": label, "scans": len(run.reports),
+        "rte_trans_m": metrics["rte_trans_m"], "rte_rot_deg": metrics["rte_rot_deg"],
+        "ate_trans_m": metrics["ate_trans_m"],
+        "scan_median_ms": run.timing()["scan_median_ms"], "failed_scans": run.failed_scans,
+        "wall_s": time.perf_counter() - started,
+        "steps": steps(lidar).tolist(), "gt_steps": steps(truth).tolist(),
+    }
+
+
+def steps(poses: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(poses[:-1]) @ poses[1:]
+
+
+def step_differences(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per step: translation (m) and rotation (deg) of ``inv(b) a``."""
+    d = np.linalg.inv(b) @ a
+    cos = np.clip((np.trace(d[:, :3, :3], axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return np.linalg.norm(d[:, :3, 3], axis=1), np.degrees(np.arccos(cos))
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    by = {(r["sequence"], r["pipeline"]): r for r in results}
+    rows = []
+    for (name, label), r in sorted(by.items()):
+        ref = by.get((name, REFERENCE))
+        own = np.array(r["steps"])
+        err_t, err_r = step_differences(own, np.array(r["gt_steps"]))
+        row = {k: r[k] for k in ("sequence", "pipeline", "scans", "rte_trans_m", "rte_rot_deg", "ate_trans_m",
+                                  "scan_median_ms", "failed_scans")}
+        row["step_err_median_mm"] = float(np.median(err_t) * 1000)
+        row["step_err_median_deg"] = float(np.median(err_r))
+        if ref is not None:
+            row["rte_ratio_to_reference"] = r["rte_trans_m"] / ref["rte_trans_m"]
+            dt, dr = step_differences(own, np.array(ref["steps"]))
+            row["vs_reference_median_mm"] = float(np.median(dt) * 1000)
+            row["vs_reference_p95_mm"] = float(np.percentile(dt, 95) * 1000)
+            row["vs_reference_median_deg"] = float(np.median(dr))
+            row["time_ratio_to_reference"] = r["scan_median_ms"] / ref["scan_median_ms"]
+        rows.append(row)
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| sequence | pipeline | RTE 10 s (m) | rot (deg) | / loam s2s | step vs loam s2s, median / p95 (mm) "
+            "| step error vs GT, median (mm) | ms/scan |")
+    out = [head, "|" + "---|" * 8]
+    for r in rows:
+        ratio = f"{r['rte_ratio_to_reference']:.2f}" if "rte_ratio_to_reference" in r else "-"
+        vs = (f"{r['vs_reference_median_mm']:.1f} / {r['vs_reference_p95_mm']:.1f}"
+              if "vs_reference_median_mm" in r and r["pipeline"] != REFERENCE else "-")
+        out.append(f"| {r['sequence'].split('/')[-1]} | {r['pipeline']} | {r['rte_trans_m']:.3f} | "
+                   f"{r['rte_rot_deg']:.2f} | {ratio} | {vs} | {r['step_err_median_mm']:.1f} | "
+                   f"{r['scan_median_ms']:.0f} |")
+    return "\n".join(out)
+
+
+def verdict(rows: list[dict], candidate: str = "lo_core reference", tolerance: float = 0.15) -> list[str]:
+    misses = [f"{r['sequence']}: {r['rte_ratio_to_reference']:.2f}x" for r in rows
+              if r["pipeline"] == candidate and "rte_ratio_to_reference" in r
+              and abs(r["rte_ratio_to_reference"] - 1.0) > tolerance]
+    return misses
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sequences", default="synthetic_short/*", help="catalogue glob (default: the short twins)")
+    parser.add_argument("--scans", type=int, default=150, help="scans per sequence (default 150)")
+    parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=list(PIPELINES))
+    parser.add_argument("--jobs", type=int, default=1, help="processes side by side (timings noisier above 1)")
+    parser.add_argument("--json", type=Path, help="also write the rows (and the raw steps) here")
+    args = parser.parse_args(argv)
+    try:
+        import evalio  # noqa: F401
+    except ImportError:
+        print("needs evalio: pip install 'lo-bench[evalio]'", file=sys.stderr)
+        return 2
+    from lo_core.catalogue import expand
+
+    names = expand(args.sequences)
+    if not names:
+        print(f"no sequence matches {args.sequences!r}", file=sys.stderr)
+        return 2
+    tasks = [(n, p, args.scans) for n in names for p in args.pipelines]
+    started = time.perf_counter()
+    results = []
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        for k, result in enumerate(pool.map(run_one, tasks), 1):
+            results.append(result)
+            print(f"[{k}/{len(tasks)}] {result['sequence']} {result['pipeline']}: RTE {result['rte_trans_m']:.3f} m, "
+                  f"{result['scan_median_ms']:.0f} ms/scan", file=sys.stderr, flush=True)
+    rows = summarise(results)
+    print(markdown(rows))
+    print(f"\n{len(names)} sequences x {len(args.pipelines)} pipelines, {args.scans} scans, "
+          f"{time.perf_counter() - started:.0f} s, {args.jobs} job(s)")
+    if "lo_core reference" in args.pipelines and REFERENCE in args.pipelines:
+        misses = verdict(rows)
+        print("lo_core reference within 15% of loam s2s on every sequence" if not misses
+              else "outside 15% of loam s2s: " + "; ".join(misses))
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows, "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
