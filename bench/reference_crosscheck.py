@@ -26,6 +26,7 @@ Pipelines (``--pipelines`` picks some):
     python bench/reference_crosscheck.py                          # every short twin, 150 scans
     python bench/reference_crosscheck.py --sequences 'synthetic/*' --scans 600
     python bench/reference_crosscheck.py --json out.json --jobs 2
+    python bench/reference_crosscheck.py --one-at-a-time --pipelines 'loam s2s' 'lo_core reference'
 
 Needs the ``evalio`` extra. Scans come from (and go to) the scan cache.
 """
@@ -77,6 +78,22 @@ PIPELINES = {
     "lo_core default": ("lo_core", {}),
 }
 REFERENCE = "loam s2s"
+REVERTED = "lo_core reference, default "
+
+
+def reverted_pipelines() -> dict:
+    """The preset with one field at a time back at lo_core's default: what each choice changes."""
+    import yaml
+
+    from lo_core.config import PipelineConfig
+
+    default = PipelineConfig().model_dump(mode="json")
+    out = {}
+    for section, fields in yaml.safe_load(PRESET.read_text()).items():
+        for name, value in fields.items():
+            if default[section][name] != value:
+                out[f"{REVERTED}{section}.{name}"] = ("lo_core", ("preset", {f"{section}.{name}": default[section][name]}))
+    return out
 
 
 def lo_core_config(params):
@@ -84,6 +101,8 @@ def lo_core_config(params):
 
     from lo_core.config import PipelineConfig
 
+    if isinstance(params, tuple):  # ("preset", overrides)
+        return PipelineConfig.from_overrides(yaml.safe_load(PRESET.read_text()), {**params[1], **CV_FROM_ESTIMATE})
     base = yaml.safe_load(PRESET.read_text()) if params == "preset" else {}
     return PipelineConfig.from_overrides(base, {**(params if isinstance(params, dict) else {}), **CV_FROM_ESTIMATE})
 
@@ -101,7 +120,7 @@ def run_one(task):
     from lo_core.sources.scan_cache import CachedScans
 
     sequence = CachedScans(open_sequence(name), cache_dir())
-    kind, params = PIPELINES[label]
+    kind, params = {**PIPELINES, **reverted_pipelines()}[label]
     make = (lambda: EvalioPipeline("loam", sequence, params)) if kind == "evalio" else (
         lambda: LidarOdometry(lo_core_config(params), sequence))
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
@@ -179,6 +198,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sequences", default="synthetic_short/*", help="catalogue glob (default: the short twins)")
     parser.add_argument("--scans", type=int, default=150, help="scans per sequence (default 150)")
     parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=list(PIPELINES))
+    parser.add_argument("--one-at-a-time", action="store_true",
+                        help="also run the preset with each of its fields back at lo_core's default")
     parser.add_argument("--jobs", type=int, default=1, help="processes side by side (timings noisier above 1)")
     parser.add_argument("--json", type=Path, help="also write the rows (and the raw steps) here")
     args = parser.parse_args(argv)
@@ -193,7 +214,8 @@ def main(argv=None) -> int:
     if not names:
         print(f"no sequence matches {args.sequences!r}", file=sys.stderr)
         return 2
-    tasks = [(n, p, args.scans) for n in names for p in args.pipelines]
+    labels = list(args.pipelines) + (list(reverted_pipelines()) if args.one_at_a_time else [])
+    tasks = [(n, p, args.scans) for n in names for p in labels]
     started = time.perf_counter()
     results = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -203,7 +225,7 @@ def main(argv=None) -> int:
                   f"{result['scan_median_ms']:.0f} ms/scan", file=sys.stderr, flush=True)
     rows = summarise(results)
     print(markdown(rows))
-    print(f"\n{len(names)} sequences x {len(args.pipelines)} pipelines, {args.scans} scans, "
+    print(f"\n{len(names)} sequences x {len(labels)} pipelines, {args.scans} scans, "
           f"{time.perf_counter() - started:.0f} s, {args.jobs} job(s)")
     if "lo_core reference" in args.pipelines and REFERENCE in args.pipelines:
         misses = verdict(rows)

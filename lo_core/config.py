@@ -105,6 +105,7 @@ class PreprocessConfig(_Strict):
     max_range: float | None = Field(None, gt=0.0, description="metres; None uses the sensor's")
     parallel_threshold: float = Field(0.01, ge=0.0, description="LOAM: reject beams nearly parallel to the surface")
     occlusion_threshold: float = Field(0.9, ge=0.0, description="LOAM: reject points at occlusion boundaries")
+    parallel_at_jumps: bool = Field(True, description="apply the parallel test at a range jump too (reference: no)")
 
 
 class FeatureConfig(_Strict):
@@ -112,6 +113,10 @@ class FeatureConfig(_Strict):
     all_points: bool = Field(False, description="point features from every valid point, not feature locations")
     curvature: Curvature = Curvature.loam
     neighbours: int = Field(4, ge=1, le=20, description="points each side on the scan line")
+    suppression: int | None = Field(None, ge=0, le=20, description="points each side a pick makes unavailable; "
+                                    "None: neighbours (reference: neighbours - 1)")
+    max_column_gap: int = Field(2, ge=1, le=1_000_000, description="missing columns a scan line bridges; 1 bridges "
+                                "none, so a missing return rejects its neighbours (the reference)")
     sectors: int = Field(6, ge=1, le=64)
     max_edge: int = Field(10, ge=0)
     max_planar: int = Field(50, ge=0)

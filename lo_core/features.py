@@ -97,7 +97,8 @@ def segment_of_each_point(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndar
 
 @njit(cache=True)
 def reject_unreliable(
-    points, seg_lo, seg_hi, n, min_range, max_range, occlusion_threshold, parallel_threshold, mask_near_side
+    points, seg_lo, seg_hi, n, min_range, max_range, occlusion_threshold, parallel_threshold, mask_near_side,
+    parallel_at_jumps=True,
 ):
     """LOAM's mask of points that may become features.
 
@@ -109,7 +110,10 @@ def reject_unreliable(
     ``mask_near_side``, the ``n`` points on the near side too, which
     nearest-neighbour scores would wrongly call planar; points whose range
     differs from *both* line neighbours by more than ``parallel_threshold``
-    times their range (a surface nearly parallel to the beam).
+    times their range (a surface nearly parallel to the beam). Without
+    ``parallel_at_jumps`` that last test skips a point whose next neighbour is
+    across a range jump, as the reference LOAM's loop does (it moves on once a
+    point is at an occlusion), so the near-side corner stays an edge candidate.
     """
     count = points.shape[0]
     ranges = np.sqrt(points[:, 0] ** 2 + points[:, 1] ** 2 + points[:, 2] ** 2)
@@ -138,6 +142,8 @@ def reject_unreliable(
                 valid[j] = False
     for i in range(count):
         if i - 1 < seg_lo[i] or i + 1 >= seg_hi[i]:
+            continue
+        if not parallel_at_jumps and abs(ranges[i + 1] - ranges[i]) > occlusion_threshold:
             continue
         limit = parallel_threshold * ranges[i]
         if abs(ranges[i - 1] - ranges[i]) > limit and abs(ranges[i + 1] - ranges[i]) > limit:
@@ -453,7 +459,7 @@ def _count_distinct_rows(row, members, count, seen):
 
 def select_features(
     scores, valid, line_starts, line_ends, n_sectors, n, max_edge, max_planar, max_point,
-    edge_threshold, planar_threshold,
+    edge_threshold, planar_threshold, suppress=None,
 ):
     """Edge, planar and point feature indices (sorted), chosen sector by sector.
 
@@ -462,7 +468,8 @@ def select_features(
     (at most ``max_edge``), then the lowest below ``planar_threshold`` become
     planar (at most ``max_planar``). Picking a feature makes its ``n`` line
     neighbours each side unavailable (LOAM's non-maximum suppression), so
-    edges are never planar and features spread out. Point features are the
+    edges are never planar and features spread out; ``suppress`` sets another
+    count (the reference LOAM's loop makes ``n - 1`` unavailable). Point features are the
     sector's edge and planar locations, thinned evenly to ``max_point``.
     Equal scores rank by index (lower first among planar candidates, higher
     first among edge candidates, as a stable sort would). Lines must not
@@ -483,19 +490,22 @@ def select_features(
         order, scores, valid,
         np.ascontiguousarray(line_starts, dtype=np.int64), np.ascontiguousarray(line_ends, dtype=np.int64),
         n_sectors, n, max_edge, max_planar, max_point, edge_threshold, planar_threshold,
+        n if suppress is None else suppress,
     )
 
 
 @njit(cache=True)
 def select_features_in_order(
     order, scores, valid, line_starts, line_ends, n_sectors, n, max_edge, max_planar, max_point,
-    edge_threshold, planar_threshold,
+    edge_threshold, planar_threshold, suppress=-1,
 ):
     """:func:`select_features`, given ``order``: indices of (at least) every
     point that may be picked -- valid, finite score above ``edge_threshold``
     or below ``planar_threshold`` -- ascending by score, ties in any order.
-    Other points in ``order`` are ignored."""
+    Other points in ``order`` are ignored; ``suppress`` -1 means ``n``."""
     count = scores.shape[0]
+    if suppress < 0:
+        suppress = n
     available = valid.copy()
     for i in range(count):
         if not np.isfinite(scores[i]):
@@ -565,7 +575,7 @@ def select_features_in_order(
                 if available[i]:
                     is_edge[i] = True
                     taken += 1
-                    for j in range(max(s0, i - n), min(s1, i + n + 1)):
+                    for j in range(max(s0, i - suppress), min(s1, i + suppress + 1)):
                         available[j] = False
             taken = 0
             for k in range(first, last):
@@ -577,7 +587,7 @@ def select_features_in_order(
                 if available[i]:
                     is_planar[i] = True
                     taken += 1
-                    for j in range(max(s0, i - n), min(s1, i + n + 1)):
+                    for j in range(max(s0, i - suppress), min(s1, i + suppress + 1)):
                         available[j] = False
             found = 0
             for i in range(a, b):
@@ -958,6 +968,8 @@ def extract_features(
     min_range: float = 0.0,
     max_range: float = np.inf,
     max_col_gap: int = 2,
+    suppress: int | None = None,
+    parallel_at_jumps: bool = True,
     nn_neighbours: int | None = None,
     nn_radius: float = 1.0,
     nn_min_lines: int = 2,
@@ -1000,7 +1012,7 @@ def extract_features(
 
     valid = reject_unreliable(
         points, seg_lo, seg_hi, neighbours, min_range, max_range, occlusion_threshold, parallel_threshold,
-        curvature == "nn_eigen",
+        curvature == "nn_eigen", parallel_at_jumps,
     )
     score = curvature_scores(
         points, row, seg_lo, seg_hi, curvature, neighbours,
@@ -1008,7 +1020,7 @@ def extract_features(
     )
     edge_idx, planar_idx, point_idx = select_features(
         score, valid, line_starts, line_ends, sectors, neighbours, max_edge, max_planar, max_point,
-        edge_threshold, planar_threshold,
+        edge_threshold, planar_threshold, suppress,
     )
 
     normals = np.zeros((len(planar_idx), 3))

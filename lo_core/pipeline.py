@@ -115,6 +115,7 @@ class LidarOdometry:
             max_edge=f.max_edge, max_planar=f.max_planar, max_point=f.max_point,
             edge_threshold=f.edge_threshold, planar_threshold=f.planar_threshold,
             occlusion_threshold=p.occlusion_threshold, parallel_threshold=p.parallel_threshold,
+            parallel_at_jumps=p.parallel_at_jumps, suppress=f.suppression, max_col_gap=f.max_column_gap,
             min_range=self.lidar.min_range if p.min_range is None else p.min_range,
             max_range=self.lidar.max_range if p.max_range is None else p.max_range,
             plane_radius=self.config.registration.plane_radius, edge_radius=self.config.registration.edge_radius,
