@@ -20,7 +20,9 @@ Pipelines (``--pipelines`` picks some):
   the reference library's own defaults (contagon/loam ``registration.h``);
 * ``loam s2s evalio``: evalio ``loam`` with evalio's defaults but scan-to-scan;
 * ``loam map3``: evalio ``loam`` with all of evalio's defaults (a 3-scan local map);
-* ``lo_core reference``: ``examples/configs/reference_loam.yaml``;
+* ``lo_core reference``: ``examples/configs/reference_loam.yaml``, the paper's fork (contagon/loam);
+* ``lo_core as evalio's loam``: the preset with evalio's upstream LOAM's plane (least-squares plane, no
+  scan-line guard): the like-for-like check of the implementation;
 * ``lo_core default``: lo_core's own defaults, for what the preset changes.
 
     python bench/reference_crosscheck.py                          # every short twin, 150 scans
@@ -41,7 +43,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
+# Single-threaded, like evalio's loam: set before numba is first imported (here or in a worker).
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESET = ROOT / "examples" / "configs" / "reference_loam.yaml"
@@ -75,8 +80,13 @@ PIPELINES = {
     "loam s2s evalio": ("evalio", {"num_local_map_scans": 1}),
     "loam map3": ("evalio", {}),
     "lo_core reference": ("lo_core", "preset"),
+    # the preset set to what evalio compiles: upstream DanMcGann/loam, whose planes are the least-squares
+    # planes (not through the nearest point) with no scan-line guard; the paper ran the contagon fork
+    "lo_core as evalio's loam": ("lo_core", ("preset", {"registration.plane_anchor": "fit",
+                                                        "registration.plane_min_lines": 1})),
     "lo_core default": ("lo_core", {}),
 }
+DEFAULT_PIPELINES = ["loam s2s", "loam map3", "lo_core reference", "lo_core as evalio's loam", "lo_core default"]
 REFERENCE = "loam s2s"
 REVERTED = "lo_core reference, default "
 
@@ -110,7 +120,6 @@ def lo_core_config(params):
 def run_one(task):
     """One (sequence, pipeline) in a worker process: poses, step errors, timing, RTE."""
     name, label, scans = task
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     from lo_core.catalogue import open_sequence
     from lo_core.evalio_pipeline import EvalioPipeline
     from lo_core.imu_graph import cache_dir
@@ -186,7 +195,10 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def verdict(rows: list[dict], candidate: str = "lo_core reference", tolerance: float = 0.15) -> list[str]:
+LIKE_FOR_LIKE = "lo_core as evalio's loam"
+
+
+def verdict(rows: list[dict], candidate: str = LIKE_FOR_LIKE, tolerance: float = 0.15) -> list[str]:
     misses = [f"{r['sequence']}: {r['rte_ratio_to_reference']:.2f}x" for r in rows
               if r["pipeline"] == candidate and "rte_ratio_to_reference" in r
               and abs(r["rte_ratio_to_reference"] - 1.0) > tolerance]
@@ -195,9 +207,10 @@ def verdict(rows: list[dict], candidate: str = "lo_core reference", tolerance: f
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sequences", default="synthetic_short/*", help="catalogue glob (default: the short twins)")
+    parser.add_argument("--sequences", nargs="+", default=["synthetic_short/*"],
+                        help="catalogue names or globs (default: the short twins)")
     parser.add_argument("--scans", type=int, default=150, help="scans per sequence (default 150)")
-    parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=list(PIPELINES))
+    parser.add_argument("--pipelines", nargs="+", default=DEFAULT_PIPELINES, choices=list(PIPELINES))
     parser.add_argument("--one-at-a-time", action="store_true",
                         help="also run the preset with each of its fields back at lo_core's default")
     parser.add_argument("--jobs", type=int, default=1, help="processes side by side (timings noisier above 1)")
@@ -210,9 +223,9 @@ def main(argv=None) -> int:
         return 2
     from lo_core.catalogue import expand
 
-    names = expand(args.sequences)
+    names = [n for pattern in args.sequences for n in expand(pattern)]
     if not names:
-        print(f"no sequence matches {args.sequences!r}", file=sys.stderr)
+        print(f"no sequence matches {' '.join(args.sequences)}", file=sys.stderr)
         return 2
     labels = list(args.pipelines) + (list(reverted_pipelines()) if args.one_at_a_time else [])
     tasks = [(n, p, args.scans) for n in names for p in labels]
@@ -227,10 +240,10 @@ def main(argv=None) -> int:
     print(markdown(rows))
     print(f"\n{len(names)} sequences x {len(labels)} pipelines, {args.scans} scans, "
           f"{time.perf_counter() - started:.0f} s, {args.jobs} job(s)")
-    if "lo_core reference" in args.pipelines and REFERENCE in args.pipelines:
+    if LIKE_FOR_LIKE in labels and REFERENCE in labels:
         misses = verdict(rows)
-        print("lo_core reference within 15% of loam s2s on every sequence" if not misses
-              else "outside 15% of loam s2s: " + "; ".join(misses))
+        print(f"{LIKE_FOR_LIKE} within 15% of loam s2s on every sequence" if not misses
+              else f"{LIKE_FOR_LIKE} outside 15% of loam s2s: " + "; ".join(misses))
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "results": results}, indent=1))
     return 0

@@ -13,7 +13,7 @@ import json
 from enum import Enum
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class _Strict(BaseModel):
@@ -91,6 +91,22 @@ class UnfittedSource(str, Enum):
     point_to_plane = "point_to_plane"  # keep it with the target normal alone
 
 
+class FitAt(str, Enum):
+    """Where the target plane or line of a match is fitted."""
+
+    target_feature = "target_feature"  # once per target feature, around it: lo_core's default, faster
+    source_point = "source_point"  # every round, around the moved source point: the reference
+
+
+class PlaneFit(str, Enum):
+    """How a plane is fitted to neighbouring planar points."""
+
+    pca = "pca"  # total least squares: smallest-eigenvalue direction, guard on the mean |distance|
+    # the reference's fitPlane: least squares of p . a = 1, guard on the signed mean offset from the
+    # plane (only with fit_at: source_point); plane_anchor nearest_point moves it through the nearest point
+    algebraic = "algebraic"
+
+
 class ImuIntegration(str, Enum):
     """How IMU samples are integrated between two instants."""
 
@@ -154,6 +170,22 @@ class RegistrationConfig(_Strict):
     edge_radius: float = Field(1.0, gt=0.0, description="m, for edge matches and line fits")
     plane_anchor: PlaneAnchor = PlaneAnchor.fit
     unfitted_source: UnfittedSource = UnfittedSource.skip
+    fit_at: FitAt = FitAt.target_feature
+    plane_fit: PlaneFit = PlaneFit.pca
+    plane_neighbours: int = Field(5, ge=3, le=50, description="nearest planar points a plane is fitted to")
+    plane_min_points: int = Field(5, ge=3, le=50, description="of those, found within plane_radius (reference: 4)")
+    plane_min_lines: int = Field(2, ge=1, le=10, description="scan lines a plane's points must span")
+    plane_max_mean_distance: float = Field(0.1, gt=0.0, description="m, mean point-to-plane distance of a fit")
+    edge_neighbours: int = Field(5, ge=2, le=50, description="nearest edge points a line is fitted to")
+    edge_min_points: int = Field(3, ge=2, le=50, description="of those, found within edge_radius")
+    edge_min_linearity: float = Field(3.0, ge=0.0, description="largest / middle eigenvalue of a line fit "
+                                      "(reference: 0, its condition-number guard never rejects)")
+
+    @model_validator(mode="after")
+    def _algebraic_fits_at_source_points(self) -> RegistrationConfig:
+        if self.plane_fit == "algebraic" and self.fit_at != "source_point":
+            raise ValueError("plane_fit 'algebraic' fits around source points: set fit_at to 'source_point'")
+        return self
 
 
 class DewarpConfig(_Strict):

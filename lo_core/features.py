@@ -677,6 +677,70 @@ def fit_plane_normals(cloud, cloud_row, neighbour_idx, min_points, min_lines, ma
 
 
 @njit(cache=True)
+def fit_planes_algebraic(cloud, cloud_row, neighbour_idx, min_points, min_lines, max_offset, through_nearest):
+    """The reference LOAM's plane fit (``geometry_internal::fitPlane``): (normals, origins, valid).
+
+    For each query's neighbours ``p_m`` (``neighbour_idx`` sorted nearest first,
+    cKDTree style), the least-squares ``a`` of ``p_m . a = 1`` gives the normal
+    ``n = a / |a|`` (facing away from the origin) and the plane ``n . p = 1 / |a|``
+    through ``origin = a / |a|^2``; with ``through_nearest`` the plane passes
+    through the nearest neighbour ``p_0`` instead (the paper's fork of LOAM). The
+    guard is the *signed* mean offset ``mean(n . (p_m - origin))``, rejected above
+    ``max_offset``: one-sided, and near zero for the least-squares plane, so it
+    seldom rejects. Needs ``min_points`` neighbours on ``min_lines`` scan lines.
+    """
+    q_count, k = neighbour_idx.shape
+    m_count = cloud.shape[0]
+    normals = np.zeros((q_count, 3))
+    origins = np.zeros((q_count, 3))
+    valid = np.zeros(q_count, dtype=np.bool_)
+    members = np.empty(k, dtype=np.int64)
+    seen = np.empty(k, dtype=cloud_row.dtype)
+    ata = np.empty((3, 3))
+    atb = np.empty(3)
+    for q in range(q_count):
+        found = _found_neighbours(neighbour_idx[q], m_count, members)
+        if found < min_points or _count_distinct_rows(cloud_row, members, found, seen) < min_lines:
+            continue
+        for a in range(3):
+            atb[a] = 0.0
+            for b in range(3):
+                ata[a, b] = 0.0
+        for m in range(found):
+            p = members[m]
+            for a in range(3):
+                atb[a] += cloud[p, a]
+                for b in range(3):
+                    ata[a, b] += cloud[p, a] * cloud[p, b]
+        if abs(np.linalg.det(ata)) < 1e-300:
+            continue
+        abc = np.linalg.solve(ata, atb)
+        norm_sq = abc[0] ** 2 + abc[1] ** 2 + abc[2] ** 2
+        if not norm_sq > 0.0:
+            continue
+        norm = np.sqrt(norm_sq)
+        n0, n1, n2 = abc[0] / norm, abc[1] / norm, abc[2] / norm
+        if through_nearest:
+            o0, o1, o2 = cloud[members[0], 0], cloud[members[0], 1], cloud[members[0], 2]
+        else:
+            o0, o1, o2 = abc[0] / norm_sq, abc[1] / norm_sq, abc[2] / norm_sq
+        offset = 0.0
+        for m in range(found):
+            p = members[m]
+            offset += n0 * (cloud[p, 0] - o0) + n1 * (cloud[p, 1] - o1) + n2 * (cloud[p, 2] - o2)
+        if offset / found > max_offset:
+            continue
+        normals[q, 0] = n0
+        normals[q, 1] = n1
+        normals[q, 2] = n2
+        origins[q, 0] = o0
+        origins[q, 1] = o1
+        origins[q, 2] = o2
+        valid[q] = True
+    return normals, origins, valid
+
+
+@njit(cache=True)
 def fit_edge_directions(cloud, neighbour_idx, min_points, min_linearity):
     """Line through each query's neighbours in ``cloud``: (directions, centroids, valid).
 
@@ -975,6 +1039,7 @@ def extract_features(
     nn_min_lines: int = 2,
     fit_geometry: bool = True,
     plane_neighbours: int = 5,
+    plane_min_points: int | None = None,
     plane_radius: float = 2.0,
     plane_min_lines: int = 2,
     plane_max_mean_distance: float = 0.1,
@@ -1033,7 +1098,8 @@ def extract_features(
         planar_points = points[planar_idx]
         idx = feature_neighbours(planar_points, min(plane_neighbours, len(planar_idx)), plane_radius)
         normals, plane_centroids, plane_ok = fit_plane_normals(
-            planar_points, row[planar_idx], idx, plane_neighbours, plane_min_lines, plane_max_mean_distance,
+            planar_points, row[planar_idx], idx, plane_neighbours if plane_min_points is None else plane_min_points,
+            plane_min_lines, plane_max_mean_distance,
         )
     if fit_geometry and len(edge_idx):
         edge_points = points[edge_idx]

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lo_core.config import RegistrationConfig
-from lo_core.features import ScanFeatures
-from lo_core.neighbours import build_voxel_index, nearest_neighbour
+from lo_core.features import ScanFeatures, fit_edge_directions, fit_plane_normals, fit_planes_algebraic
+from lo_core.neighbours import build_voxel_index, k_nearest, nearest_neighbour
 from lo_core.registration import (
     LM_INITIAL_DAMPING,
     PLANE_TO_PLANE,
@@ -46,11 +46,14 @@ class FeatureCloud:
     anchors: dict[str, np.ndarray]  # kind -> (K, 3) where each target feature was measured (what is indexed)
     raw: dict[str, np.ndarray]  # kind -> (K, 3) the feature points themselves (used as sources)
     raw_normals: np.ndarray  # (P, 3) normals of raw planar points, NaN where the fit failed
-    index: dict[str, tuple]
+    raw_rows: dict[str, np.ndarray]  # kind -> scan line of each raw feature point
+    index: dict[str, tuple]  # kind -> voxel index of ``anchors``
     voxel: dict[str, float]
+    raw_index: dict[str, tuple]  # kind -> voxel index of ``raw``, for fits around source points (else empty)
 
 
-def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float]) -> FeatureCloud:
+def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray | None = None,
+                  index_raw: bool = False) -> FeatureCloud:
     planar_ok = f.planar_fit_ok
     edge_ok = f.edge_fit_ok
     targets = {
@@ -66,24 +69,30 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float])
         "point": points[f.point_idx],
     }
     raw_normals = np.where(planar_ok[:, None], f.planar_normals, np.nan)
-    index, voxel = {}, {}
+    raw = {
+        "planar": np.ascontiguousarray(points[f.planar_idx], dtype=np.float64),
+        "edge": np.ascontiguousarray(points[f.edge_idx], dtype=np.float64),
+        "point": np.ascontiguousarray(points[f.point_idx], dtype=np.float64),
+    }
+    rows = np.zeros(len(points), dtype=np.int64) if rows is None else np.asarray(rows)
+    index, voxel, raw_index = {}, {}, {}
     for kind, locations in anchors.items():
         # The search is exact for any voxel size; half the radius (at most 1 m) visits
         # the fewest points on these clouds (measured: 2 m voxels cost 1.7x more).
         voxel[kind] = min(max(0.5 * radius[kind], 0.25), 1.0)
         index[kind] = build_voxel_index(np.ascontiguousarray(locations, dtype=np.float64), voxel[kind])
+        if index_raw and kind != "point":
+            raw_index[kind] = build_voxel_index(raw[kind], voxel[kind])
     return FeatureCloud(
         points={k: np.ascontiguousarray(v[0], dtype=np.float64) for k, v in targets.items()},
         vectors={k: np.ascontiguousarray(v[1], dtype=np.float64) for k, v in targets.items()},
         anchors={k: np.ascontiguousarray(v, dtype=np.float64) for k, v in anchors.items()},
-        raw={
-            "planar": np.ascontiguousarray(points[f.planar_idx], dtype=np.float64),
-            "edge": np.ascontiguousarray(points[f.edge_idx], dtype=np.float64),
-            "point": np.ascontiguousarray(points[f.point_idx], dtype=np.float64),
-        },
+        raw=raw,
         raw_normals=np.ascontiguousarray(raw_normals, dtype=np.float64),
+        raw_rows={"planar": rows[f.planar_idx], "edge": rows[f.edge_idx], "point": rows[f.point_idx]},
         index=index,
         voxel=voxel,
+        raw_index=raw_index,
     )
 
 
@@ -123,6 +132,10 @@ class Registration:
     use: tuple[str, ...]  # which kinds take part
     anchor_at_nearest_point: bool  # planar residuals measured from the nearest target point, not the fit
     keep_unfitted_sources: bool  # plane-to-plane keeps sources without a plane, as point-to-plane
+    fit_at_source_point: bool  # target planes and lines fitted around each moved source point, every round
+    algebraic_planes: bool  # those planes fitted as the reference fits them (fit_planes_algebraic)
+    plane_fit: tuple[int, int, int, float]  # neighbours, min points, min scan lines, max mean distance
+    line_fit: tuple[int, int, float]  # neighbours, min points, min linearity
 
     @property
     def needs_source_normals(self) -> bool:
@@ -174,13 +187,17 @@ class Registration:
                 counts[kind] = 0
                 continue
             moved = transform_points(pose, raw)
-            idx, _ = nearest_neighbour(*target.index[kind], target.voxel[kind], moved, self.radius[kind])
-            hit = idx >= 0
+            if self.fit_at_source_point and kind != "point":
+                hit, on_target, vectors = self._fit_around(kind, moved, target)
+            else:
+                idx, _ = nearest_neighbour(*target.index[kind], target.voxel[kind], moved, self.radius[kind])
+                hit = idx >= 0
+                anchors = target.anchors if (kind == "planar" and self.anchor_at_nearest_point) else target.points
+                on_target, vectors = anchors[kind][idx[hit]], target.vectors[kind][idx[hit]]
             counts[kind] = int(hit.sum())
-            on_target = target.anchors if (kind == "planar" and self.anchor_at_nearest_point) else target.points
             src.append(raw[hit])
-            tgt.append(on_target[kind][idx[hit]])
-            vec.append(target.vectors[kind][idx[hit]])
+            tgt.append(on_target)
+            vec.append(vectors)
             nrm.append(np.nan_to_num(normals[hit]))
             types.append(codes[hit])
         if not src:
@@ -188,6 +205,30 @@ class Registration:
             return empty, empty, empty, empty, np.zeros(0, dtype=np.int64), counts
         return (np.concatenate(src), np.concatenate(tgt), np.concatenate(vec), np.concatenate(nrm),
                 np.concatenate(types), counts)
+
+
+    def _fit_around(self, kind: str, moved: np.ndarray, target: FeatureCloud):
+        """The reference's association: a plane (line) through the target's nearest planar (edge)
+        points of each moved source point. Returns (which sources matched, target points, normals
+        or directions) for the matched ones."""
+        cloud = target.raw[kind]
+        k = self.plane_fit[0] if kind == "planar" else self.line_fit[0]
+        idx, _ = k_nearest(*target.raw_index[kind], target.voxel[kind], moved, k, self.radius[kind])
+        table = np.where(idx < 0, len(cloud), idx)  # the fits read cKDTree's "not found"
+        if kind == "planar":
+            _, min_points, min_lines, max_mean = self.plane_fit
+            nearest = cloud[np.maximum(idx[:, 0], 0)]
+            if self.algebraic_planes:
+                vectors, points, ok = fit_planes_algebraic(cloud, target.raw_rows[kind], table, min_points, min_lines,
+                                                           max_mean, self.anchor_at_nearest_point)
+            else:
+                vectors, centroids, ok = fit_plane_normals(cloud, target.raw_rows[kind], table, min_points, min_lines,
+                                                           max_mean)
+                points = nearest if self.anchor_at_nearest_point else centroids
+        else:
+            _, min_points, min_linearity = self.line_fit
+            vectors, points, ok = fit_edge_directions(cloud, table, min_points, min_linearity)
+        return ok, points[ok], vectors[ok]
 
 
 def get_registration(config: RegistrationConfig, use: tuple[str, ...]) -> Registration:
@@ -202,4 +243,9 @@ def get_registration(config: RegistrationConfig, use: tuple[str, ...]) -> Regist
         use=tuple(use),
         anchor_at_nearest_point=config.plane_anchor == "nearest_point",
         keep_unfitted_sources=config.unfitted_source == "point_to_plane",
+        fit_at_source_point=config.fit_at == "source_point",
+        algebraic_planes=config.plane_fit == "algebraic",
+        plane_fit=(config.plane_neighbours, config.plane_min_points, config.plane_min_lines,
+                   config.plane_max_mean_distance),
+        line_fit=(config.edge_neighbours, config.edge_min_points, config.edge_min_linearity),
     )

@@ -109,7 +109,7 @@ class LidarOdometry:
         return dewarp_with_poses(scan.points, scan.t, times, relative, sweep)
 
     def features(self, scan: Scan, points: np.ndarray) -> FeatureCloud:
-        f, p = self.config.features, self.config.preprocess
+        f, p, r = self.config.features, self.config.preprocess, self.config.registration
         feats = extract_features(
             replace(scan, points=points), f.curvature, neighbours=f.neighbours, sectors=f.sectors,
             max_edge=f.max_edge, max_planar=f.max_planar, max_point=f.max_point,
@@ -118,11 +118,15 @@ class LidarOdometry:
             parallel_at_jumps=p.parallel_at_jumps, suppress=f.suppression, max_col_gap=f.max_column_gap,
             min_range=self.lidar.min_range if p.min_range is None else p.min_range,
             max_range=self.lidar.max_range if p.max_range is None else p.max_range,
-            plane_radius=self.config.registration.plane_radius, edge_radius=self.config.registration.edge_radius,
+            plane_radius=r.plane_radius, plane_neighbours=r.plane_neighbours, plane_min_points=r.plane_min_points,
+            plane_min_lines=r.plane_min_lines,
+            plane_max_mean_distance=r.plane_max_mean_distance, edge_radius=r.edge_radius,
+            edge_neighbours=r.edge_neighbours, edge_min_points=r.edge_min_points,
+            edge_min_linearity=r.edge_min_linearity,
         )
         if f.all_points:
             feats = replace(feats, point_idx=np.flatnonzero(feats.valid))
-        return feature_cloud(points, feats, self.registration.radius)
+        return feature_cloud(points, feats, self.registration.radius, scan.row, self.registration.fit_at_source_point)
 
     # ------------------------------------------------------------------ one scan
 

@@ -25,7 +25,11 @@ registration:
   plane_radius: 2.0          # max_plane_neighbor_dist
   edge_radius: 1.0           # max_edge_neighbor_dist
   max_correspondence_distance: 2.0  # max_point_neighbor_dist
-  plane_anchor: nearest_point      # target_plane_points.row(0), the nearest target planar point
+  fit_at: source_point       # associatePlanes/Edges: knnSearch around the moved source point, every round
+  plane_min_points: 4        # min_plane_fit_points of num_plane_neighbors 5
+  edge_min_linearity: 0.0    # fitLine's condition number is always the maximum: no line is rejected
+  plane_fit: algebraic       # fitPlane: least squares of p . a = 1, signed mean offset as its guard
+  plane_anchor: nearest_point      # fitPlane: d = points.row(0) . n, the plane through the nearest point
   # plane-to-plane adds the source-plane term where the source fit passes and keeps the point-to-plane
   # term everywhere (associatePlanes with use_plane_to_plane, the API params.py drives)
   unfitted_source: point_to_plane
