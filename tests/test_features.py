@@ -632,3 +632,33 @@ def test_extract_features_handles_edge_cases():
     narrow = F.extract_features(scan, "nn_eigen", fit_geometry=False)
     wide = F.extract_features(scan, "nn_eigen", nn_neighbours=8, fit_geometry=False)
     assert np.isfinite(wide.score).mean() > np.isfinite(narrow.score).mean()
+
+
+def slow_algebraic_planes(cloud, rows, idx, min_points, min_lines, max_offset, through_nearest):
+    normals, origins, valid = np.zeros((len(idx), 3)), np.zeros((len(idx), 3)), np.zeros(len(idx), bool)
+    for q, neighbours in enumerate(idx):
+        members = neighbours[neighbours < len(cloud)]
+        if len(members) < min_points or len(set(rows[members])) < min_lines:
+            continue
+        abc = np.linalg.lstsq(cloud[members], np.ones(len(members)), rcond=None)[0]
+        n = abc / np.linalg.norm(abc)
+        origin = cloud[members[0]] if through_nearest else abc / (abc @ abc)
+        if np.mean((cloud[members] - origin) @ n) > max_offset:
+            continue
+        normals[q], origins[q], valid[q] = n, origin, True
+    return normals, origins, valid
+
+
+@pytest.mark.parametrize("through_nearest", [False, True])
+def test_algebraic_plane_fit_matches_least_squares(through_nearest):
+    rng = np.random.default_rng(41)
+    cloud = rng.uniform(-10, 10, (400, 3))
+    cloud[:200, 2] = 0.3 * cloud[:200, 0] + 5.0 + rng.normal(0, 0.02, 200)  # a plane and some clutter
+    rows = rng.integers(0, 4, 400)
+    _, idx = cKDTree(cloud).query(cloud, k=5, distance_upper_bound=4.0)
+    got = F.fit_planes_algebraic(cloud, rows, idx.astype(np.int64), 4, 2, 0.1, through_nearest)
+    want = slow_algebraic_planes(cloud, rows, idx, 4, 2, 0.1, through_nearest)
+    np.testing.assert_array_equal(got[2], want[2])
+    assert got[2][:200].mean() > 0.5 and 0 < got[2].sum() < 400  # it fits the plane and rejects some
+    np.testing.assert_allclose(got[0][got[2]], want[0][want[2]], atol=1e-9)
+    np.testing.assert_allclose(got[1][got[2]], want[1][want[2]], atol=1e-9)

@@ -70,3 +70,23 @@ def test_the_preset_extracts_the_features_the_reference_extracts(name):
             ref = np.array([[p.x, p.y, p.z] for p in theirs[kind]])
             assert _shared(ours.raw[kind], ref) > 0.95 and _shared(ref, ours.raw[kind]) > 0.95, kind
             assert _shared(ref, plain.raw[kind]) < 0.9, kind  # lo_core's own defaults differ: the preset matters
+
+
+def test_set_to_evalios_loam_lo_core_follows_its_trajectory():
+    """The implementation check: the preset with evalio's upstream LOAM's planes (least-squares
+    planes, no scan-line guard; the paper ran a fork that differs there) and constant velocity
+    from its own estimate, scan-to-scan, on the same 110 scans as the compiled code."""
+    from lo_core.metrics import evaluate
+    from lo_core.odometry import run_odometry
+
+    seq = rendered("synthetic_short/forest_trail_atv_vlp16", 110)
+    loam = _evalio_loam(seq, PAPER_LOAM)
+    config = PipelineConfig.from_overrides(load_preset("reference_loam"), {
+        **CV_FROM_ESTIMATE, "registration.plane_anchor": "fit", "registration.plane_min_lines": 1})
+    runs = {name: run_odometry(seq, pipeline) for name, pipeline in
+            (("loam", loam), ("lo_core", LidarOdometry(config, seq)))}
+    steps = {name: np.linalg.inv(r.trajectory.poses[:-1]) @ r.trajectory.poses[1:] for name, r in runs.items()}
+    gap = np.linalg.norm((np.linalg.inv(steps["loam"]) @ steps["lo_core"])[:, :3, 3], axis=1)
+    assert np.median(gap) < 0.005, np.median(gap)  # against steps of ~0.35 m
+    rte = {name: evaluate(r.trajectory, seq.ground_truth(), window="10s")["rte_trans_m"] for name, r in runs.items()}
+    assert abs(rte["lo_core"] / rte["loam"] - 1.0) < 0.15, rte
