@@ -23,7 +23,8 @@ Pipelines (``--pipelines`` picks some):
 * ``lo_core reference``: ``examples/configs/reference_loam.yaml``, the paper's fork (contagon/loam);
 * ``lo_core as evalio's loam``: the preset with evalio's upstream LOAM's plane (least-squares plane, no
   scan-line guard): the like-for-like check of the implementation;
-* ``lo_core default``: lo_core's own defaults, for what the preset changes.
+* ``lo_core default``: lo_core's own defaults, for what the preset changes;
+* ``kiss-icp``: kiss-icp 1.3 (deskew off, 1 thread), for speed: not in the default set.
 
     python bench/reference_crosscheck.py                          # every short twin, 150 scans
     python bench/reference_crosscheck.py --sequences 'synthetic/*' --scans 600
@@ -85,6 +86,7 @@ PIPELINES = {
     "lo_core as evalio's loam": ("lo_core", ("preset", {"registration.plane_anchor": "fit",
                                                         "registration.plane_min_lines": 1})),
     "lo_core default": ("lo_core", {}),
+    "kiss-icp": ("kiss_icp", {}),  # deskew off, 1 thread: the speed yardstick
 }
 DEFAULT_PIPELINES = ["loam s2s", "loam map3", "lo_core reference", "lo_core as evalio's loam", "lo_core default"]
 REFERENCE = "loam s2s"
@@ -130,8 +132,14 @@ def run_one(task):
 
     sequence = CachedScans(open_sequence(name), cache_dir())
     kind, params = {**PIPELINES, **reverted_pipelines()}[label]
-    make = (lambda: EvalioPipeline("loam", sequence, params)) if kind == "evalio" else (
-        lambda: LidarOdometry(lo_core_config(params), sequence))
+    if kind == "evalio":
+        make = lambda: EvalioPipeline("loam", sequence, params)  # noqa: E731
+    elif kind == "kiss_icp":
+        from lo_core.kiss_icp_baseline import KissIcpPipeline
+
+        make = lambda: KissIcpPipeline(sequence.lidar, deskew=False, threads=1)  # noqa: E731
+    else:
+        make = lambda: LidarOdometry(lo_core_config(params), sequence)  # noqa: E731
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
     started = time.perf_counter()
     run = run_odometry(sequence, make(), limit=scans)

@@ -192,6 +192,12 @@ class DewarpConfig(_Strict):
     method: DewarpMethod = DewarpMethod.none
     velocity_source: Motion = Motion.ground_truth
     imu_integration: ImuIntegration = ImuIntegration.exact
+    # Scan-to-scan, dewarping with the previous estimated step feeds each step's error into the
+    # next two with opposite signs (the target was dewarped with the older error): a mode that
+    # alternates and never decays. Dewarping again with the scan's own estimated step and
+    # registering again damps it (docs/benchmarks.md, "Constant-velocity dewarping").
+    refinements: int = Field(1, ge=0, le=5, description="with constant velocity from the estimate: dewarp "
+                             "again with this scan's own estimated step, and register again, this many times")
 
 
 class InitializationConfig(_Strict):

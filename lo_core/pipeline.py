@@ -168,7 +168,31 @@ class LidarOdometry:
         report.correspondences = result.correspondences
         if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
             return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
+        d = self.config.dewarp
+        if d.method == "constant_velocity" and d.velocity_source == "estimate":
+            for _ in range(d.refinements):
+                refined = self._refine_with_own_motion(scan, result, stages)
+                if refined is None:
+                    break
+                result, cloud = refined
         return self._advance(scan, self._target_pose @ result.pose, cloud), report
+
+    def _refine_with_own_motion(self, scan: Scan, result, stages: dict):
+        """Dewarp again with the step just estimated for this scan, and register again from it."""
+        t = time.perf_counter()
+        own_step = np.linalg.inv(self._pose) @ self._target_pose @ result.pose
+        dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
+        points = dewarp_constant_velocity(scan.points, scan.t, twist_of_step(own_step, dt), self.lidar.sweep_seconds)
+        stages["dewarp"] = stages.get("dewarp", 0.0) + time.perf_counter() - t
+        t = time.perf_counter()
+        cloud = self.features(scan, points)
+        stages["features"] = stages.get("features", 0.0) + time.perf_counter() - t
+        t = time.perf_counter()
+        refined = self.registration.register(result.pose, cloud, self._target)
+        stages["registration"] = stages.get("registration", 0.0) + time.perf_counter() - t
+        if refined.status not in (0, 1):
+            return None  # keep the first estimate
+        return refined, cloud
 
     def _fail(self, scan: Scan, guess_pose: np.ndarray, report: ScanReport, reason: str):
         """Keep going from the motion model; the next scan matches against the last good one."""

@@ -100,6 +100,21 @@ def test_levenberg_marquardt_through_the_matching_loop_reaches_gauss_newtons_pos
     assert np.linalg.norm(between[:3, 3]) < 0.01
 
 
+def test_constant_velocity_dewarping_from_the_estimate_does_not_feed_back():
+    """Dewarping each scan with the previous estimated step made the steps alternate and grow
+    (scan-to-scan, the target carries the older error: a mode that never decays); dewarping again
+    with the scan's own estimate damps it. Without the refinement the steps were ~10x off."""
+    seq = rendered(INDOOR, 110)
+    common = dict(features__types=["planar"], registration__planar_residual="plane_to_plane",
+                  initialization__method="constant_velocity", initialization__velocity_source="estimate")
+    none = step_error(run(seq, 25, **common).trajectory, seq)
+    cv = dict(common, dewarp__method="constant_velocity", dewarp__velocity_source="estimate")
+    fed_back = step_error(run(seq, 25, **cv, dewarp__refinements=0).trajectory, seq)
+    refined = step_error(run(seq, 25, **cv).trajectory, seq)
+    assert fed_back > 5 * none  # the failure this guards against, still there without the refinement
+    assert refined < 1.2 * none
+
+
 def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():
     # (epsilon = 1 equals point-to-point exactly at the residual level: tests/test_registration.py)
     seq = rendered(INDOOR, 110)
