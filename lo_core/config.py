@@ -107,6 +107,13 @@ class PlaneFit(str, Enum):
     algebraic = "algebraic"
 
 
+class Target(str, Enum):
+    """What a scan is registered to."""
+
+    previous_scan = "previous_scan"  # scan-to-scan: the paper's experiments
+    local_map = "local_map"  # the features of the last ``local_map_scans`` registered scans
+
+
 class ImuIntegration(str, Enum):
     """How IMU samples are integrated between two instants."""
 
@@ -170,6 +177,8 @@ class RegistrationConfig(_Strict):
     edge_radius: float = Field(1.0, gt=0.0, description="m, for edge matches and line fits")
     plane_anchor: PlaneAnchor = PlaneAnchor.fit
     unfitted_source: UnfittedSource = UnfittedSource.skip
+    target: Target = Target.previous_scan
+    local_map_scans: int = Field(3, ge=1, le=100, description="scans in the local map (target: local_map)")
     fit_at: FitAt = FitAt.target_feature
     plane_fit: PlaneFit = PlaneFit.pca
     plane_neighbours: int = Field(5, ge=3, le=50, description="nearest planar points a plane is fitted to")

@@ -96,6 +96,39 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
     )
 
 
+def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], radius: dict[str, float],
+              index_raw: bool) -> FeatureCloud:
+    """Several scans' features as one target, in the frame ``map``: each scan's points moved by its
+    ``map_T_scan``, normals and directions rotated, scan lines kept apart (a plane across two scans'
+    lines spans two lines)."""
+    def moved(get, as_vectors=False):
+        out = {}
+        for kind in clouds[0].points:
+            parts = []
+            for c, T in zip(clouds, map_T_scans):
+                a = get(c)[kind]
+                parts.append(a @ T[:3, :3].T if as_vectors else transform_points(T, a))
+            out[kind] = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
+        return out
+
+    points = moved(lambda c: c.points)
+    anchors = moved(lambda c: c.anchors)
+    raw = moved(lambda c: c.raw)
+    line_offset = [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0) for c in clouds]
+    rows = {kind: np.concatenate([c.raw_rows[kind] + sum(line_offset[:i]) for i, c in enumerate(clouds)])
+            for kind in clouds[0].raw_rows}
+    index, raw_index = {}, {}
+    for kind in points:
+        index[kind] = build_voxel_index(anchors[kind], clouds[0].voxel[kind])
+        if index_raw and kind != "point":
+            raw_index[kind] = build_voxel_index(raw[kind], clouds[0].voxel[kind])
+    return FeatureCloud(
+        points=points, vectors=moved(lambda c: c.vectors, as_vectors=True), anchors=anchors, raw=raw,
+        raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals @ T[:3, :3].T for c, T in zip(clouds, map_T_scans)])),
+        raw_rows=rows, index=index, voxel=dict(clouds[0].voxel), raw_index=raw_index,
+    )
+
+
 @dataclass
 class MatchResult:
     pose: np.ndarray

@@ -3,7 +3,7 @@
     guess   = initialization (identity | constant velocity | IMU | ground truth)
     points  = dewarp(scan)  (none | constant velocity | IMU)
     feats   = features(points)  (planar / edge / point, by one of three curvatures)
-    pose    = registration(feats -> previous feats, from guess)
+    pose    = registration(feats -> previous feats (or a local map of the last few), from guess)
 
 Every choice comes from one :class:`~lo_core.config.PipelineConfig`.
 """
@@ -11,6 +11,7 @@ Every choice comes from one :class:`~lo_core.config.PipelineConfig`.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +22,7 @@ from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lida
 from lo_core.features import extract_features
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
-from lo_core.matching import FeatureCloud, feature_cloud, get_registration
+from lo_core.matching import FeatureCloud, feature_cloud, get_registration, local_map
 from lo_core.odometry import ScanReport
 from lo_core.registration import STATUS_NAMES
 from lo_core.sequence import Sequence
@@ -45,13 +46,16 @@ class LidarOdometry:
         self._imu = sequence.imu() if needs_imu else None
         self._states: ImuStates | None = imu_states_for(sequence) if needs_imu else None
         self.registration = get_registration(config.registration, tuple(config.features.types))
+        reg = config.registration
+        self._map_scans = reg.local_map_scans if reg.target == "local_map" else 1
         # state carried from the previous scan
         self._pose: np.ndarray | None = None  # first_lidar_T_lidar
         self._stamp_ns: int | None = None
         self._step: np.ndarray | None = None  # last estimated step
         self._step_dt = 0.0
-        self._target: FeatureCloud | None = None  # features of the last registered scan
-        self._target_pose: np.ndarray | None = None  # ... and its pose
+        self._target: FeatureCloud | None = None  # what the next scan registers to, in the frame of ...
+        self._target_pose: np.ndarray | None = None  # ... the last registered scan, whose pose this is
+        self._registered: deque[tuple[np.ndarray, FeatureCloud]] = deque(maxlen=self._map_scans)  # (pose, features)
         self._anchor: np.ndarray | None = None  # world_T_lidar of the first scan, from ground truth
 
     def params(self) -> dict:
@@ -206,5 +210,10 @@ class LidarOdometry:
             self._step_dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
         self._pose, self._stamp_ns = pose, scan.stamp_ns
         if cloud is not None:
+            self._registered.append((pose, cloud))
             self._target, self._target_pose = cloud, pose
+            if len(self._registered) > 1:
+                inverse = np.linalg.inv(pose)
+                self._target = local_map([c for _, c in self._registered], [inverse @ p for p, _ in self._registered],
+                                         self.registration.radius, self.registration.fit_at_source_point)
         return pose

@@ -115,6 +115,36 @@ def test_constant_velocity_dewarping_from_the_estimate_does_not_feed_back():
     assert refined < 1.2 * none
 
 
+def test_a_local_map_of_one_scan_is_scan_to_scan_and_a_larger_one_tracks():
+    # whether a map helps is a benchmark question (docs/benchmarks.md), not a property of 30 scans
+    seq = rendered(INDOOR, 110)
+    common = dict(initialization__method="constant_velocity", initialization__velocity_source="estimate")
+    s2s = run(seq, 30, **common)
+    one = run(seq, 30, **common, registration__target="local_map", registration__local_map_scans=1)
+    np.testing.assert_array_equal(one.trajectory.poses, s2s.trajectory.poses)
+    five = run(seq, 30, **common, registration__target="local_map", registration__local_map_scans=5)
+    assert five.failed_scans == 0
+    assert step_error(five.trajectory, seq) < 1.5 * step_error(s2s.trajectory, seq)
+
+
+def test_local_map_moves_each_scans_features_into_the_map_frame():
+    from lo_core.matching import local_map
+    from lo_core.se3 import se3_exp
+
+    seq = rendered(INDOOR, 110)
+    lo = LidarOdometry(config(registration__fit_at="source_point"), seq)
+    a, b = (lo.features(s, s.points) for s in seq._scans[:2])
+    T = se3_exp(np.r_[1.0, -2.0, 0.5, 0.1, 0.2, -0.3])
+    merged = local_map([a, b], [np.eye(4), T], lo.registration.radius, index_raw=True)
+    n = len(a.raw["planar"])
+    np.testing.assert_allclose(merged.raw["planar"][:n], a.raw["planar"])
+    np.testing.assert_allclose(merged.raw["planar"][n:], b.raw["planar"] @ T[:3, :3].T + T[:3, 3], atol=1e-12)
+    k = len(a.vectors["planar"])
+    np.testing.assert_allclose(merged.vectors["planar"][k:], b.vectors["planar"] @ T[:3, :3].T, atol=1e-12)
+    assert merged.raw_rows["planar"][n:].min() > a.raw_rows["planar"].max()  # the second scan's lines are new lines
+    assert set(merged.raw_index) == {"planar", "edge"}
+
+
 def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():
     # (epsilon = 1 equals point-to-point exactly at the residual level: tests/test_registration.py)
     seq = rendered(INDOOR, 110)
