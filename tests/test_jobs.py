@@ -50,7 +50,9 @@ def test_run_is_computed_stored_and_equal_to_a_direct_run(db):
         assert run.state == RunState.done and run.scans_done == 6 and run.attempts == 1
         stored = {m.name: m.value for m in run.metrics}
         artifacts = s.get(RunArtifacts, run_id)
-        definition_spec = expand(parse_spec(SPEC), 100)[0].definition.run_spec(scans=6)
+        # the run the queue gave first, whichever grid point that is (submission orders runs by key)
+        planned = next(p for p in expand(parse_spec(SPEC), 100) if p.key == run.key)
+        definition_spec = planned.definition.run_spec(scans=6)
     sequence = open_sequence(SEQ)
     direct, _ = run_and_write(sequence, definition_spec)
     expected = evaluate_metrics(direct.trajectory, sequence.ground_truth())
