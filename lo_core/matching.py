@@ -1,5 +1,5 @@
-"""Scan-to-scan matching: correspondences between two scans' features, re-found
-at every iteration, and the solve that aligns them.
+"""Matching: correspondences between a scan's features and a target's (the previous scan, or
+a local map of the last few), re-found at every iteration, and the solve that aligns them.
 
 The target (previous scan) offers planar features as fitted planes (centroid
 and normal), edge features as fitted lines (centroid and direction) and point
@@ -96,8 +96,7 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
     )
 
 
-def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], radius: dict[str, float],
-              index_raw: bool) -> FeatureCloud:
+def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], index_raw: bool) -> FeatureCloud:
     """Several scans' features as one target, in the frame ``map``: each scan's points moved by its
     ``map_T_scan``, normals and directions rotated, scan lines kept apart (a plane across two scans'
     lines spans two lines)."""
@@ -141,7 +140,7 @@ class MatchResult:
 
 @dataclass(frozen=True)
 class Registration:
-    """Scan-to-scan registration as configured (paper Sec. III-D), built once by :func:`get_registration`.
+    """Registration as configured (paper Sec. III-D), built once by :func:`get_registration`.
 
     :meth:`register` is the reference's loop: up to ``max_iterations`` rounds,
     each re-associating every feature at the current estimate and then taking

@@ -215,5 +215,5 @@ class LidarOdometry:
             if len(self._registered) > 1:
                 inverse = np.linalg.inv(pose)
                 self._target = local_map([c for _, c in self._registered], [inverse @ p for p, _ in self._registered],
-                                         self.registration.radius, self.registration.fit_at_source_point)
+                                         self.registration.fit_at_source_point)
         return pose

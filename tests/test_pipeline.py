@@ -135,7 +135,7 @@ def test_local_map_moves_each_scans_features_into_the_map_frame():
     lo = LidarOdometry(config(registration__fit_at="source_point"), seq)
     a, b = (lo.features(s, s.points) for s in seq._scans[:2])
     T = se3_exp(np.r_[1.0, -2.0, 0.5, 0.1, 0.2, -0.3])
-    merged = local_map([a, b], [np.eye(4), T], lo.registration.radius, index_raw=True)
+    merged = local_map([a, b], [np.eye(4), T], index_raw=True)
     n = len(a.raw["planar"])
     np.testing.assert_allclose(merged.raw["planar"][:n], a.raw["planar"])
     np.testing.assert_allclose(merged.raw["planar"][n:], b.raw["planar"] @ T[:3, :3].T + T[:3, 3], atol=1e-12)
