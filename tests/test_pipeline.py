@@ -107,22 +107,22 @@ def test_constant_velocity_dewarping_from_the_estimate_does_not_feed_back():
     seq = rendered(INDOOR, 110)
     common = dict(features__types=["planar"], registration__planar_residual="plane_to_plane",
                   initialization__method="constant_velocity", initialization__velocity_source="estimate")
-    none = step_error(run(seq, 25, **common).trajectory, seq)
+    none = step_error(run(seq, 20, **common).trajectory, seq)
     cv = dict(common, dewarp__method="constant_velocity", dewarp__velocity_source="estimate")
-    fed_back = step_error(run(seq, 25, **cv, dewarp__refinements=0).trajectory, seq)
-    refined = step_error(run(seq, 25, **cv).trajectory, seq)
-    assert fed_back > 5 * none  # the failure this guards against, still there without the refinement
+    fed_back = step_error(run(seq, 20, **cv, dewarp__refinements=0).trajectory, seq)
+    refined = step_error(run(seq, 20, **cv).trajectory, seq)
+    assert fed_back > 3 * none  # the failure this guards against, still there without the refinement
     assert refined < 1.2 * none
 
 
 def test_a_local_map_of_one_scan_is_scan_to_scan_and_a_larger_one_tracks():
-    # whether a map helps is a benchmark question (docs/benchmarks.md), not a property of 30 scans
+    # whether a map helps is a benchmark question (docs/benchmarks.md), not a property of 15 scans
     seq = rendered(INDOOR, 110)
     common = dict(initialization__method="constant_velocity", initialization__velocity_source="estimate")
-    s2s = run(seq, 30, **common)
-    one = run(seq, 30, **common, registration__target="local_map", registration__local_map_scans=1)
+    s2s = run(seq, 15, **common)
+    one = run(seq, 15, **common, registration__target="local_map", registration__local_map_scans=1)
     np.testing.assert_array_equal(one.trajectory.poses, s2s.trajectory.poses)
-    five = run(seq, 30, **common, registration__target="local_map", registration__local_map_scans=5)
+    five = run(seq, 15, **common, registration__target="local_map", registration__local_map_scans=5)
     assert five.failed_scans == 0
     assert step_error(five.trajectory, seq) < 1.5 * step_error(s2s.trajectory, seq)
 

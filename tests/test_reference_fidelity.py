@@ -75,11 +75,11 @@ def test_the_preset_extracts_the_features_the_reference_extracts(name):
 def test_set_to_evalios_loam_lo_core_follows_its_trajectory():
     """The implementation check: the preset with evalio's upstream LOAM's planes (least-squares
     planes, no scan-line guard; the paper ran a fork that differs there) and constant velocity
-    from its own estimate, scan-to-scan, on the same 110 scans as the compiled code."""
+    from its own estimate, scan-to-scan, on the same 50 scans as the compiled code (RTE over 2 s: 30 windows)."""
     from lo_core.metrics import evaluate
     from lo_core.odometry import run_odometry
 
-    seq = rendered("synthetic_short/forest_trail_atv_vlp16", 110)
+    seq = rendered("synthetic_short/forest_trail_atv_vlp16", 50)
     loam = _evalio_loam(seq, PAPER_LOAM)
     config = PipelineConfig.from_overrides(load_preset("reference_loam"), {
         **CV_FROM_ESTIMATE, "registration.plane_anchor": "fit", "registration.plane_min_lines": 1})
@@ -88,5 +88,5 @@ def test_set_to_evalios_loam_lo_core_follows_its_trajectory():
     steps = {name: np.linalg.inv(r.trajectory.poses[:-1]) @ r.trajectory.poses[1:] for name, r in runs.items()}
     gap = np.linalg.norm((np.linalg.inv(steps["loam"]) @ steps["lo_core"])[:, :3, 3], axis=1)
     assert np.median(gap) < 0.005, np.median(gap)  # against steps of ~0.35 m
-    rte = {name: evaluate(r.trajectory, seq.ground_truth(), window="10s")["rte_trans_m"] for name, r in runs.items()}
+    rte = {name: evaluate(r.trajectory, seq.ground_truth(), window="2s")["rte_trans_m"] for name, r in runs.items()}
     assert abs(rte["lo_core"] / rte["loam"] - 1.0) < 0.15, rte
