@@ -49,8 +49,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-PRESET = ROOT / "examples" / "configs" / "reference_loam.yaml"
+PRESET = "reference_loam"
 CV_FROM_ESTIMATE = {"initialization.method": "constant_velocity", "initialization.velocity_source": "estimate"}
 #: evalio ``loam`` set to the paper's runs: params.py's feature and iteration values, the rest from
 #: contagon/loam's RegistrationParams defaults (evalio's own defaults differ in the lines marked)
@@ -80,11 +79,11 @@ PIPELINES = {
     "loam s2s": ("evalio", PAPER_LOAM),
     "loam s2s evalio": ("evalio", {"num_local_map_scans": 1}),
     "loam map3": ("evalio", {}),
-    "lo_core reference": ("lo_core", "preset"),
+    "lo_core reference": ("lo_core on the preset", {}),
     # the preset set to what evalio compiles: upstream DanMcGann/loam, whose planes are the least-squares
     # planes (not through the nearest point) with no scan-line guard; the paper ran the contagon fork
-    "lo_core as evalio's loam": ("lo_core", ("preset", {"registration.plane_anchor": "fit",
-                                                        "registration.plane_min_lines": 1})),
+    "lo_core as evalio's loam": ("lo_core on the preset", {"registration.plane_anchor": "fit",
+                                                           "registration.plane_min_lines": 1}),
     "lo_core default": ("lo_core", {}),
     "kiss-icp": ("kiss_icp", {}),  # deskew off, 1 thread: the speed yardstick
 }
@@ -95,28 +94,25 @@ REVERTED = "lo_core reference, default "
 
 def reverted_pipelines() -> dict:
     """The preset with one field at a time back at lo_core's default: what each choice changes."""
-    import yaml
-
     from lo_core.config import PipelineConfig
+    from lo_core.presets import load_preset
 
     default = PipelineConfig().model_dump(mode="json")
     out = {}
-    for section, fields in yaml.safe_load(PRESET.read_text()).items():
+    for section, fields in load_preset(PRESET).items():
         for name, value in fields.items():
             if default[section][name] != value:
-                out[f"{REVERTED}{section}.{name}"] = ("lo_core", ("preset", {f"{section}.{name}": default[section][name]}))
+                out[f"{REVERTED}{section}.{name}"] = ("lo_core on the preset", {f"{section}.{name}": default[section][name]})
     return out
 
 
-def lo_core_config(params):
-    import yaml
-
+def lo_core_config(overrides: dict, on_preset: bool):
+    """lo_core's configuration for a pipeline entry: dotted overrides on the preset or on the defaults,
+    initialised by constant velocity from its own estimate."""
     from lo_core.config import PipelineConfig
+    from lo_core.presets import load_preset
 
-    if isinstance(params, tuple):  # ("preset", overrides)
-        return PipelineConfig.from_overrides(yaml.safe_load(PRESET.read_text()), {**params[1], **CV_FROM_ESTIMATE})
-    base = yaml.safe_load(PRESET.read_text()) if params == "preset" else {}
-    return PipelineConfig.from_overrides(base, {**(params if isinstance(params, dict) else {}), **CV_FROM_ESTIMATE})
+    return PipelineConfig.from_overrides(load_preset(PRESET) if on_preset else {}, {**overrides, **CV_FROM_ESTIMATE})
 
 
 def run_one(task):
@@ -139,7 +135,7 @@ def run_one(task):
 
         make = lambda: KissIcpPipeline(sequence.lidar, deskew=False, threads=1)  # noqa: E731
     else:
-        make = lambda: LidarOdometry(lo_core_config(params), sequence)  # noqa: E731
+        make = lambda: LidarOdometry(lo_core_config(params, kind == "lo_core on the preset"), sequence)  # noqa: E731
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
     started = time.perf_counter()
     run = run_odometry(sequence, make(), limit=scans)

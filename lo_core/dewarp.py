@@ -105,8 +105,7 @@ def imu_samples_before(imu: ImuMeasurements, start_ns: int, end_ns: int):
     stamps = imu.stamps_ns
     inner = np.flatnonzero((stamps > start_ns) & (stamps < end_ns))
     times = np.concatenate([[0.0], (stamps[inner] - start_ns) / NS_PER_S])
-    first = max(int(inner[0]) - 1, 0) if len(inner) else max(int(np.searchsorted(stamps, start_ns)) - 1, 0)
-    rows = np.concatenate([[first], inner])
+    rows = np.concatenate([inner[:1] if len(inner) else [0], inner])  # row 0 stands for the start: never read
     return times, imu.gyro[rows], imu.accel[rows]
 
 

@@ -52,7 +52,15 @@ class FeatureCloud:
     raw_index: dict[str, tuple]  # kind -> voxel index of ``raw``, for fits around source points (else empty)
 
 
-def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray | None = None,
+def _indexes(anchors: dict[str, np.ndarray], raw: dict[str, np.ndarray], voxel: dict[str, float], index_raw: bool):
+    """Voxel indexes of the target features (``anchors``) and, for fits around source points, of the raw
+    planar and edge points."""
+    index = {kind: build_voxel_index(np.ascontiguousarray(a, dtype=np.float64), voxel[kind]) for kind, a in anchors.items()}
+    raw_index = {kind: build_voxel_index(raw[kind], voxel[kind]) for kind in ("planar", "edge")} if index_raw else {}
+    return index, raw_index
+
+
+def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray,
                   index_raw: bool = False) -> FeatureCloud:
     planar_ok = f.planar_fit_ok
     edge_ok = f.edge_fit_ok
@@ -74,15 +82,11 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
         "edge": np.ascontiguousarray(points[f.edge_idx], dtype=np.float64),
         "point": np.ascontiguousarray(points[f.point_idx], dtype=np.float64),
     }
-    rows = np.zeros(len(points), dtype=np.int64) if rows is None else np.asarray(rows)
-    index, voxel, raw_index = {}, {}, {}
-    for kind, locations in anchors.items():
-        # The search is exact for any voxel size; half the radius (at most 1 m) visits
-        # the fewest points on these clouds (measured: 2 m voxels cost 1.7x more).
-        voxel[kind] = min(max(0.5 * radius[kind], 0.25), 1.0)
-        index[kind] = build_voxel_index(np.ascontiguousarray(locations, dtype=np.float64), voxel[kind])
-        if index_raw and kind != "point":
-            raw_index[kind] = build_voxel_index(raw[kind], voxel[kind])
+    rows = np.asarray(rows)
+    # The search is exact for any voxel size; half the radius (at most 1 m) visits
+    # the fewest points on these clouds (measured: 2 m voxels cost 1.7x more).
+    voxel = {kind: min(max(0.5 * radius[kind], 0.25), 1.0) for kind in anchors}
+    index, raw_index = _indexes(anchors, raw, voxel, index_raw)
     return FeatureCloud(
         points={k: np.ascontiguousarray(v[0], dtype=np.float64) for k, v in targets.items()},
         vectors={k: np.ascontiguousarray(v[1], dtype=np.float64) for k, v in targets.items()},
@@ -116,11 +120,7 @@ def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], index_r
     line_offset = [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0) for c in clouds]
     rows = {kind: np.concatenate([c.raw_rows[kind] + sum(line_offset[:i]) for i, c in enumerate(clouds)])
             for kind in clouds[0].raw_rows}
-    index, raw_index = {}, {}
-    for kind in points:
-        index[kind] = build_voxel_index(anchors[kind], clouds[0].voxel[kind])
-        if index_raw and kind != "point":
-            raw_index[kind] = build_voxel_index(raw[kind], clouds[0].voxel[kind])
+    index, raw_index = _indexes(anchors, raw, clouds[0].voxel, index_raw)
     return FeatureCloud(
         points=points, vectors=moved(lambda c: c.vectors, as_vectors=True), anchors=anchors, raw=raw,
         raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals @ T[:3, :3].T for c, T in zip(clouds, map_T_scans)])),
