@@ -123,6 +123,15 @@ class ImuIntegration(str, Enum):
     reference = "reference"
 
 
+class ImuStatesSource(str, Enum):
+    """Where IMU integration takes its velocity and biases from."""
+
+    # the paper's oracle: a gtsam graph of IMU factors with every ground-truth pose as a prior
+    ground_truth_graph = "ground_truth_graph"
+    # no oracle: a sliding-window gtsam graph of IMU factors with the odometry's own poses as priors
+    odometry_window = "odometry_window"
+
+
 class PreprocessConfig(_Strict):
     min_range: float | None = Field(None, ge=0.0, description="metres; None uses the sensor's")
     max_range: float | None = Field(None, gt=0.0, description="metres; None uses the sensor's")
@@ -201,6 +210,8 @@ class DewarpConfig(_Strict):
     method: DewarpMethod = DewarpMethod.none
     velocity_source: Motion = Motion.ground_truth
     imu_integration: ImuIntegration = ImuIntegration.exact
+    imu_states: ImuStatesSource = Field(ImuStatesSource.ground_truth_graph, description="IMU dewarping: velocity and "
+                                        "biases from the graph fitted to ground truth, or from the odometry's own poses")
     # Scan-to-scan, dewarping with the previous estimated step feeds each step's error into the
     # next two with opposite signs (the target was dewarped with the older error): a mode that
     # alternates and never decays. Dewarping again with the scan's own estimated step and
@@ -215,6 +226,14 @@ class InitializationConfig(_Strict):
     #: with method "none", the guess that is reported as the estimate
     guess: InitMethod = InitMethod.constant_velocity
     imu_integration: ImuIntegration = ImuIntegration.exact
+    imu_states: ImuStatesSource = Field(ImuStatesSource.ground_truth_graph, description="IMU initialization: "
+                                        "velocity and biases from the graph fitted to ground truth, or from the "
+                                        "odometry's own poses")
+
+    @property
+    def effective_method(self) -> str:
+        """The motion model that makes the guess (with method ``none``, ``guess``'s)."""
+        return self.guess if self.method == "none" else self.method
 
 
 class PipelineConfig(_Strict):
@@ -223,6 +242,31 @@ class PipelineConfig(_Strict):
     registration: RegistrationConfig = RegistrationConfig()
     dewarp: DewarpConfig = DewarpConfig()
     initialization: InitializationConfig = InitializationConfig()
+
+    @model_validator(mode="after")
+    def _window_needs_own_poses(self) -> PipelineConfig:
+        for name, section in (("dewarp", self.dewarp), ("initialization", self.initialization)):
+            if section.imu_states == "odometry_window" and section.velocity_source != "estimate":
+                raise ValueError(f"{name}.imu_states 'odometry_window' integrates from the odometry's own poses: "
+                                 f"set {name}.velocity_source to 'estimate'")
+        return self
+
+    def oracle_fields(self) -> list[str]:
+        """``field = value`` for every choice that reads ground truth while the pipeline runs."""
+        out = []
+        init, dewarp = self.initialization, self.dewarp
+        method = init.effective_method
+        if method == "ground_truth":
+            out.append(f"initialization.{'guess' if init.method == 'none' else 'method'} = ground_truth")
+        if method in ("constant_velocity", "imu") and init.velocity_source == "ground_truth":
+            out.append("initialization.velocity_source = ground_truth")
+        if method == "imu" and init.imu_states == "ground_truth_graph":
+            out.append("initialization.imu_states = ground_truth_graph")
+        if dewarp.method != "none" and dewarp.velocity_source == "ground_truth":
+            out.append("dewarp.velocity_source = ground_truth")
+        if dewarp.method == "imu" and dewarp.imu_states == "ground_truth_graph":
+            out.append("dewarp.imu_states = ground_truth_graph")
+        return out
 
     def canonical_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))

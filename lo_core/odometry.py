@@ -52,7 +52,7 @@ class Pipeline(Protocol):
 
 @dataclass
 class OdometryRun:
-    trajectory: Trajectory  # world_T_imu, aligned to ground truth at the first pose
+    trajectory: Trajectory  # world_T_imu, aligned to ground truth at the first pose (if there is one)
     reports: list[ScanReport]
     wall_seconds: float  # including loading
 
@@ -88,7 +88,7 @@ def run_odometry(
 ) -> OdometryRun:
     """Run ``pipeline`` over the first ``limit`` scans of ``sequence``."""
     total = sequence.scan_count() if limit is None else min(limit, sequence.scan_count())
-    gt_lidar = sequence.ground_truth_lidar()
+    gt_lidar = sequence.ground_truth_lidar() if sequence.has_ground_truth else None
     stamps, poses, reports = [], [], []
     world_T_first = None
     started = time.perf_counter()
@@ -100,8 +100,10 @@ def run_odometry(
         report.seconds = time.perf_counter() - t0
         stamp = scan.stamp_ns + int(round(pipeline.pose_offset_s * 1e9))
         if world_T_first is None:
-            # Anchor the estimate at the ground truth of the first pose, as evaluation aligns it anyway.
-            world_T_first = gt_lidar.interpolate(np.array([stamp]))[0] @ np.linalg.inv(pose)
+            # Anchor the estimate at the ground truth of the first pose, as evaluation aligns it anyway;
+            # without ground truth, the world is the first scan's IMU frame.
+            world_T_first_lidar = sequence.imu_T_lidar if gt_lidar is None else gt_lidar.interpolate(np.array([stamp]))[0]
+            world_T_first = world_T_first_lidar @ np.linalg.inv(pose)
         stamps.append(stamp)
         poses.append(world_T_first @ pose @ sequence.lidar_T_imu)
         reports.append(report)

@@ -21,6 +21,7 @@ from lo_core.config import PipelineConfig
 from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lidar_motion, twist_of_step
 from lo_core.features import extract_features
 from lo_core.imu_graph import ImuStates, imu_states_for
+from lo_core.imu_window import ImuWindow
 from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
 from lo_core.matching import FeatureCloud, feature_cloud, get_registration, local_map
 from lo_core.odometry import ScanReport
@@ -41,10 +42,18 @@ class LidarOdometry:
         self.lidar = sequence.lidar
         self.imu_T_lidar = sequence.imu_T_lidar
         self.lidar_T_imu = sequence.lidar_T_imu
-        self._gt_lidar = sequence.ground_truth_lidar()
-        needs_imu = "imu" in (config.dewarp.method, config.initialization.method, config.initialization.guess)
-        self._imu = sequence.imu() if needs_imu else None
-        self._states: ImuStates | None = imu_states_for(sequence) if needs_imu else None
+        init, dewarp = config.initialization, config.dewarp
+        imu_users = [s for s, method in ((init, init.effective_method), (dewarp, dewarp.method)) if method == "imu"]
+        # ground truth is read only by the paper's oracles (config.oracle_fields())
+        self._gt_lidar = sequence.ground_truth_lidar() if config.oracle_fields() else None
+        self._imu = sequence.imu() if imu_users else None
+        self._states: ImuStates | None = (
+            imu_states_for(sequence) if any(s.imu_states == "ground_truth_graph" for s in imu_users) else None
+        )
+        self._window: ImuWindow | None = (
+            ImuWindow(self._imu, sequence.imu_noise) if any(s.imu_states == "odometry_window" for s in imu_users)
+            else None
+        )
         self.registration = get_registration(config.registration, tuple(config.features.types))
         reg = config.registration
         self._map_scans = reg.local_map_scans if reg.target == "local_map" else 1
@@ -56,7 +65,9 @@ class LidarOdometry:
         self._target: FeatureCloud | None = None  # what the next scan registers to, in the frame of ...
         self._target_pose: np.ndarray | None = None  # ... the last registered scan, whose pose this is
         self._registered: deque[tuple[np.ndarray, FeatureCloud]] = deque(maxlen=self._map_scans)  # (pose, features)
-        self._anchor: np.ndarray | None = None  # world_T_lidar of the first scan, from ground truth
+        # world_T_lidar of the first scan: from ground truth where the ground-truth graph's gravity
+        # needs its world frame, else the first scan's own frame (the window estimates gravity there)
+        self._anchor: np.ndarray | None = None
 
     def params(self) -> dict:
         return self.config.model_dump(mode="json")
@@ -70,11 +81,18 @@ class LidarOdometry:
         """The ground-truth LiDAR motion over the ``seconds`` ending at ``end_ns`` (the paper's CV oracle)."""
         return ground_truth_guess(self._gt_at(end_ns - int(round(seconds * NS_PER_S))), self._gt_at(end_ns))
 
-    def _world_T_imu(self, lidar_pose_first: np.ndarray, source: str, stamp_ns: int) -> np.ndarray:
-        """Where IMU integration starts: ground truth (oracle) or the estimate."""
-        if source == "ground_truth":
-            return self._gt_at(stamp_ns) @ self.lidar_T_imu
-        return self._anchor @ lidar_pose_first @ self.lidar_T_imu
+    def _imu_start(self, section, lidar_pose_first: np.ndarray, stamp_ns: int, until_ns: int):
+        """Where IMU integration starts (ground truth or the estimate) and the velocity and biases
+        it takes (the ground-truth graph's, or the window's predicted to ``until_ns``); None
+        while the window has too few poses."""
+        if section.imu_states == "odometry_window":
+            states = self._window.states_until(until_ns)
+            if states is None:
+                return None
+            return lidar_pose_first @ self.lidar_T_imu, states
+        if section.velocity_source == "ground_truth":
+            return self._gt_at(stamp_ns) @ self.lidar_T_imu, self._states
+        return self._anchor @ lidar_pose_first @ self.lidar_T_imu, self._states
 
     def initialization(self, scan: Scan, method: str) -> np.ndarray:
         init = self.config.initialization
@@ -88,8 +106,11 @@ class LidarOdometry:
                 return self._gt_step(self._stamp_ns, dt)
             return constant_velocity_guess(self._step, self._step_dt, dt)
         if method == "imu":
-            start = self._world_T_imu(self._pose, init.velocity_source, self._stamp_ns)
-            return imu_guess(start, self._stamp_ns, scan.stamp_ns, self._imu, self._states, self.imu_T_lidar,
+            start = self._imu_start(init, self._pose, self._stamp_ns, self._stamp_ns)
+            if start is None:  # the window is not solved yet: what a pipeline without IMU would do
+                return constant_velocity_guess(self._step, self._step_dt, dt)
+            world_T_imu, states = start
+            return imu_guess(world_T_imu, self._stamp_ns, scan.stamp_ns, self._imu, states, self.imu_T_lidar,
                              init.imu_integration)
         raise ValueError(f"unknown initialization {method!r}")
 
@@ -98,7 +119,9 @@ class LidarOdometry:
         if d.method == "none":
             return scan.points
         sweep = self.lidar.sweep_seconds
-        if d.method == "constant_velocity":
+        start = self._imu_start(d, guess_pose, scan.stamp_ns, scan.stamp_ns) if d.method == "imu" else None
+        if d.method == "constant_velocity" or (d.method == "imu" and start is None):
+            # (an IMU window not solved yet falls back on the estimated step, as initialization does)
             if d.velocity_source == "ground_truth":
                 step, dt = self._gt_step(scan.stamp_ns, sweep), sweep
             elif self._step is not None:
@@ -106,9 +129,8 @@ class LidarOdometry:
             else:
                 return scan.points
             return dewarp_constant_velocity(scan.points, scan.t, twist_of_step(step, dt), sweep)
-        start = self._world_T_imu(guess_pose, d.velocity_source, scan.stamp_ns)
         end_ns = scan.stamp_ns + int(round(sweep * NS_PER_S))
-        times, relative = imu_lidar_motion(start, scan.stamp_ns, end_ns, self._imu, self._states, self.imu_T_lidar,
+        times, relative = imu_lidar_motion(start[0], scan.stamp_ns, end_ns, self._imu, start[1], self.imu_T_lidar,
                                            d.imu_integration)
         return dewarp_with_poses(scan.points, scan.t, times, relative, sweep)
 
@@ -138,10 +160,10 @@ class LidarOdometry:
         report = ScanReport(stamp_ns=scan.stamp_ns)
         stages = report.stage_seconds
         if self._anchor is None:
-            self._anchor = self._gt_at(scan.stamp_ns)
+            self._anchor = self._gt_at(scan.stamp_ns) if self._states is not None else np.eye(4)
         init = self.config.initialization
         t = time.perf_counter()
-        method = init.guess if init.method == "none" else init.method
+        method = init.effective_method
         guess = self.initialization(scan, method)
         previous = np.eye(4) if self._pose is None else self._pose
         guess_pose = previous @ guess
@@ -209,6 +231,8 @@ class LidarOdometry:
             self._step = np.linalg.inv(self._pose) @ pose
             self._step_dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
         self._pose, self._stamp_ns = pose, scan.stamp_ns
+        if self._window is not None and cloud is not None:
+            self._window.add(scan.stamp_ns, pose @ self.lidar_T_imu)
         if cloud is not None:
             self._registered.append((pose, cloud))
             self._target, self._target_pose = cloud, pose

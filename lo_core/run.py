@@ -36,6 +36,23 @@ class RunSpec:
         return self.config.model_dump(mode="json")
 
 
+class NeedsGroundTruth(ValueError):
+    """A configuration reads ground truth (an oracle) on a sequence that has none."""
+
+
+def check_oracles(spec: RunSpec, sequence: Sequence) -> None:
+    """Refuse, before any work, a configuration whose oracles need the ground truth ``sequence`` lacks."""
+    if spec.pipeline != "lo_core" or sequence.has_ground_truth:
+        return
+    fields = spec.config.oracle_fields()
+    if fields:
+        raise NeedsGroundTruth(
+            f"{sequence.name} has no ground truth, but the configuration reads it: {'; '.join(fields)}. "
+            "Run without oracles, e.g. with the preset 'odometry' (constant velocity from the estimate), "
+            "or give a ground-truth file"
+        )
+
+
 def create_pipeline(spec: RunSpec, sequence: Sequence):
     if spec.pipeline == "kiss_icp":
         from lo_core.kiss_icp_baseline import KissIcpPipeline
@@ -71,7 +88,8 @@ def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: Odometry
             "scans": len(run.reports),
             "failed_scans": len(failures),
             "failures": failures,
-            "pose_frame": "world_T_imu (ground-truth body frame)",
+            "pose_frame": "world_T_imu (ground-truth body frame)" if sequence.has_ground_truth
+            else "first_imu_T_imu (no ground truth: the first scan's IMU frame is the world)",
             "pose_offset_s": pipeline.pose_offset_s,
         },
     )
@@ -84,7 +102,9 @@ def run_and_write(
     progress: Callable[[int, int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> tuple[OdometryRun, dict]:
-    """Run the pipeline, write the trajectory file (if ``out``), and return the run and its metrics."""
+    """Run the pipeline, write the trajectory file (if ``out``), and return the run and its metrics
+    (None for a sequence without ground truth)."""
+    check_oracles(spec, sequence)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)  # fail before hours of work, not after
     pipeline = create_pipeline(spec, sequence)
@@ -92,5 +112,5 @@ def run_and_write(
     run.trajectory.metadata = trajectory_header(sequence, spec, pipeline, run)
     if out is not None:
         write_trajectory(run.trajectory, Path(out), format="evalio")
-    metrics = evaluate(run.trajectory, sequence.ground_truth(), window="10s")
+    metrics = evaluate(run.trajectory, sequence.ground_truth(), window="10s") if sequence.has_ground_truth else None
     return run, metrics

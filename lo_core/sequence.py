@@ -74,6 +74,11 @@ class Sequence(ABC):
         """
         return {}
 
+    @property
+    def has_ground_truth(self) -> bool:
+        """False for a recording without one: :meth:`ground_truth` then raises, naming what to give."""
+        return True
+
     @cached_property
     def lidar_T_imu(self) -> np.ndarray:
         return np.linalg.inv(self.imu_T_lidar)

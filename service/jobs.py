@@ -83,7 +83,9 @@ def execute_run(
 def result_record(odometry: OdometryRun, sequence: Sequence, windows: tuple[str, ...] = STANDARD_WINDOWS) -> dict:
     timing = odometry.timing()
     return {
-        "metrics": evaluate_metrics(odometry.trajectory, sequence.ground_truth(), windows),
+        # a sequence without ground truth gives a trajectory and no metrics: a run, not a failure
+        "metrics": evaluate_metrics(odometry.trajectory, sequence.ground_truth(), windows)
+        if sequence.has_ground_truth else {},
         "header": odometry.trajectory.metadata,
         "trajectory": pack_arrays(stamps_ns=odometry.trajectory.stamps_ns,
                                   poses=odometry.trajectory.poses[:, :3, :].reshape(-1, 12)),

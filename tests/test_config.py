@@ -35,7 +35,7 @@ def test_canonical_json_and_hash_are_stable_and_order_free():
 def test_a_known_hash_does_not_drift():
     # Run identities in the database depend on this: change it only on purpose.
     assert len(PipelineConfig().content_hash()) == 64
-    assert PipelineConfig().canonical_json().startswith('{"dewarp":{"imu_integration":"exact","method":"none"')
+    assert PipelineConfig().canonical_json().startswith('{"dewarp":{"imu_integration":"exact","imu_states":"ground_truth_graph","method":"none"')
 
 
 @pytest.mark.parametrize(

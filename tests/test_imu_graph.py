@@ -51,3 +51,36 @@ def test_states_are_cached_by_sequence_content(tmp_path):
     np.testing.assert_array_equal(first.gyro_bias, second.gyro_bias)
     imu_states_for(open_sequence("synthetic_short/campus_handheld_os1_64"), tmp_path)
     assert len(list(tmp_path.glob("imu_graph-*.npz"))) == 2
+
+
+def test_the_odometry_window_finds_velocity_bias_and_gravity_from_noisy_poses_in_its_own_frame():
+    """No ground truth inside: poses with 1 cm noise, in a frame tilted away from gravity."""
+    from lo_core.imu_window import MIN_SECONDS, ImuWindow
+    from lo_core.se3 import rotation_from_euler_zyx
+
+    seq = open_sequence("synthetic_short/campus_aggressive_os0_128")
+    gt, imu = seq.ground_truth(), seq.imu()
+    gyro_bias, _ = seq.true_biases()
+    frame = np.eye(4)
+    frame[:3, :3], frame[:3, 3] = rotation_from_euler_zyx(0.3, 0.2, -0.1), [5.0, 1.0, 2.0]
+    to_frame = np.linalg.inv(frame)
+    rng = np.random.default_rng(0)
+    window = ImuWindow(imu, seq.imu_noise)
+    velocity_errors, bias_errors = [], []
+    for k in range(60):
+        pose = to_frame @ gt.poses[k]
+        pose[:3, 3] += rng.normal(0.0, 0.01, 3)
+        window.add(int(gt.stamps_ns[k]), pose)
+        states = window.states_until(int(gt.stamps_ns[k + 1]))
+        seconds = (gt.stamps_ns[k] - gt.stamps_ns[0]) / 1e9
+        if seconds < MIN_SECONDS - 1e-9:
+            assert states is None  # gravity from a shorter span would be off by degrees
+            continue
+        true_velocity = seq.motion_state((gt.stamps_ns[k + 1] - gt.stamps_ns[0]) / 1e9)[1]
+        velocity_errors.append(np.linalg.norm(frame[:3, :3] @ states.velocities[1] - true_velocity))
+        bias_errors.append(np.linalg.norm(states.gyro_bias[0] - gyro_bias[np.searchsorted(imu.stamps_ns, gt.stamps_ns[k])]))
+    gravity = frame[:3, :3] @ states.gravity
+    assert np.degrees(np.arccos(-gravity[2] / np.linalg.norm(gravity))) < 1.0
+    # 1 cm pose noise differenced over 0.1 s would be ~0.14 m/s: the IMU factors do much better
+    assert np.median(velocity_errors) < 0.06
+    assert np.median(bias_errors[-20:]) < 0.5 * np.linalg.norm(gyro_bias[0])

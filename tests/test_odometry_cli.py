@@ -168,7 +168,9 @@ def _bad_bag(tmp_path, problem):
         ("none", ["--imu-T-lidar", "1,2,3"], "expected 16 numbers"),
         ("none", ["--imu-T-lidar", "0,0,0,0,0,0,2"], "quaternion qx,qy,qz,qw has norm 2"),
         ("none", ["--stamp-at", "middle"], "--stamp-at must be 'start' or 'end'"),
-        ("no_gt", [], "bag: no ground truth: give a trajectory file"),
+        ("no_gt", [], "bag has no ground truth, but the configuration reads it: initialization.method = ground_truth"),
+        ("no_gt", ["--preset", "odometry", "--set", "dewarp.method=imu"],
+         "reads it: dewarp.imu_states = ground_truth_graph"),
     ],
 )
 def test_bad_bags_fail_with_one_clear_error_and_write_nothing(tmp_path, problem, args, message):
@@ -182,6 +184,23 @@ def test_bad_bags_fail_with_one_clear_error_and_write_nothing(tmp_path, problem,
     assert re.search(message, result.output), result.output
     assert result.output.count("error:") == 1
     assert not out.exists()
+
+
+def test_a_bag_without_ground_truth_runs_without_oracles_and_skips_the_metrics(tmp_path):
+    from lo_core.sources.rosbag import write_bag
+    from lo_core.trajectory_files import read_trajectory
+
+    bag = write_bag(rendered(BAG_SOURCE, 20), tmp_path / "bag", storage="ros1", limit=12)
+    (bag / "ground_truth.csv").unlink()
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(bag), "--out", str(out), "--preset", "odometry"])
+    assert result.exit_code == 0, result.output
+    assert "no ground truth: metrics skipped" in result.output
+    trajectory = read_trajectory(out)
+    assert len(trajectory) == 12
+    assert "first_imu_T_imu" in trajectory.metadata["pipeline_params"]["lobench"]["pose_frame"]
+    assert np.allclose(trajectory.poses[0], np.eye(4))  # the world is the first scan's IMU frame
+    assert np.linalg.norm(trajectory.poses[-1][:3, 3]) > 0.1  # and it moved
 
 
 def test_truncated_bag_names_the_file(tmp_path):

@@ -10,30 +10,39 @@ from pydantic import ValidationError
 
 from lo_core.cli import app, echo_json, fail, scan_progress
 from lo_core.config import PipelineConfig
-from lo_core.run import PIPELINES, RunSpec, run_and_write
+from lo_core.presets import load_preset, merged, preset_names
+from lo_core.run import PIPELINES, NeedsGroundTruth, RunSpec, check_oracles, run_and_write
 from lo_core.sequence import Sequence
 from lo_core.sources import open_source, source_errors
 
 
 def open_checked(source: str, **options) -> Sequence:
-    """The sequence SOURCE names, with its ground truth (evaluation and the pipeline's alignment need it)."""
+    """The sequence SOURCE names, its ground truth read (if it has one) so a bad file fails now."""
     try:
         sequence = open_source(source, **options)
-        sequence.ground_truth()
+        if sequence.has_ground_truth:
+            sequence.ground_truth()
     except source_errors() as e:
         fail(str(e))
     return sequence
 
 
-def load_config(config_file: Path | None, assignments: list[str]) -> PipelineConfig:
+def load_config(config_file: Path | None, assignments: list[str], preset: str | None = None) -> PipelineConfig:
+    """``--preset``, then ``--config`` over it field by field, then every ``--set``."""
     base = {}
+    if preset is not None:
+        try:
+            base = load_preset(preset)
+        except KeyError as e:
+            fail(f"--preset: {e.args[0]}")
     if config_file is not None:
         try:
-            base = yaml.safe_load(config_file.read_text()) or {}
+            loaded = yaml.safe_load(config_file.read_text()) or {}
         except (OSError, yaml.YAMLError) as e:
             fail(f"{config_file}: {e}")
-        if not isinstance(base, dict):
+        if not isinstance(loaded, dict):
             fail(f"{config_file}: must hold a mapping of configuration sections")
+        base = merged(base, loaded)
     overrides = {}
     for item in assignments:
         key, sep, value = item.partition("=")
@@ -55,7 +64,10 @@ def odometry(
                                  "(.bag, .mcap, .db3, ROS 2 bag directory), a folder of scans or a lobench folder."),
     out: Path = typer.Option(..., "--out", help="Trajectory file to write (evalio CSV)."),
     pipeline: str = typer.Option("lo_core", help=f"One of: {', '.join(PIPELINES)}."),
-    config: Path = typer.Option(None, "--config", help="YAML/JSON file with a (partial) lo_core configuration."),
+    preset: str = typer.Option(None, "--preset", help=f"A named lo_core configuration: {', '.join(preset_names())}; "
+                               "'odometry' uses no ground truth."),
+    config: Path = typer.Option(None, "--config", help="YAML/JSON file with a (partial) lo_core configuration "
+                                "(over --preset)."),
     set_: list[str] = typer.Option([], "--set", help="Override a configuration field: key=value (repeatable)."),
     scans: int = typer.Option(None, "--scans", min=1, help="Only the first N scans."),
     threads: int = typer.Option(1, "--threads", min=1, help="Threads for the pipeline."),
@@ -75,21 +87,25 @@ def odometry(
         fail(f"--pipeline must be one of {', '.join(PIPELINES)}, not {pipeline!r}")
     if stamp_at not in (None, "start", "end"):
         fail(f"--stamp-at must be 'start' or 'end', not {stamp_at!r}")
-    cfg = load_config(config, set_)
+    cfg = load_config(config, set_, preset)
     sequence = open_checked(source, lidar_topic=lidar_topic, imu_topic=imu_topic, ground_truth=gt,
                             imu_T_lidar=imu_t_lidar, stamp_at=stamp_at)
     spec = RunSpec(pipeline=pipeline, config=cfg, scans=scans, threads=threads, kiss_deskew=deskew)
+    try:
+        check_oracles(spec, sequence)
+    except NeedsGroundTruth as e:
+        fail(str(e))
     total = sequence.scan_count() if scans is None else min(scans, sequence.scan_count())
     with scan_progress(f"{pipeline} on {sequence.name}", total, disable=as_json) as advance:
         try:
             run, metrics = run_and_write(sequence, spec, out, progress=advance)
         except source_errors() as e:  # a bad scan deep in a recording: the trajectory file is not written
             fail(str(e))
-    summary = {"out": str(out), **run.timing(), "failed_scans": run.failed_scans, **metrics}
+    summary = {"out": str(out), **run.timing(), "failed_scans": run.failed_scans, **(metrics or {})}
     if as_json:
         echo_json(summary)
         return
-    typer.echo(
-        f"wrote {out}: {len(run.reports)} scans, {run.failed_scans} failed, "
-        f"median {summary['scan_median_ms']:.1f} ms/scan, RTE@10s {metrics['rte_trans_m']:.3f} m / {metrics['rte_rot_deg']:.2f} deg"
-    )
+    accuracy = ("no ground truth: metrics skipped" if metrics is None
+                else f"RTE@10s {metrics['rte_trans_m']:.3f} m / {metrics['rte_rot_deg']:.2f} deg")
+    typer.echo(f"wrote {out}: {len(run.reports)} scans, {run.failed_scans} failed, "
+               f"median {summary['scan_median_ms']:.1f} ms/scan, {accuracy}")

@@ -2,7 +2,9 @@
 
 Each twin has the dataset's sensor, its kind of motion and environment. Full
 sequences run ``FULL_SECONDS``; ``synthetic_short/<name>`` is the first
-``SHORT_SECONDS`` of the same data, for tests and quick looks.
+``SHORT_SECONDS`` of the same data, for tests and quick looks. ``heldout/<name>``
+(``heldout_short/<name>``: the first ``HELDOUT_SHORT_SECONDS``) are worlds,
+motions and seeds kept out of every choice of defaults, to report on.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from lo_core.simulator.world import WorldStyle
 
 FULL_SECONDS = 180.0
 SHORT_SECONDS = 15.0
+HELDOUT_SHORT_SECONDS = 30.0
 
 CAMPUS = WorldStyle("campus", buildings=24, cars=12, poles=25, trees=25, bushes=30, rocks=15, corridor=4.0, band=45.0)
 INDOOR = WorldStyle(
@@ -59,6 +62,41 @@ SPECS: list[SimulationSpec] = [
                    twin_of="botanic_garden", description="ATV on an uneven forest trail, VLP-16"),
 ]
 
+# ---------------------------------------------------------------------------- held out
+# Worlds, motions and seeds that no default was chosen on: lo_core's defaults are fixed on the
+# twins above, then reported on these (docs/benchmarks.md, "Held-out worlds"). Do not tune on them.
+
+VILLAGE = WorldStyle(
+    "village", slope=0.02, hill_amplitude=1.2, hill_wavelength=(40.0, 90.0), rough_amplitude=0.05,
+    buildings=10, cars=6, poles=10, trees=14, bushes=12, corridor=3.5, band=35.0,
+)
+PARKING_LOT = WorldStyle(
+    "parking_lot", slope=0.005, hill_amplitude=0.05, rough_amplitude=0.02, rough_wavelength=(1.0, 4.0),
+    buildings=0.5, trees=3, bushes=3, corridor=3.5, band=45.0,
+)
+HIGHWAY = WorldStyle(
+    "highway", slope=0.01, hill_amplitude=3.0, hill_wavelength=(150.0, 400.0), rough_amplitude=0.02,
+    poles=1.0, trees=4, bushes=3, corridor=6.5, band=60.0,
+)
+
+VILLAGE_CAR = MotionStyle("vehicle", speed=6.0, loop_radius=90.0, height=1.9, tilt=0.01, tilt_hz=0.6)
+VILLAGE_WALK = MotionStyle("handheld", speed=1.5, loop_radius=35.0, height=1.5, yaw_sway=0.25, yaw_sway_hz=0.6,
+                           tilt=0.1, tilt_hz=0.85, bob=0.035, bob_hz=1.9)
+PARKING_CAR = MotionStyle("vehicle", speed=3.0, loop_radius=25.0, height=1.7, tilt=0.006, tilt_hz=0.5)
+HIGHWAY_CAR = MotionStyle("vehicle", speed=20.0, loop_radius=450.0, height=1.8, tilt=0.006, tilt_hz=0.4)
+
+HELDOUT_SPECS: list[SimulationSpec] = [
+    SimulationSpec("village_car_os1_64", "os1_64", "tactical", VILLAGE, VILLAGE_CAR, FULL_SECONDS, 201,
+                   description="car at 6 m/s through a hilly village of gabled houses, fences and trees, OS1-64"),
+    SimulationSpec("village_walk_os0_128", "os0_128", "consumer", VILLAGE, VILLAGE_WALK, FULL_SECONDS, 202,
+                   description="brisk handheld walk through a hilly village, OS0-128"),
+    SimulationSpec("parking_lot_car_xt32", "pandar_xt32", "consumer", PARKING_LOT, PARKING_CAR, FULL_SECONDS, 203,
+                   description="car circling a flat parking lot of parked rows and lamp posts, PandarXT-32"),
+    SimulationSpec("highway_car_os2_128", "os2_128", "tactical", HIGHWAY, HIGHWAY_CAR, FULL_SECONDS, 204,
+                   description="car at 20 m/s (2 m per scan) on a motorway with guard rails and noise barriers, OS2-128"),
+]
+
+
 def synthetic_sequences() -> dict[str, partial]:
     """Catalogue provider: full sequences and their short slices."""
     entries = {}
@@ -66,5 +104,10 @@ def synthetic_sequences() -> dict[str, partial]:
         entries[f"synthetic/{spec.name}"] = partial(SimulatedSequence, spec, "synthetic")
         entries[f"synthetic_short/{spec.name}"] = partial(
             SimulatedSequence, spec.with_duration(SHORT_SECONDS), "synthetic_short"
+        )
+    for spec in HELDOUT_SPECS:
+        entries[f"heldout/{spec.name}"] = partial(SimulatedSequence, spec, "heldout")
+        entries[f"heldout_short/{spec.name}"] = partial(
+            SimulatedSequence, spec.with_duration(HELDOUT_SHORT_SECONDS), "heldout_short"
         )
     return entries

@@ -115,7 +115,7 @@ def assemble_world(plane, hills, rough, terrain_reflectivity, boxes, cylinders, 
 class WorldStyle:
     """How many of each object per 100 m of path, and the terrain's character."""
 
-    kind: str  # campus | indoor | urban_road | forest
+    kind: str  # campus | indoor | urban_road | forest, and the held-out village | parking_lot | highway
     slope: float = 0.01
     hill_amplitude: float = 0.3
     hill_wavelength: tuple[float, float] = (40.0, 90.0)
@@ -210,6 +210,13 @@ def build_world(style: WorldStyle, path_xy: np.ndarray, seed: int, max_range: fl
         boxes += _corridor_walls(rng, path_xy, c, ground)
         # the path is a closed loop: stop outdoor objects filling the courtyard
         placer.taken.append((*path_xy.mean(axis=0), float(np.ptp(path_xy, axis=0).max())))
+    if style.kind == "village":
+        boxes += _village_houses(rng, placer, style, per100, ground)
+    elif style.kind == "parking_lot":
+        boxes += _parked_rows(rng, placer, path_xy, style, ground)
+        cylinders += _lamp_posts(rng, placer, path_xy, style, ground)
+    elif style.kind == "highway":
+        boxes += _roadside(rng, path_xy, c, ground)
     for _ in range(int(style.buildings * per100)):
         hx, hy = rng.uniform(5, 15), rng.uniform(4, 10)
         placed = placer.sample_facing(hx, hy, (c + 2.0, c + 14.0))
@@ -292,3 +299,114 @@ def _corridor_walls(rng, path_xy, half_width, ground, ceiling=3.2, segment=1.5, 
     c = 0.5 * (lo + hi)
     walls.append([c[0], c[1], z_floor + ceiling + 0.1, 0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1]), 0.1, 0.0, 0.5])
     return walls
+
+
+# ----------------------------------------------------------------------------- held-out worlds
+# Worlds no default was tuned on (lo_core/simulator/catalogue.py, HELDOUT_SPECS).
+
+
+def _offset_chain(path_xy: np.ndarray, segment: float):
+    """Stations every ``segment`` metres along the path, with unit tangents and left normals."""
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path_xy, axis=0), axis=1))])
+    stations = np.arange(0.0, cum[-1], segment)
+    pts = np.column_stack([np.interp(stations, cum, path_xy[:, 0]), np.interp(stations, cum, path_xy[:, 1])])
+    tangent = np.gradient(pts, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    return pts, tangent, np.column_stack([-tangent[:, 1], tangent[:, 0]])
+
+
+def _segment_box(a, b, z_center, half_thickness, half_height, reflectivity):
+    d = b - a
+    mid = 0.5 * (a + b)
+    return [mid[0], mid[1], z_center, 0.5 * np.linalg.norm(d) + 0.02, half_thickness, half_height,
+            np.arctan2(d[1], d[0]), reflectivity]
+
+
+def _village_houses(rng, placer, style, per100, ground):
+    """Detached houses facing the street, each with a gable roof stepped in five slabs, and the
+    garden fences in front of them."""
+    out = []
+    c = style.corridor
+    for _ in range(int(style.buildings * per100)):
+        hx, hy = rng.uniform(4.0, 7.0), rng.uniform(3.5, 5.5)
+        placed = placer.sample_facing(hx, hy, (c + 3.0, c + 9.0))
+        if placed is None:
+            continue
+        x, y, yaw = placed
+        z0 = ground(x, y)
+        wall = rng.uniform(2.6, 3.4)  # eaves height
+        refl = rng.uniform(0.3, 0.7)
+        out.append([x, y, z0 + wall / 2 - 0.3, hx, hy, wall / 2 + 0.3, yaw, refl])
+        ridge = rng.uniform(0.6, 1.0) * hy  # roof rise, metres
+        slabs = 5
+        for j in range(slabs):  # the ridge runs along the house's long side
+            width = hy * (1.0 - j / slabs) + 0.3
+            zc = z0 + wall + (j + 0.5) * ridge / slabs
+            out.append([x, y, zc, hx + 0.3, width, 0.5 * ridge / slabs, yaw, refl * 0.6])
+        if rng.uniform() < 0.7:  # a garden fence between the house and the street
+            n = np.array([-np.sin(yaw), np.cos(yaw)])  # the house's short axis
+            street = placer.path_xy[placer.path.query([x, y])[1]] - [x, y]
+            front = np.array([x, y]) + np.sign(np.dot(n, street)) * n * (hy + rng.uniform(1.5, 2.5))
+            fz = ground(*front)
+            out.append([front[0], front[1], fz + 0.5, hx + 1.0, 0.03, 0.6, yaw, rng.uniform(0.2, 0.5)])
+    return out
+
+
+def _parked_rows(rng, placer, path_xy, style, ground):
+    """Rows of parked cars on a lattice of bays (2.6 m wide, 5.2 m deep), aisles between row pairs."""
+    out = []
+    heading = rng.uniform(0, np.pi)
+    c, s = np.cos(heading), np.sin(heading)
+    lo, hi = placer.lo, placer.hi
+    centre = 0.5 * (lo + hi)
+    span = float(np.max(hi - lo))
+    for u in np.arange(-span / 2, span / 2, 2.6):
+        for row in np.arange(-span / 2, span / 2, 17.0):  # two rows of bays, then an 6.6 m aisle
+            for v in (row, row + 5.2):
+                if rng.uniform() > 0.7:
+                    continue  # an empty bay
+                xy = centre + np.array([c * u - s * v, s * u + c * v])
+                d, _ = placer.path.query(xy)
+                if d < style.corridor + 2.8 or d > style.band or placer._overlaps(xy, 2.4):
+                    continue
+                placer.taken.append((xy[0], xy[1], 1.2))
+                yaw = heading + np.pi / 2 + rng.normal(0.0, 0.03) + rng.choice([0.0, np.pi])
+                hz = rng.uniform(0.7, 0.95)
+                out.append([xy[0], xy[1], ground(*xy) + hz - 0.15, rng.uniform(2.1, 2.5), rng.uniform(0.85, 1.0), hz,
+                            yaw, rng.uniform(0.2, 0.9)])
+    return out
+
+
+def _lamp_posts(rng, placer, path_xy, style, ground):
+    out = []
+    for _ in range(int(len(path_xy) and np.ptp(path_xy, axis=0).prod() / 400.0)):
+        xy = placer.sample(0.3, style.corridor + 0.5, style.band)
+        if xy is not None:
+            z = ground(*xy)
+            out.append([xy[0], xy[1], 0.12, z - 0.5, z + rng.uniform(7.0, 10.0), 0.7])
+    return out
+
+
+def _roadside(rng, path_xy, half_width, ground):
+    """A motorway's roadside: guard rails on posts along both shoulders, and stretches of noise barrier."""
+    out = []
+    pts, tangent, normal = _offset_chain(path_xy, 4.0)
+    barrier = np.zeros(len(pts), dtype=bool)
+    k = 0
+    while k < len(pts):  # stretches of 100-300 m with, then without, a barrier on one side
+        n = int(rng.uniform(25, 75))
+        barrier[k:k + n] = rng.uniform() < 0.4
+        k += n
+    for side in (-1.0, 1.0):
+        rail = pts + side * normal * (half_width + 0.5)
+        for k in range(len(pts) - 1):
+            z = ground(*rail[k])
+            out.append(_segment_box(rail[k], rail[k + 1], z + 0.6, 0.05, 0.17, 0.6))
+            post_yaw = np.arctan2(tangent[k, 1], tangent[k, 0])
+            out.append([rail[k][0], rail[k][1], z + 0.3, 0.05, 0.08, 0.45, post_yaw, 0.5])
+            if side > 0 and barrier[k]:
+                wall = pts[k] + normal[k] * (half_width + 4.0)
+                wall_next = pts[k + 1] + normal[k + 1] * (half_width + 4.0)
+                zw = ground(*wall)
+                out.append(_segment_box(wall, wall_next, zw + 1.5, 0.1, 2.0, 0.4))
+    return out

@@ -885,8 +885,7 @@ def write_scan_folder(
             if progress:
                 progress(k + 1, count)
         (tmp / "times.txt").write_text("".join(format_stamp(s) + "\n" for s in stamps))
-        has_truth = getattr(seq, "has_ground_truth", True)
-        if stamps and has_truth:
+        if stamps and seq.has_ground_truth:
             stamps_ns = np.array(stamps, dtype=np.int64)
             poses = seq.ground_truth_lidar().interpolate(stamps_ns)
             write_trajectory(Trajectory(stamps_ns, poses), tmp / "poses.txt", format="tum")

@@ -1,0 +1,1 @@
+../../lo_core/presets/odometry.yaml
