@@ -75,6 +75,7 @@ PAPER_LOAM = {
     "min_plane_fit_points": 4,
     "max_avg_point_plane_dist": 0.1,  # evalio 0.2
 }
+CV_DEWARP_FROM_ESTIMATE = {"dewarp.method": "constant_velocity", "dewarp.velocity_source": "estimate"}
 PIPELINES = {
     "loam s2s": ("evalio", PAPER_LOAM),
     "loam s2s evalio": ("evalio", {"num_local_map_scans": 1}),
@@ -86,6 +87,14 @@ PIPELINES = {
                                                            "registration.plane_min_lines": 1}),
     "lo_core default": ("lo_core", {}),
     "kiss-icp": ("kiss_icp", {}),  # deskew off, 1 thread: the speed yardstick
+    "kiss-icp deskew": ("kiss_icp", {"deskew": True}),
+    # lo_core as a real odometry (preset odometry): nothing from ground truth, scan-to-scan or a local map
+    "lo_core odometry": ("lo_core", {**CV_DEWARP_FROM_ESTIMATE}),
+    "lo_core odometry map10": ("lo_core", {**CV_DEWARP_FROM_ESTIMATE, "registration.target": "local_map",
+                                           "registration.local_map_scans": 10}),
+    # constant-velocity initialization, IMU dewarping with the sliding window's velocity and biases
+    "lo_core odometry imu": ("lo_core", {"dewarp.method": "imu", "dewarp.velocity_source": "estimate",
+                                         "dewarp.imu_states": "odometry_window"}),
 }
 DEFAULT_PIPELINES = ["loam s2s", "loam map3", "lo_core reference", "lo_core as evalio's loam", "lo_core default"]
 REFERENCE = "loam s2s"
@@ -133,7 +142,7 @@ def run_one(task):
     elif kind == "kiss_icp":
         from lo_core.kiss_icp_baseline import KissIcpPipeline
 
-        make = lambda: KissIcpPipeline(sequence.lidar, deskew=False, threads=1)  # noqa: E731
+        make = lambda: KissIcpPipeline(sequence.lidar, deskew=params.get("deskew", False), threads=1)  # noqa: E731
     else:
         make = lambda: LidarOdometry(lo_core_config(params, kind == "lo_core on the preset"), sequence)  # noqa: E731
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator

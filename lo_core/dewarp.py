@@ -14,7 +14,7 @@ from numba import njit
 
 from lo_core.imu_graph import ImuStates
 from lo_core.imu_integration import integrate_imu, integrate_imu_reference
-from lo_core.se3 import se3_exp, se3_interpolate, se3_inverse, se3_log
+from lo_core.se3 import se3_exp, se3_interpolate, se3_inverse, se3_log, se3_orthonormalized
 from lo_core.types import NS_PER_S, ImuMeasurements
 
 
@@ -127,6 +127,10 @@ def imu_lidar_motion(
     :func:`~lo_core.imu_integration.integrate_imu_reference`).
     Returns (times in seconds from the stamp, (M, 4, 4) relative LiDAR poses).
     """
+    # The start comes from the odometry's estimate; off SO(3), inv(start) @ start(t) below would scale
+    # the relative motion by start^T start, and an IMU guess built on that estimate triples the error
+    # every scan (docs/benchmarks.md, "IMU from the odometry's own poses").
+    world_T_imu_start = se3_orthonormalized(np.asarray(world_T_imu_start, dtype=np.float64))
     k = states.at(start_ns)
     if integration == "reference":
         times, gyro, accel = imu_samples_before(imu, start_ns, end_ns)

@@ -165,6 +165,8 @@ class LidarOdometry:
         t = time.perf_counter()
         method = init.effective_method
         guess = self.initialization(scan, method)
+        if not np.isfinite(guess).all():  # e.g. IMU integrated from a diverged estimate: do not spread NaN
+            guess = identity_guess()
         previous = np.eye(4) if self._pose is None else self._pose
         guess_pose = previous @ guess
         stages["initialization"] = time.perf_counter() - t
@@ -194,6 +196,8 @@ class LidarOdometry:
         report.correspondences = result.correspondences
         if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
             return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
+        if not np.isfinite(result.pose).all():
+            return self._fail(scan, guess_pose, report, "registration gave a non-finite pose")
         d = self.config.dewarp
         if d.method == "constant_velocity" and d.velocity_source == "estimate":
             for _ in range(d.refinements):

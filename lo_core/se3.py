@@ -132,6 +132,23 @@ def se3_inverse(T):
 
 
 @njit(cache=True)
+def se3_orthonormalized(T):
+    """``T`` with its rotation replaced by the nearest rotation matrix (SVD).
+
+    Products of many poses leave SO(3) by rounding; where a pose's inverse is
+    taken as its transpose, that error is multiplied, not just carried.
+    """
+    U, _, Vt = np.linalg.svd(T[:3, :3].copy())
+    R = U @ Vt
+    if np.linalg.det(R) < 0.0:
+        U[:, 2] = -U[:, 2]
+        R = U @ Vt
+    out = T.copy()
+    out[:3, :3] = R
+    return out
+
+
+@njit(cache=True)
 def se3_compose(A, B):
     return A @ B
 

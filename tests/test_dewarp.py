@@ -101,6 +101,24 @@ def test_imu_dewarp_matches_the_true_motion(tmp_path):
     assert error.max() < 0.02
 
 
+def test_imu_motion_from_a_start_slightly_off_so3_is_the_motion_from_its_rotation(tmp_path):
+    """An estimate's pose leaves SO(3) by rounding; IMU integration from it must not scale the motion
+    (before the fix, an IMU guess built on the estimate tripled that error every scan)."""
+    from lo_core.catalogue import open_sequence
+
+    src = open_sequence("synthetic_short/indoor_handheld_xt32")
+    states = imu_states_for(src, tmp_path)
+    start = src.ground_truth().poses[30]
+    skewed = start.copy()
+    skewed[:3, :3] = start[:3, :3] @ (np.eye(3) + np.diag([1e-3, -2e-3, 5e-4]))  # symmetric: off SO(3)
+    span = (int(src.ground_truth().stamps_ns[30]), int(src.ground_truth().stamps_ns[31]))
+    _, exact = imu_lidar_motion(start, *span, src.imu(), states, src.imu_T_lidar)
+    _, from_skewed = imu_lidar_motion(skewed, *span, src.imu(), states, src.imu_T_lidar)
+    rotation = from_skewed[-1][:3, :3]
+    assert np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-9)
+    assert np.abs(from_skewed[-1][:3, 3] - exact[-1][:3, 3]).max() < 1e-4  # m, over 0.1 s
+
+
 def slow_reference_integration(R0, p0, v0, times, gyro, accel, gravity):
     """rpl-cmu/lidar-evaluations' NavState.update, written out with scipy."""
     R, p, v, out = R0.copy(), p0.copy(), v0.copy(), [(R0.copy(), p0.copy())]

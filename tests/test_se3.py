@@ -140,3 +140,19 @@ def test_rotation_angle_is_norm_of_log(phi):
     angle = rotation_angle(so3_exp(phi))
     # Relative check: tiny angles must stay resolved, not collapse to 0.
     assert angle == pytest.approx(np.linalg.norm(phi), rel=1e-9, abs=1e-15)
+
+
+def test_orthonormalized_pose_is_the_nearest_rotation_and_leaves_rotations_alone():
+    from scipy.linalg import polar
+
+    from lo_core.se3 import se3_orthonormalized
+
+    rng = np.random.default_rng(3)
+    T = se3_exp(rng.normal(size=6))
+    assert np.allclose(se3_orthonormalized(T), T, atol=1e-12)
+    skewed = T.copy()
+    skewed[:3, :3] = T[:3, :3] + 1e-3 * rng.normal(size=(3, 3))
+    fixed = se3_orthonormalized(skewed)
+    nearest, _ = polar(skewed[:3, :3])  # the orthogonal factor of the polar decomposition
+    assert np.allclose(fixed[:3, :3], nearest, atol=1e-12)
+    assert np.linalg.det(fixed[:3, :3]) > 0 and np.array_equal(fixed[:3, 3], skewed[:3, 3])
