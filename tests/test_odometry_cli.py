@@ -152,7 +152,8 @@ def _bad_bag(tmp_path, problem):
         for k, ms in enumerate(stamps):
             scan = scans[k % 2]
             fields = xyz(scan)[:2] if problem == "no_z" else xyz(scan)
-            cloud = packed(scan, [*fields, ("ring", "u2", scan.row), ("t", "u4", np.round(scan.t * 1e9))])
+            ring = [] if problem == "no_ring" else [("ring", "u2", scan.row)]
+            cloud = packed(scan, [*fields, *ring, ("t", "u4", np.round(scan.t * 1e9))])
             start = scans[0].stamp_ns
             bag.cloud("/points", start + ms * 1_000_000, cloud, 1, len(cloud), record_ns=start + k * 100_000_000)
     return bag.path, gt
@@ -168,6 +169,8 @@ def _bad_bag(tmp_path, problem):
         ("none", ["--imu-T-lidar", "1,2,3"], "expected 16 numbers"),
         ("none", ["--imu-T-lidar", "0,0,0,0,0,0,2"], "quaternion qx,qy,qz,qw has norm 2"),
         ("none", ["--stamp-at", "middle"], "--stamp-at must be 'start' or 'end'"),
+        ("no_ring", [], r"unorganised cloud without a ring field .*; give the number of beams \(--lidar-rows N\)"),
+        ("no_ring", ["--sensor", "vlp-16"], "--sensor 'vlp-16': not a sensor preset; presets: os0_128"),
         ("no_gt", [], "bag has no ground truth, but the configuration reads it: initialization.method = ground_truth"),
         ("no_gt", ["--preset", "odometry", "--set", "dewarp.method=imu"],
          "reads it: dewarp.imu_states = ground_truth_graph"),
@@ -184,6 +187,15 @@ def test_bad_bags_fail_with_one_clear_error_and_write_nothing(tmp_path, problem,
     assert re.search(message, result.output), result.output
     assert result.output.count("error:") == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flag", [["--lidar-rows", "16"], ["--sensor", "vlp16"]])
+def test_a_bag_without_rings_runs_once_told_the_sensor(tmp_path, flag):
+    bag, gt = _bad_bag(tmp_path, "no_ring")
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(bag), "--out", str(out), "--gt", str(gt), *flag, "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["failed_scans"] == 0
 
 
 def test_a_bag_without_ground_truth_runs_without_oracles_and_skips_the_metrics(tmp_path):

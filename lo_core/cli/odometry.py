@@ -81,6 +81,11 @@ def odometry(
                                     "(4x4 row-major) or 'x,y,z,qx,qy,qz,qw'. A bag's /tf_static takes precedence."),
     stamp_at: str = typer.Option(None, "--stamp-at", help="Bag or folder of scans: cloud stamps mark the 'start' "
                                  "(default) or 'end' of the sweep."),
+    lidar_rows: int = typer.Option(None, "--lidar-rows", min=1, max=1024, help="Bag or folder of scans without a "
+                                   "ring field: the number of beams (rings then come from elevation angles)."),
+    sensor: str = typer.Option(None, "--sensor", help="Bag or folder of scans: the sensor's rows, columns, ranges "
+                               "and rate from a preset: os0_128, os1_64, os1_128, os2_128, pandar_qt64, "
+                               "pandar_xt32, vlp16."),
 ) -> None:
     """Estimate a trajectory and write it in the ground truth's body frame at scan stamps."""
     if pipeline not in PIPELINES:
@@ -89,7 +94,7 @@ def odometry(
         fail(f"--stamp-at must be 'start' or 'end', not {stamp_at!r}")
     cfg = load_config(config, set_, preset)
     sequence = open_checked(source, lidar_topic=lidar_topic, imu_topic=imu_topic, ground_truth=gt,
-                            imu_T_lidar=imu_t_lidar, stamp_at=stamp_at)
+                            imu_T_lidar=imu_t_lidar, stamp_at=stamp_at, lidar_rows=lidar_rows, sensor=sensor)
     spec = RunSpec(pipeline=pipeline, config=cfg, scans=scans, threads=threads, kiss_deskew=deskew)
     try:
         check_oracles(spec, sequence)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from lo_core.sequence import Sequence
+from lo_core.types import LidarParams
 
 
 class SourceError(ValueError):
@@ -62,6 +63,16 @@ def parse_transform(text: str) -> np.ndarray:
                       f"got {values.size}")
 
 
+def sensor_params(name: str) -> LidarParams:
+    """A sensor preset's rows, columns, range limits and rate: the spinning LiDARs of the paper's
+    Table I (the simulator's models, from their data sheets)."""
+    from lo_core.simulator.sensors import LIDARS
+
+    if name not in LIDARS:
+        raise SourceError(f"--sensor {name!r}: not a sensor preset; presets: {', '.join(sorted(LIDARS))}")
+    return LIDARS[name].params
+
+
 def _looks_like_a_path(source: str) -> bool:
     return source.startswith(("/", ".", "~")) or Path(source).suffix.lower() in (
         ".bag", ".mcap", ".db3", ".bin", ".pcd", ".ply", ".yaml")
@@ -76,6 +87,8 @@ def open_source(
     imu_T_lidar: np.ndarray | str | None = None,
     stamp_at: str | None = None,
     times: Path | str | None = None,
+    lidar_rows: int | None = None,
+    sensor: str | None = None,
 ) -> Sequence:
     """The sequence SOURCE names, tried in this order:
 
@@ -87,16 +100,25 @@ def open_source(
        ``ground_truth`` is its poses file, ``times`` its times file);
     4. a catalogue name (``synthetic/...``, public datasets).
 
+    For clouds whose rings cannot be recovered, ``lidar_rows`` gives the beam
+    count (rings then come from elevation angles) and ``sensor`` a sensor
+    preset's full parameters (:func:`sensor_params`).
+
     Options that do not apply to the kind of source found raise
     :class:`SourceError` rather than being ignored. Bad input raises one of
     :func:`source_errors`, message naming the file or topic at fault.
     """
     if isinstance(imu_T_lidar, str):
         imu_T_lidar = parse_transform(imu_T_lidar)
+    if lidar_rows is not None and sensor is not None:
+        raise SourceError("give --lidar-rows or --sensor, not both (a sensor preset fixes the rows)")
+    lidar = sensor_params(sensor) if sensor is not None else None
     options = {"lidar_topic": lidar_topic, "imu_topic": imu_topic, "ground_truth": ground_truth,
-               "imu_T_lidar": imu_T_lidar, "stamp_at": stamp_at, "times": times}
+               "imu_T_lidar": imu_T_lidar, "stamp_at": stamp_at, "times": times, "lidar_rows": lidar_rows,
+               "sensor": sensor}
     flags = {"lidar_topic": "--lidar-topic", "imu_topic": "--imu-topic", "ground_truth": "--gt",
-             "imu_T_lidar": "--imu-T-lidar", "stamp_at": "--stamp-at", "times": "--times"}
+             "imu_T_lidar": "--imu-T-lidar", "stamp_at": "--stamp-at", "times": "--times",
+             "lidar_rows": "--lidar-rows", "sensor": "--sensor"}
 
     def only(kind: str, allowed: set[str]) -> None:
         extra = [flags[k] for k, v in options.items() if v is not None and k not in allowed]
@@ -114,14 +136,16 @@ def open_source(
             only("a lo-bench folder", set())
             return FolderSequence(path)
         if is_bag(path):
-            only("a ROS bag", {"lidar_topic", "imu_topic", "ground_truth", "imu_T_lidar", "stamp_at"})
+            only("a ROS bag", {"lidar_topic", "imu_topic", "ground_truth", "imu_T_lidar", "stamp_at", "lidar_rows",
+                               "sensor"})
             return RosbagSequence(path, lidar_topic=lidar_topic, imu_topic=imu_topic,
                                   ground_truth=None if ground_truth is None else Path(ground_truth),
-                                  imu_T_lidar=imu_T_lidar, stamp_at=stamp_at or "start")
+                                  imu_T_lidar=imu_T_lidar, stamp_at=stamp_at or "start", lidar=lidar,
+                                  lidar_rows=lidar_rows)
         if is_scan_folder(path):
-            only("a folder of scans", {"ground_truth", "imu_T_lidar", "stamp_at", "times"})
-            return ScanFolderSequence(path, poses=ground_truth, times=times, lidar=None, imu_T_lidar=imu_T_lidar,
-                                      stamp_at=stamp_at or "start")
+            only("a folder of scans", {"ground_truth", "imu_T_lidar", "stamp_at", "times", "lidar_rows", "sensor"})
+            return ScanFolderSequence(path, poses=ground_truth, times=times, lidar=lidar, lidar_rows=lidar_rows,
+                                      imu_T_lidar=imu_T_lidar, stamp_at=stamp_at or "start")
         raise SourceError(f"{path}: not a ROS bag, a lo-bench folder or a folder of scans (.bin, .pcd, .ply)")
 
     from lo_core.catalogue import UnknownSequenceError, open_sequence

@@ -48,6 +48,7 @@ from lo_core.sources.scan_layout import (
     assemble_scan,
     find_field,
     point_times_seconds,
+    recover_rings,
     valid_returns,
 )
 from lo_core.trajectory_files import read_trajectory, write_trajectory
@@ -440,6 +441,7 @@ class RosbagSequence(Sequence):
         ground_truth: Path | Trajectory | None = None,
         imu_T_lidar: np.ndarray | None = None,
         lidar: LidarParams | None = None,
+        lidar_rows: int | None = None,
         imu_noise: ImuNoise | None = None,
         stamp_at: str = "start",
     ):
@@ -468,7 +470,7 @@ class RosbagSequence(Sequence):
             tf_edges = self._read_tf_static(reader)
 
         self._notes["topics"] = f"lidar {self.lidar_topic}" + (f", imu {self.imu_topic}" if self.imu_topic else ", no IMU topic")
-        self.lidar = self._lidar_params(probe, lidar)
+        self.lidar = self._lidar_params(probe, lidar, lidar_rows)
         self.imu_noise = self._imu_noise(imu_noise, imu_probe)
         self.imu_T_lidar = self._extrinsic(tf_edges, probe[0].frame_id, imu_T_lidar)
         self._ground_truth, self._gt_source = self._load_ground_truth(ground_truth)
@@ -501,7 +503,7 @@ class RosbagSequence(Sequence):
                 break
         return probe
 
-    def _lidar_params(self, probe: list[CloudArrays], given: LidarParams | None) -> LidarParams:
+    def _lidar_params(self, probe: list[CloudArrays], given: LidarParams | None, rows: int | None) -> LidarParams:
         if given is not None:
             self._notes["lidar_params"] = "given"
             return given
@@ -522,10 +524,15 @@ class RosbagSequence(Sequence):
             rows = int(max(r.max() for r in ring_seen)) + 1
             rows = max(rows, probe[0].height) if organised else rows
             inferred.append(f"{rows} rows from {probe[0].ring_source}")
+        elif rows is not None:
+            inferred.append(f"{rows} rows given")
+            # rings from the elevation angles, as every scan will get them, so columns can be counted
+            probe = [replace(c, ring=recover_rings(c.points, rows).astype(np.int64)) for c in probe]
         else:
             raise BagFormatError(
                 f"{self.label}: topic {self.lidar_topic} is an unorganised cloud without a ring field "
-                f"({', '.join(RING_FIELDS)}); the number of beams must be given (lidar=LidarParams(...))")
+                f"({', '.join(RING_FIELDS)}); give the number of beams (--lidar-rows N) or the sensor "
+                f"(--sensor NAME)")
         if organised:
             columns = probe[0].width
             inferred.append(f"{columns} columns from the cloud width")

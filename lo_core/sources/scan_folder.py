@@ -475,8 +475,9 @@ def count_columns(points: np.ndarray, row: np.ndarray) -> int:
     return max(1, int(round(2 * np.pi / float(np.median(steps)))))
 
 
-def infer_lidar(cloud: RawCloud, stamps_ns: np.ndarray) -> tuple[LidarParams, str]:
-    """Sensor parameters from the first scan and the stamps, and a note saying how."""
+def infer_lidar(cloud: RawCloud, stamps_ns: np.ndarray, rows: int | None = None) -> tuple[LidarParams, str]:
+    """Sensor parameters from the first scan and the stamps, and a note saying how; ``rows``
+    is the beam count to use when the cloud has no ring field."""
     how = []
     if len(stamps_ns) > 1:
         rate = round(NS_PER_S / float(np.median(np.diff(stamps_ns))), 3)
@@ -498,12 +499,15 @@ def infer_lidar(cloud: RawCloud, stamps_ns: np.ndarray) -> tuple[LidarParams, st
         # an organised cloud's bottom rows may hold no returns at all
         rows = cloud.height if ring_source == "row of the organised cloud" else int(ring.max()) + 1
         how.append(f"{rows} rows from {ring_source}")
+    elif rows is not None:
+        how.append(f"{rows} rows given")
+        ring = recover_rings(points, rows)
     else:
         rows = count_beams(points)
         if rows == 0:
             raise ScanFolderError(
                 f"{cloud.path}: no ring field ({', '.join(RING_FIELDS)}) and no distinct beams in the elevation "
-                f"angles; give the LiDAR parameters (rows, columns)"
+                f"angles; give the number of beams (--lidar-rows N) or the sensor (--sensor NAME)"
             )
         how.append(f"{rows} rows from the beams seen in the elevation angles")
         ring = recover_rings(points, rows)
@@ -535,6 +539,7 @@ class ScanFolderSequence(Sequence):
         poses: Path | str | None = None,
         times: Path | str | None = None,
         lidar: LidarParams | None = None,
+        lidar_rows: int | None = None,
         imu_T_lidar: np.ndarray | None = None,
         name: str | None = None,
         dataset: str = "folder",
@@ -573,7 +578,8 @@ class ScanFolderSequence(Sequence):
         self.imu_T_lidar = np.eye(4) if imu_T_lidar is None else np.asarray(imu_T_lidar, dtype=np.float64).reshape(4, 4)
         self._given = {"lidar": lidar, "imu_T_lidar": imu_T_lidar}
         if lidar is None:
-            self.lidar, self._notes["lidar_params"] = infer_lidar(read_cloud(self._files[0]), self.stamps_ns)
+            self.lidar, self._notes["lidar_params"] = infer_lidar(read_cloud(self._files[0]), self.stamps_ns,
+                                                                  lidar_rows)
         else:
             self.lidar = lidar
             self._notes["lidar_params"] = "given"
