@@ -36,7 +36,7 @@ MIN_SECONDS = 1.0
 class ImuWindow:
     """Velocity and biases at the newest odometry pose, from the last ``window`` poses and the IMU."""
 
-    def __init__(self, imu: ImuMeasurements, noise: ImuNoise, window: int = 20, gravity_seconds: float = 2.0):
+    def __init__(self, imu: ImuMeasurements, noise: ImuNoise, window: int = 20, gravity_seconds: float = 5.0):
         import gtsam
 
         self.imu = imu
