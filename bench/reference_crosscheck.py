@@ -75,7 +75,7 @@ PAPER_LOAM = {
     "min_plane_fit_points": 4,
     "max_avg_point_plane_dist": 0.1,  # evalio 0.2
 }
-CV_DEWARP_FROM_ESTIMATE = {"dewarp.method": "constant_velocity", "dewarp.velocity_source": "estimate"}
+LOCAL_MAP_10 = {"registration.target": "local_map", "registration.local_map_scans": 10}
 PIPELINES = {
     "loam s2s": ("evalio", PAPER_LOAM),
     "loam s2s evalio": ("evalio", {"num_local_map_scans": 1}),
@@ -88,13 +88,13 @@ PIPELINES = {
     "lo_core default": ("lo_core", {}),
     "kiss-icp": ("kiss_icp", {}),  # deskew off, 1 thread: the speed yardstick
     "kiss-icp deskew": ("kiss_icp", {"deskew": True}),
-    # lo_core as a real odometry (preset odometry): nothing from ground truth, scan-to-scan or a local map
-    "lo_core odometry": ("lo_core", {**CV_DEWARP_FROM_ESTIMATE}),
-    "lo_core odometry map10": ("lo_core", {**CV_DEWARP_FROM_ESTIMATE, "registration.target": "local_map",
-                                           "registration.local_map_scans": 10}),
-    # constant-velocity initialization, IMU dewarping with the sliding window's velocity and biases
-    "lo_core odometry imu": ("lo_core", {"dewarp.method": "imu", "dewarp.velocity_source": "estimate",
-                                         "dewarp.imu_states": "odometry_window"}),
+    # lo_core as a real odometry, nothing from ground truth (presets odometry and odometry_imu), scan-to-scan
+    # or a local map; "odometry imu": constant-velocity initialization with the window's IMU dewarping
+    "lo_core odometry": ("lo_core preset odometry", {}),
+    "lo_core odometry map10": ("lo_core preset odometry", LOCAL_MAP_10),
+    "lo_core odometry imu": ("lo_core preset odometry_imu", {"initialization.method": "constant_velocity"}),
+    "lo_core odometry_imu": ("lo_core preset odometry_imu", {}),
+    "lo_core odometry_imu map10": ("lo_core preset odometry_imu", LOCAL_MAP_10),
 }
 DEFAULT_PIPELINES = ["loam s2s", "loam map3", "lo_core reference", "lo_core as evalio's loam", "lo_core default"]
 REFERENCE = "loam s2s"
@@ -115,13 +115,17 @@ def reverted_pipelines() -> dict:
     return out
 
 
-def lo_core_config(overrides: dict, on_preset: bool):
-    """lo_core's configuration for a pipeline entry: dotted overrides on the preset or on the defaults,
-    initialised by constant velocity from its own estimate."""
+def lo_core_config(kind: str, overrides: dict):
+    """lo_core's configuration for a pipeline entry: dotted overrides on a preset or on the defaults.
+    The reference preset and the defaults are initialised by constant velocity from the estimate;
+    the odometry presets bring their own initialization."""
     from lo_core.config import PipelineConfig
     from lo_core.presets import load_preset
 
-    return PipelineConfig.from_overrides(load_preset(PRESET) if on_preset else {}, {**overrides, **CV_FROM_ESTIMATE})
+    if kind.startswith("lo_core preset "):
+        return PipelineConfig.from_overrides(load_preset(kind.removeprefix("lo_core preset ")), overrides)
+    base = load_preset(PRESET) if kind == "lo_core on the preset" else {}
+    return PipelineConfig.from_overrides(base, {**overrides, **CV_FROM_ESTIMATE})
 
 
 def run_one(task):
@@ -144,7 +148,7 @@ def run_one(task):
 
         make = lambda: KissIcpPipeline(sequence.lidar, deskew=params.get("deskew", False), threads=1)  # noqa: E731
     else:
-        make = lambda: LidarOdometry(lo_core_config(params, kind == "lo_core on the preset"), sequence)  # noqa: E731
+        make = lambda: LidarOdometry(lo_core_config(kind, params), sequence)  # noqa: E731
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
     started = time.perf_counter()
     run = run_odometry(sequence, make(), limit=scans)
