@@ -65,6 +65,7 @@ SPECS: list[SimulationSpec] = [
 # ---------------------------------------------------------------------------- held out
 # Worlds, motions and seeds that no default was chosen on: lo_core's defaults are fixed on the
 # twins above, then reported on these (docs/benchmarks.md, "Held-out worlds"). Do not tune on them.
+# Seeds 201-204 were looked at while lo_core was being fixed (issue 13's notes); these are new.
 
 VILLAGE = WorldStyle(
     "village", slope=0.02, hill_amplitude=1.2, hill_wavelength=(40.0, 90.0), rough_amplitude=0.05,
@@ -86,13 +87,13 @@ PARKING_CAR = MotionStyle("vehicle", speed=3.0, loop_radius=25.0, height=1.7, ti
 HIGHWAY_CAR = MotionStyle("vehicle", speed=20.0, loop_radius=450.0, height=1.8, tilt=0.006, tilt_hz=0.4)
 
 HELDOUT_SPECS: list[SimulationSpec] = [
-    SimulationSpec("village_car_os1_64", "os1_64", "tactical", VILLAGE, VILLAGE_CAR, FULL_SECONDS, 201,
+    SimulationSpec("village_car_os1_64", "os1_64", "tactical", VILLAGE, VILLAGE_CAR, FULL_SECONDS, 301,
                    description="car at 6 m/s through a hilly village of gabled houses, fences and trees, OS1-64"),
-    SimulationSpec("village_walk_os0_128", "os0_128", "consumer", VILLAGE, VILLAGE_WALK, FULL_SECONDS, 202,
+    SimulationSpec("village_walk_os0_128", "os0_128", "consumer", VILLAGE, VILLAGE_WALK, FULL_SECONDS, 302,
                    description="brisk handheld walk through a hilly village, OS0-128"),
-    SimulationSpec("parking_lot_car_xt32", "pandar_xt32", "consumer", PARKING_LOT, PARKING_CAR, FULL_SECONDS, 203,
+    SimulationSpec("parking_lot_car_xt32", "pandar_xt32", "consumer", PARKING_LOT, PARKING_CAR, FULL_SECONDS, 303,
                    description="car circling a flat parking lot of parked rows and lamp posts, PandarXT-32"),
-    SimulationSpec("highway_car_os2_128", "os2_128", "tactical", HIGHWAY, HIGHWAY_CAR, FULL_SECONDS, 204,
+    SimulationSpec("highway_car_os2_128", "os2_128", "tactical", HIGHWAY, HIGHWAY_CAR, FULL_SECONDS, 304,
                    description="car at 20 m/s (2 m per scan) on a motorway with guard rails and noise barriers, OS2-128"),
 ]
 
