@@ -102,7 +102,10 @@ def run_odometry(
         if world_T_first is None:
             # Anchor the estimate at the ground truth of the first pose, as evaluation aligns it anyway;
             # without ground truth, the world is the first scan's IMU frame.
-            world_T_first_lidar = sequence.imu_T_lidar if gt_lidar is None else gt_lidar.interpolate(np.array([stamp]))[0]
+            if gt_lidar is None:
+                world_T_first_lidar = sequence.imu_T_lidar
+            else:
+                world_T_first_lidar = gt_lidar.interpolate(np.array([stamp]))[0]
             world_T_first = world_T_first_lidar @ np.linalg.inv(pose)
         stamps.append(stamp)
         poses.append(world_T_first @ pose @ sequence.lidar_T_imu)

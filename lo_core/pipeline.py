@@ -81,12 +81,12 @@ class LidarOdometry:
         """The ground-truth LiDAR motion over the ``seconds`` ending at ``end_ns`` (the paper's CV oracle)."""
         return ground_truth_guess(self._gt_at(end_ns - int(round(seconds * NS_PER_S))), self._gt_at(end_ns))
 
-    def _imu_start(self, section, lidar_pose_first: np.ndarray, stamp_ns: int, until_ns: int):
-        """Where IMU integration starts (ground truth or the estimate) and the velocity and biases
-        it takes (the ground-truth graph's, or the window's predicted to ``until_ns``); None
-        while the window has too few poses."""
+    def _imu_start(self, section, lidar_pose_first: np.ndarray, stamp_ns: int):
+        """Where IMU integration from ``stamp_ns`` starts (ground truth or the estimate) and the
+        velocity and biases it takes (the ground-truth graph's, or the window's predicted to the
+        stamp); None while the window has too few poses."""
         if section.imu_states == "odometry_window":
-            states = self._window.states_until(until_ns)
+            states = self._window.states_until(stamp_ns)
             if states is None:
                 return None
             return lidar_pose_first @ self.lidar_T_imu, states
@@ -106,7 +106,7 @@ class LidarOdometry:
                 return self._gt_step(self._stamp_ns, dt)
             return constant_velocity_guess(self._step, self._step_dt, dt)
         if method == "imu":
-            start = self._imu_start(init, self._pose, self._stamp_ns, self._stamp_ns)
+            start = self._imu_start(init, self._pose, self._stamp_ns)
             if start is None:  # the window is not solved yet: what a pipeline without IMU would do
                 return constant_velocity_guess(self._step, self._step_dt, dt)
             world_T_imu, states = start
@@ -119,7 +119,7 @@ class LidarOdometry:
         if d.method == "none":
             return scan.points
         sweep = self.lidar.sweep_seconds
-        start = self._imu_start(d, guess_pose, scan.stamp_ns, scan.stamp_ns) if d.method == "imu" else None
+        start = self._imu_start(d, guess_pose, scan.stamp_ns) if d.method == "imu" else None
         if d.method == "constant_velocity" or (d.method == "imu" and start is None):
             # (an IMU window not solved yet falls back on the estimated step, as initialization does)
             if d.velocity_source == "ground_truth":
@@ -196,8 +196,6 @@ class LidarOdometry:
         report.correspondences = result.correspondences
         if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
             return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
-        if not np.isfinite(result.pose).all():
-            return self._fail(scan, guess_pose, report, "registration gave a non-finite pose")
         d = self.config.dewarp
         if d.method == "constant_velocity" and d.velocity_source == "estimate":
             for _ in range(d.refinements):
