@@ -13,6 +13,7 @@ from lo_core.config import PipelineConfig
 from lo_core.presets import load_preset, merged, preset_names
 from lo_core.run import PIPELINES, NeedsGroundTruth, RunSpec, check_oracles, run_and_write
 from lo_core.sequence import Sequence
+from lo_core.simulator.sensors import LIDARS
 from lo_core.sources import open_source, source_errors
 
 
@@ -65,7 +66,7 @@ def odometry(
     out: Path = typer.Option(..., "--out", help="Trajectory file to write (evalio CSV)."),
     pipeline: str = typer.Option("lo_core", help=f"One of: {', '.join(PIPELINES)}."),
     preset: str = typer.Option(None, "--preset", help=f"A named lo_core configuration: {', '.join(preset_names())}; "
-                               "'odometry' uses no ground truth."),
+                               "'odometry' and 'odometry_imu' read no ground truth."),
     config: Path = typer.Option(None, "--config", help="YAML/JSON file with a (partial) lo_core configuration "
                                 "(over --preset)."),
     set_: list[str] = typer.Option([], "--set", help="Override a configuration field: key=value (repeatable)."),
@@ -84,10 +85,10 @@ def odometry(
     lidar_rows: int = typer.Option(None, "--lidar-rows", min=1, max=1024, help="Bag or folder of scans without a "
                                    "ring field: the number of beams (rings then come from elevation angles)."),
     sensor: str = typer.Option(None, "--sensor", help="Bag or folder of scans: the sensor's rows, columns, ranges "
-                               "and rate from a preset: os0_128, os1_64, os1_128, os2_128, pandar_qt64, "
-                               "pandar_xt32, vlp16."),
+                               f"and rate from a preset: {', '.join(sorted(LIDARS))}."),
 ) -> None:
-    """Estimate a trajectory and write it in the ground truth's body frame at scan stamps."""
+    """Estimate a trajectory and write it in the ground truth's body frame at scan stamps
+    (without ground truth: in the first scan's IMU frame, metrics skipped)."""
     if pipeline not in PIPELINES:
         fail(f"--pipeline must be one of {', '.join(PIPELINES)}, not {pipeline!r}")
     if stamp_at not in (None, "start", "end"):
