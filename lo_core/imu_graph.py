@@ -79,6 +79,19 @@ def zero_order_hold_segments(imu: ImuMeasurements, start_ns: int, end_ns: int):
     return out
 
 
+def preintegration_params(noise: ImuNoise, gravity: np.ndarray):
+    """gtsam's preintegration parameters for an IMU of this noise, under ``gravity`` (world frame)."""
+    import gtsam
+
+    params = gtsam.PreintegrationCombinedParams(np.asarray(gravity, dtype=np.float64))
+    params.setGyroscopeCovariance(noise.gyro_noise**2 * np.eye(3))
+    params.setAccelerometerCovariance(noise.accel_noise**2 * np.eye(3))
+    params.setIntegrationCovariance(1e-8 * np.eye(3))
+    params.setBiasOmegaCovariance(noise.gyro_bias_walk**2 * np.eye(3))
+    params.setBiasAccCovariance(noise.accel_bias_walk**2 * np.eye(3))
+    return params
+
+
 def solve_imu_graph(
     ground_truth: Trajectory,
     imu: ImuMeasurements,
@@ -93,12 +106,7 @@ def solve_imu_graph(
     from gtsam.symbol_shorthand import B, V, X
 
     g_world = estimate_gravity(ground_truth, imu) if gravity is None else np.asarray(gravity, float)
-    params = gtsam.PreintegrationCombinedParams(g_world)
-    params.setGyroscopeCovariance(noise.gyro_noise**2 * np.eye(3))
-    params.setAccelerometerCovariance(noise.accel_noise**2 * np.eye(3))
-    params.setIntegrationCovariance(1e-8 * np.eye(3))
-    params.setBiasOmegaCovariance(noise.gyro_bias_walk**2 * np.eye(3))
-    params.setBiasAccCovariance(noise.accel_bias_walk**2 * np.eye(3))
+    params = preintegration_params(noise, g_world)
 
     stamps = ground_truth.stamps_ns
     poses = ground_truth.poses

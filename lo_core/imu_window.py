@@ -22,7 +22,7 @@ from collections import deque
 
 import numpy as np
 
-from lo_core.imu_graph import ImuStates, estimate_gravity, zero_order_hold_segments
+from lo_core.imu_graph import ImuStates, estimate_gravity, preintegration_params, zero_order_hold_segments
 from lo_core.types import ImuMeasurements, ImuNoise, Trajectory
 
 #: odometry poses are good to about this much relative to each other within a window
@@ -41,7 +41,6 @@ class ImuWindow:
 
         self.imu = imu
         self.noise = noise
-        self.window = window
         self.gravity_seconds = gravity_seconds
         self._stamps: deque[int] = deque(maxlen=window)
         # preintegrated IMU between consecutive window poses, kept while gravity stays the same
@@ -49,26 +48,15 @@ class ImuWindow:
         self._poses: deque[np.ndarray] = deque(maxlen=window)
         self._history: list[tuple[int, np.ndarray]] = []  # every pose of the gravity span
         self._gravity: np.ndarray | None = None
+        self._params = None  # gtsam preintegration parameters under that gravity
         self._gravity_final = False
         self._bias = gtsam.imuBias.ConstantBias()
         self._latest = None  # (stamp, gtsam.NavState) of the newest solved pose
 
-    def _params(self, gravity: np.ndarray):
+    def _preintegrate(self, start_ns: int, end_ns: int):
         import gtsam
 
-        q = self.noise
-        params = gtsam.PreintegrationCombinedParams(gravity)
-        params.setGyroscopeCovariance(q.gyro_noise**2 * np.eye(3))
-        params.setAccelerometerCovariance(q.accel_noise**2 * np.eye(3))
-        params.setIntegrationCovariance(1e-8 * np.eye(3))
-        params.setBiasOmegaCovariance(q.gyro_bias_walk**2 * np.eye(3))
-        params.setBiasAccCovariance(q.accel_bias_walk**2 * np.eye(3))
-        return params
-
-    def _preintegrate(self, params, start_ns: int, end_ns: int):
-        import gtsam
-
-        pim = gtsam.PreintegratedCombinedMeasurements(params, self._bias)
+        pim = gtsam.PreintegratedCombinedMeasurements(self._params, self._bias)
         for k, dt in zero_order_hold_segments(self.imu, start_ns, end_ns):
             pim.integrateMeasurement(self.imu.accel[k], self.imu.gyro[k], dt)
         return pim
@@ -79,6 +67,7 @@ class ImuWindow:
         stamps = np.array([s for s, _ in self._history], dtype=np.int64)
         poses = np.array([p for _, p in self._history])
         self._gravity = estimate_gravity(Trajectory(stamps, poses), self.imu, seconds=self.gravity_seconds)
+        self._params = preintegration_params(self.noise, self._gravity)
         self._factors.clear()
         if (stamps[-1] - stamps[0]) / 1e9 >= self.gravity_seconds:
             self._gravity_final = True
@@ -90,7 +79,7 @@ class ImuWindow:
         from gtsam.symbol_shorthand import B, V, X
 
         if self._stamps and self._gravity is not None:
-            self._factors.append(self._preintegrate(self._params(self._gravity), self._stamps[-1], int(stamp_ns)))
+            self._factors.append(self._preintegrate(self._stamps[-1], int(stamp_ns)))
         self._stamps.append(int(stamp_ns))
         self._poses.append(np.asarray(world_T_imu, dtype=np.float64))
         if not self._gravity_final:
@@ -99,7 +88,6 @@ class ImuWindow:
         if self._gravity is None and (stamp_ns - self._history[0][0]) / 1e9 < MIN_SECONDS:
             return
         self._update_gravity()
-        params = self._params(self._gravity)
         stamps, poses = list(self._stamps), list(self._poses)
         seconds = (np.array(stamps) - stamps[0]) / 1e9
         velocity_guess = np.gradient(np.array([p[:3, 3] for p in poses]), seconds, axis=0)
@@ -118,7 +106,7 @@ class ImuWindow:
             values.insert(B(i), self._bias)
         while len(self._factors) < n - 1:  # after a gravity update: preintegrate the window again
             i = n - 2 - len(self._factors)
-            self._factors.appendleft(self._preintegrate(params, stamps[i], stamps[i + 1]))
+            self._factors.appendleft(self._preintegrate(stamps[i], stamps[i + 1]))
         for i, pim in enumerate(self._factors):
             graph.add(gtsam.CombinedImuFactor(X(i), V(i), X(i + 1), V(i + 1), B(i), B(i + 1), pim))
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
@@ -133,7 +121,7 @@ class ImuWindow:
         if self._latest is None:
             return None
         start_ns, state = self._latest
-        predicted = self._preintegrate(self._params(self._gravity), start_ns, int(stamp_ns)).predict(state, self._bias)
+        predicted = self._preintegrate(start_ns, int(stamp_ns)).predict(state, self._bias)
         return ImuStates(
             stamps_ns=np.array([start_ns, max(int(stamp_ns), start_ns)], dtype=np.int64),
             velocities=np.array([state.velocity(), predicted.velocity()]),
