@@ -149,3 +149,29 @@ def test_concurrent_submissions_make_one_set_of_runs(postgres_url):
         assert s.scalar(select(func.count()).select_from(Experiment)) == 4
     assert sorted(len(r.to_enqueue) for r in results)[-1] <= 40
     assert sum(len(r.to_enqueue) for r in results) == 40  # every run is enqueued by exactly one submitter
+
+
+def test_a_run_on_data_without_ground_truth_is_recorded_with_no_metrics(tmp_path):
+    """Trajectory and scan table kept, metrics empty: a run without ground truth, not a failure."""
+    import shutil
+    from pathlib import Path
+
+    from lo_core.config import PipelineConfig
+    from lo_core.presets import load_preset
+    from lo_core.run import NeedsGroundTruth, RunSpec
+    from lo_core.sources.scan_folder import ScanFolderSequence
+    from service.jobs import result_record
+
+    data = Path(__file__).parent / "data" / "small_gicp"
+    for k, name in enumerate(["target.ply", "source.ply"]):
+        shutil.copy(data / name, tmp_path / f"{k:06d}.ply")
+    (tmp_path / "times.txt").write_text("0.0\n0.1\n")
+    sequence = ScanFolderSequence(tmp_path)
+    with pytest.raises(NeedsGroundTruth, match="initialization.method = ground_truth"):
+        run_and_write(sequence, RunSpec())  # the default configuration's oracle, refused before any work
+    config = PipelineConfig.from_overrides(load_preset("odometry"), {"dewarp.method": "none"})
+    odometry, metrics = run_and_write(sequence, RunSpec(config=config))
+    assert metrics is None
+    record = result_record(odometry, sequence)
+    assert record["metrics"] == {} and record["scans"] == 2 and record["failed_scans"] == 0
+    assert len(unpack_arrays(record["trajectory"])["stamps_ns"]) == 2

@@ -77,3 +77,20 @@ def test_a_cloud_without_distinct_beams_asks_for_the_beam_count_and_runs_with_it
         open_source(tmp_path, lidar_rows=16, sensor="vlp16")
     with pytest.raises(SourceError, match="not a sensor preset; presets: os0_128"):
         open_source(tmp_path, sensor="hdl64")
+
+
+def test_lobench_odometry_on_real_scans_without_ground_truth(pair_folder, tmp_path):
+    from typer.testing import CliRunner
+
+    from lo_core.cli import app
+    from lo_core.trajectory_files import read_trajectory
+
+    out = tmp_path / "traj.csv"
+    # the pair is not a recording (0.5 m apart, already deskewed): no dewarping
+    result = CliRunner().invoke(app, ["odometry", str(pair_folder), "--out", str(out), "--preset", "odometry",
+                                      "--set", "dewarp.method=none"])
+    assert result.exit_code == 0, result.output
+    assert "no ground truth: metrics skipped" in result.output
+    poses = read_trajectory(out).poses  # world_T_imu; imu_T_lidar is the identity for a folder
+    error = se3_log(np.linalg.inv(np.loadtxt(DATA / "T_target_source.txt")) @ poses[1])
+    assert np.linalg.norm(error[:3]) < 0.05
