@@ -213,7 +213,7 @@ def build_world(style: WorldStyle, path_xy: np.ndarray, seed: int, max_range: fl
     if style.kind == "village":
         boxes += _village_houses(rng, placer, style, per100, ground)
     elif style.kind == "parking_lot":
-        boxes += _parked_rows(rng, placer, path_xy, style, ground)
+        boxes += _parked_rows(rng, placer, style, ground)
         cylinders += _lamp_posts(rng, placer, path_xy, style, ground)
     elif style.kind == "highway":
         boxes += _roadside(rng, path_xy, c, ground)
@@ -352,7 +352,7 @@ def _village_houses(rng, placer, style, per100, ground):
     return out
 
 
-def _parked_rows(rng, placer, path_xy, style, ground):
+def _parked_rows(rng, placer, style, ground):
     """Rows of parked cars on a lattice of bays (2.6 m wide, 5.2 m deep), aisles between row pairs."""
     out = []
     heading = rng.uniform(0, np.pi)
@@ -361,7 +361,7 @@ def _parked_rows(rng, placer, path_xy, style, ground):
     centre = 0.5 * (lo + hi)
     span = float(np.max(hi - lo))
     for u in np.arange(-span / 2, span / 2, 2.6):
-        for row in np.arange(-span / 2, span / 2, 17.0):  # two rows of bays, then an 6.6 m aisle
+        for row in np.arange(-span / 2, span / 2, 17.0):  # two rows of bays, then a 6.6 m aisle
             for v in (row, row + 5.2):
                 if rng.uniform() > 0.7:
                     continue  # an empty bay
@@ -378,8 +378,9 @@ def _parked_rows(rng, placer, path_xy, style, ground):
 
 
 def _lamp_posts(rng, placer, path_xy, style, ground):
+    """One lamp post per 400 m^2 of the path's bounding box, wherever the placer finds room."""
     out = []
-    for _ in range(int(len(path_xy) and np.ptp(path_xy, axis=0).prod() / 400.0)):
+    for _ in range(int(np.ptp(path_xy, axis=0).prod() / 400.0)):
         xy = placer.sample(0.3, style.corridor + 0.5, style.band)
         if xy is not None:
             z = ground(*xy)
