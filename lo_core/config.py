@@ -216,8 +216,9 @@ class DewarpConfig(_Strict):
     # next two with opposite signs (the target was dewarped with the older error): a mode that
     # alternates and never decays. Dewarping again with the scan's own estimated step and
     # registering again damps it (docs/benchmarks.md, "Constant-velocity dewarping").
-    refinements: int = Field(1, ge=0, le=5, description="with constant velocity from the estimate: dewarp "
-                             "again with this scan's own estimated step, and register again, this many times")
+    refinements: int = Field(1, ge=0, le=5, description="with constant velocity from the estimate (and while an "
+                             "IMU window is not solved yet): dewarp again with this scan's own estimated step, and "
+                             "register again, this many times")
 
 
 class InitializationConfig(_Strict):

@@ -114,25 +114,27 @@ class LidarOdometry:
                              init.imu_integration)
         raise ValueError(f"unknown initialization {method!r}")
 
-    def dewarp(self, scan: Scan, guess_pose: np.ndarray) -> np.ndarray:
+    def dewarp(self, scan: Scan, guess_pose: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The dewarped points, and whether they were dewarped with the odometry's own last step
+        (then a refinement may dewarp them again with this scan's own step)."""
         d = self.config.dewarp
         if d.method == "none":
-            return scan.points
+            return scan.points, False
         sweep = self.lidar.sweep_seconds
         start = self._imu_start(d, guess_pose, scan.stamp_ns) if d.method == "imu" else None
         if d.method == "constant_velocity" or (d.method == "imu" and start is None):
             # (an IMU window not solved yet falls back on the estimated step, as initialization does)
             if d.velocity_source == "ground_truth":
                 step, dt = self._gt_step(scan.stamp_ns, sweep), sweep
-            elif self._step is not None:
-                step, dt = self._step, self._step_dt
-            else:
-                return scan.points
-            return dewarp_constant_velocity(scan.points, scan.t, twist_of_step(step, dt), sweep)
+                return dewarp_constant_velocity(scan.points, scan.t, twist_of_step(step, dt), sweep), False
+            if self._step is None:
+                return scan.points, True
+            twist = twist_of_step(self._step, self._step_dt)
+            return dewarp_constant_velocity(scan.points, scan.t, twist, sweep), True
         end_ns = scan.stamp_ns + int(round(sweep * NS_PER_S))
         times, relative = imu_lidar_motion(start[0], scan.stamp_ns, end_ns, self._imu, start[1], self.imu_T_lidar,
                                            d.imu_integration)
-        return dewarp_with_poses(scan.points, scan.t, times, relative, sweep)
+        return dewarp_with_poses(scan.points, scan.t, times, relative, sweep), False
 
     def features(self, scan: Scan, points: np.ndarray) -> FeatureCloud:
         f, p, r = self.config.features, self.config.preprocess, self.config.registration
@@ -181,7 +183,7 @@ class LidarOdometry:
                            col=scan.col[finite], intensity=scan.intensity[finite])
 
         t = time.perf_counter()
-        points = self.dewarp(scan, guess_pose)
+        points, with_own_step = self.dewarp(scan, guess_pose)
         stages["dewarp"] = time.perf_counter() - t
         t = time.perf_counter()
         cloud = self.features(scan, points)
@@ -196,9 +198,8 @@ class LidarOdometry:
         report.correspondences = result.correspondences
         if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
             return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
-        d = self.config.dewarp
-        if d.method == "constant_velocity" and d.velocity_source == "estimate":
-            for _ in range(d.refinements):
+        if with_own_step:
+            for _ in range(self.config.dewarp.refinements):
                 refined = self._refine_with_own_motion(scan, result, stages)
                 if refined is None:
                     break

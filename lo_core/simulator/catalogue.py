@@ -9,6 +9,7 @@ motions and seeds kept out of every choice of defaults, to report on.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 from lo_core.simulator.motion import MotionStyle
@@ -97,6 +98,11 @@ HELDOUT_SPECS: list[SimulationSpec] = [
                    description="car at 20 m/s (2 m per scan) on a motorway with guard rails and noise barriers, OS2-128"),
 ]
 
+# The same worlds and motions with other seeds: ``heldout`` (301-304) was reported once, after the
+# defaults were fixed; ``heldout_dev`` (201-204) is what was looked at while fixing lo_core, for
+# diagnosis; ``heldout_fresh`` (401-404) is for reporting changes made after ``heldout`` was seen.
+HELDOUT_GROUPS = {"heldout": 0, "heldout_dev": -100, "heldout_fresh": 100}
+
 
 def synthetic_sequences() -> dict[str, partial]:
     """Catalogue provider: full sequences and their short slices."""
@@ -106,9 +112,11 @@ def synthetic_sequences() -> dict[str, partial]:
         entries[f"synthetic_short/{spec.name}"] = partial(
             SimulatedSequence, spec.with_duration(SHORT_SECONDS), "synthetic_short"
         )
-    for spec in HELDOUT_SPECS:
-        entries[f"heldout/{spec.name}"] = partial(SimulatedSequence, spec, "heldout")
-        entries[f"heldout_short/{spec.name}"] = partial(
-            SimulatedSequence, spec.with_duration(HELDOUT_SHORT_SECONDS), "heldout_short"
-        )
+    for group, seed_offset in HELDOUT_GROUPS.items():
+        for spec in HELDOUT_SPECS:
+            spec = replace(spec, seed=spec.seed + seed_offset)
+            entries[f"{group}/{spec.name}"] = partial(SimulatedSequence, spec, group)
+            entries[f"{group}_short/{spec.name}"] = partial(
+                SimulatedSequence, spec.with_duration(HELDOUT_SHORT_SECONDS), f"{group}_short"
+            )
     return entries
