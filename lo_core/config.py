@@ -35,6 +35,13 @@ class DewarpMethod(str, Enum):
     imu = "imu"
 
 
+class FirstStep(str, Enum):
+    """The guess before any step has been estimated (lo_core/first_step.py)."""
+
+    identity = "identity"
+    correlative_search = "correlative_search"
+
+
 class InitMethod(str, Enum):
     identity = "identity"
     constant_velocity = "constant_velocity"
@@ -230,6 +237,16 @@ class InitializationConfig(_Strict):
     imu_states: ImuStatesSource = Field(ImuStatesSource.ground_truth_graph, description="IMU initialization: "
                                         "velocity and biases from the graph fitted to ground truth, or from the "
                                         "odometry's own poses")
+    # A recording that starts at speed: from identity the first registration can settle near zero
+    # motion in a scene that looks alike along it, and constant velocity repeats that step.
+    first_step: FirstStep = Field(FirstStep.identity, description="constant velocity or IMU from the estimate, "
+                                  "before a step is estimated: identity, or a correlative search over motions")
+    first_step_reach: float = Field(2.5, gt=0.0, le=10.0, description="m, correlative search: translations "
+                                    "along x and y up to this (2.5 m: 25 m/s at 10 Hz)")
+    first_step_yaw_reach: float = Field(8.0, gt=0.0, le=45.0, description="deg, correlative search: turns "
+                                        "about z up to this")
+    first_step_min_height: float = Field(-1.0, description="m in the LiDAR frame, correlative search: lower "
+                                         "points (the ground, alike after any shift along it) are left out")
 
     @property
     def effective_method(self) -> str:

@@ -20,6 +20,7 @@ from lo_core import __version__
 from lo_core.config import PipelineConfig
 from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lidar_motion, twist_of_step
 from lo_core.features import extract_features
+from lo_core.first_step import correlative_first_step
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.imu_window import ImuWindow
 from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
@@ -62,6 +63,7 @@ class LidarOdometry:
         self._stamp_ns: int | None = None
         self._step: np.ndarray | None = None  # last estimated step
         self._step_dt = 0.0
+        self._first_points: np.ndarray | None = None  # the first scan's, until a step is estimated
         self._target: FeatureCloud | None = None  # what the next scan registers to, in the frame of ...
         self._target_pose: np.ndarray | None = None  # ... the last registered scan, whose pose this is
         self._registered: deque[tuple[np.ndarray, FeatureCloud]] = deque(maxlen=self._map_scans)  # (pose, features)
@@ -104,15 +106,25 @@ class LidarOdometry:
         if method == "constant_velocity":
             if init.velocity_source == "ground_truth":
                 return self._gt_step(self._stamp_ns, dt)
-            return constant_velocity_guess(self._step, self._step_dt, dt)
+            return self._own_motion_guess(scan, dt)
         if method == "imu":
             start = self._imu_start(init, self._pose, self._stamp_ns)
             if start is None:  # the window is not solved yet: what a pipeline without IMU would do
-                return constant_velocity_guess(self._step, self._step_dt, dt)
+                return self._own_motion_guess(scan, dt)
             world_T_imu, states = start
             return imu_guess(world_T_imu, self._stamp_ns, scan.stamp_ns, self._imu, states, self.imu_T_lidar,
                              init.imu_integration)
         raise ValueError(f"unknown initialization {method!r}")
+
+    def _own_motion_guess(self, scan: Scan, dt: float) -> np.ndarray:
+        """Constant velocity from the estimated step; before there is one, identity or the search."""
+        init = self.config.initialization
+        if self._step is not None:
+            return constant_velocity_guess(self._step, self._step_dt, dt)
+        if init.first_step == "correlative_search" and self._first_points is not None:
+            return correlative_first_step(scan.points, self._first_points, init.first_step_reach,
+                                          np.radians(init.first_step_yaw_reach), init.first_step_min_height)
+        return identity_guess()
 
     def dewarp(self, scan: Scan, guess_pose: np.ndarray) -> tuple[np.ndarray, bool]:
         """The dewarped points, and whether they were dewarped with the odometry's own last step
@@ -189,6 +201,7 @@ class LidarOdometry:
         cloud = self.features(scan, points)
         stages["features"] = time.perf_counter() - t
         if self._target is None:  # the first scan anchors the trajectory
+            self._first_points = scan.points
             return self._advance(scan, guess_pose, cloud), report
 
         t = time.perf_counter()
@@ -233,6 +246,7 @@ class LidarOdometry:
         if self._pose is not None:
             self._step = np.linalg.inv(self._pose) @ pose
             self._step_dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
+            self._first_points = None
         self._pose, self._stamp_ns = pose, scan.stamp_ns
         if self._window is not None and cloud is not None:
             self._window.add(scan.stamp_ns, pose @ self.lidar_T_imu)

@@ -1,12 +1,14 @@
 # lo_core as a real odometry with an IMU: initialization and dewarping integrate the IMU with the
 # velocity and biases of a sliding-window gtsam graph over the odometry's own poses
-# (lo_core/imu_window.py), not the graph fitted to ground truth. Until that window has three
-# poses, initialization repeats the last step and scans are not dewarped.
+# (lo_core/imu_window.py), not the graph fitted to ground truth. Until the window has a second
+# of poses, initialization and dewarping are the preset odometry's: the estimated step (from a
+# correlative search before there is one), refined.
 #   lobench odometry BAG --preset odometry_imu --out traj.csv
 initialization:
   method: imu
   velocity_source: estimate
   imu_states: odometry_window
+  first_step: correlative_search
 dewarp:
   method: imu
   velocity_source: estimate
