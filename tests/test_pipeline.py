@@ -115,6 +115,30 @@ def test_constant_velocity_dewarping_from_the_estimate_does_not_feed_back():
     assert refined < 1.2 * none
 
 
+def test_a_recording_that_starts_at_speed_is_tracked_from_its_first_step():
+    """The motorway at 16-20 m/s: from identity the second scan settled near zero motion (the
+    ground rings and rails look alike after any shift along the road) and constant velocity
+    repeated it (0.8 m travelled of 11 m in 8 scans); the correlative first step finds the motion."""
+    from lo_core.presets import load_preset
+    from lo_core.simulator.catalogue import HELDOUT_GROUPS, HELDOUT_SPECS
+    from lo_core.simulator.source import SimulatedSequence
+
+    motorway = next(s for s in HELDOUT_SPECS if s.name.startswith("highway"))
+    spec = replace(motorway, lidar="os1_64", seed=motorway.seed + HELDOUT_GROUPS["heldout_dev"], duration_s=0.65)
+    seq = SimulatedSequence(spec, "test")
+    config = PipelineConfig.model_validate(load_preset("odometry"))
+    assert config.initialization.first_step == "correlative_search"
+    poses = run_odometry(seq, LidarOdometry(config, seq)).trajectory.poses
+    truth = seq.ground_truth_lidar().interpolate(np.array([s.stamp_ns for s in seq.scans()]))
+    steps = [np.linalg.norm((se3_inverse(a) @ b)[:3, 3]) for a, b in zip(poses, poses[1:])]
+    true_steps = [np.linalg.norm((se3_inverse(a) @ b)[:3, 3]) for a, b in zip(truth, truth[1:])]
+    assert min(true_steps) > 1.5
+    # the registration from the search's guess still slides back part of the way (0.8 m of 1.6 m
+    # here) and the next steps catch up; from identity every step stayed near 0.1 m
+    assert steps[0] > 0.4 * true_steps[0]
+    assert steps[-1] == pytest.approx(true_steps[-1], rel=0.1)
+
+
 def test_a_local_map_of_one_scan_is_scan_to_scan_and_a_larger_one_tracks():
     # whether a map helps is a benchmark question (docs/benchmarks.md), not a property of 15 scans
     seq = rendered(INDOOR, 110)
