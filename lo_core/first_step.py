@@ -73,7 +73,8 @@ def correlative_first_step(points: np.ndarray, previous_points: np.ndarray, reac
                            min_height: float) -> np.ndarray:
     """The guess ``previous_lidar_T_lidar`` (a yaw and a translation) that best overlaps the scans."""
     source = _occupied(points, min_height)
-    source = source[:: max(1, -(-len(source) // MAX_SOURCE_POINTS))]  # evenly, at most MAX_SOURCE_POINTS
+    stride = max(1, -(-len(source) // MAX_SOURCE_POINTS))  # evenly, at most MAX_SOURCE_POINTS
+    source = np.ascontiguousarray(source[::stride])
     target = _occupied(previous_points, min_height)
     guess = np.eye(4)
     if len(source) == 0 or len(target) == 0:
