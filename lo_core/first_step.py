@@ -62,26 +62,26 @@ def candidate_motions(reach: float, yaw_reach: float, resolution: float = RESOLU
                             steps[:, 2] * yaw_resolution])
 
 
-def _occupied(points: np.ndarray, min_height: float) -> np.ndarray:
-    """One point per occupied voxel, of the finite points at or above ``min_height``."""
+def _above(points: np.ndarray, min_height: float) -> np.ndarray:
+    """The finite points at or above ``min_height``."""
     keep = np.isfinite(points).all(axis=1) & (points[:, 2] >= min_height)
-    _, _, starts, sorted_points, _ = build_voxel_index(np.ascontiguousarray(points[keep], dtype=np.float64), VOXEL)
-    return sorted_points[starts[:-1]]
+    return np.ascontiguousarray(points[keep], dtype=np.float64)
 
 
 def correlative_first_step(points: np.ndarray, previous_points: np.ndarray, reach: float, yaw_reach: float,
                            min_height: float) -> np.ndarray:
     """The guess ``previous_lidar_T_lidar`` (a yaw and a translation) that best overlaps the scans."""
-    source = _occupied(points, min_height)
-    stride = max(1, -(-len(source) // MAX_SOURCE_POINTS))  # evenly, at most MAX_SOURCE_POINTS
-    source = np.ascontiguousarray(source[::stride])
-    target = _occupied(previous_points, min_height)
     guess = np.eye(4)
+    source, target = _above(points, min_height), _above(previous_points, min_height)
     if len(source) == 0 or len(target) == 0:
         return guess
+    _, _, starts, sorted_points, _ = build_voxel_index(source, VOXEL)
+    occupied = sorted_points[starts[:-1]]  # one point per occupied voxel
+    stride = max(1, -(-len(occupied) // MAX_SOURCE_POINTS))  # evenly, at most MAX_SOURCE_POINTS
+    occupied = np.ascontiguousarray(occupied[::stride])
     table_keys, table_voxels, _, _, _ = build_voxel_index(target, VOXEL)
     candidates = candidate_motions(reach, yaw_reach)
-    counts = voxel_overlap_counts(source, table_keys, table_voxels, VOXEL, candidates)
+    counts = voxel_overlap_counts(occupied, table_keys, table_voxels, VOXEL, candidates)
     x, y, z, yaw = candidates[int(np.argmax(counts))]  # argmax takes the first, i.e. smallest, of equals
     c, s = np.cos(yaw), np.sin(yaw)
     guess[:2, :2] = [[c, -s], [s, c]]
