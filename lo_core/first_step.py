@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from lo_core.neighbours import build_voxel_index, hash_lookup, voxel_coordinate, voxel_key
+from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
 
 VOXEL = 0.5  # m: coarse enough that a grid point near the true shift overlaps, fine enough to tell shifts apart
 RESOLUTION = 0.25  # m between candidate translations: half a voxel
@@ -71,10 +72,9 @@ def _above(points: np.ndarray, min_height: float) -> np.ndarray:
 def correlative_first_step(points: np.ndarray, previous_points: np.ndarray, reach: float, yaw_reach: float,
                            min_height: float) -> np.ndarray:
     """The guess ``previous_lidar_T_lidar`` (a yaw and a translation) that best overlaps the scans."""
-    guess = np.eye(4)
     source, target = _above(points, min_height), _above(previous_points, min_height)
     if len(source) == 0 or len(target) == 0:
-        return guess
+        return np.eye(4)
     _, _, starts, sorted_points, _ = build_voxel_index(source, VOXEL)
     occupied = sorted_points[starts[:-1]]  # one point per occupied voxel
     stride = max(1, -(-len(occupied) // MAX_SOURCE_POINTS))  # evenly, at most MAX_SOURCE_POINTS
@@ -83,7 +83,4 @@ def correlative_first_step(points: np.ndarray, previous_points: np.ndarray, reac
     candidates = candidate_motions(reach, yaw_reach)
     counts = voxel_overlap_counts(occupied, table_keys, table_voxels, VOXEL, candidates)
     x, y, z, yaw = candidates[int(np.argmax(counts))]  # argmax takes the first, i.e. smallest, of equals
-    c, s = np.cos(yaw), np.sin(yaw)
-    guess[:2, :2] = [[c, -s], [s, c]]
-    guess[:3, 3] = x, y, z
-    return guess
+    return se3_from_rt(rotation_from_euler_zyx(yaw, 0.0, 0.0), np.array([x, y, z]))

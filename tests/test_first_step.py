@@ -12,6 +12,7 @@ from lo_core.first_step import (
     RESOLUTION, VOXEL, YAW_RESOLUTION, candidate_motions, correlative_first_step, voxel_overlap_counts,
 )
 from lo_core.neighbours import build_voxel_index
+from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
 from lo_core.sources.scan_folder import read_cloud
 
 DATA = Path(__file__).parent / "data" / "small_gicp"
@@ -21,17 +22,14 @@ def overlap_counts_numpy(source, target, voxel, candidates):
     occupied = {tuple(k) for k in np.floor(target / voxel).astype(np.int64)}
     out = []
     for x, y, z, yaw in candidates:
-        c, s = np.cos(yaw), np.sin(yaw)
-        moved = source @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + [x, y, z]
+        moved = source @ rotation_from_euler_zyx(yaw, 0.0, 0.0).T + [x, y, z]
         out.append(sum(tuple(k) in occupied for k in np.floor(moved / voxel).astype(np.int64)))
     return np.array(out)
 
 
 def moved_by(points: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
     """The points seen from a LiDAR at (x, y) turned by yaw: previous_T_current maps them back."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    rotation = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    return (points - [x, y, 0.0]) @ rotation
+    return (points - [x, y, 0.0]) @ rotation_from_euler_zyx(yaw, 0.0, 0.0)
 
 
 def test_overlap_counts_match_numpy():
@@ -61,10 +59,7 @@ def test_a_real_scan_moved_on_the_grid_is_found_exactly(x, y, yaw_deg):
     previous = np.column_stack([fields["x"], fields["y"], fields["z"]]).astype(np.float64)
     current = moved_by(previous, x, y, np.radians(yaw_deg))
     guess = correlative_first_step(current, previous, 2.5, np.radians(8.0), min_height=-100.0)
-    expected = np.eye(4)
-    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
-    expected[:2, :2] = [[c, -s], [s, c]]
-    expected[:2, 3] = x, y
+    expected = se3_from_rt(rotation_from_euler_zyx(np.radians(yaw_deg), 0.0, 0.0), np.array([x, y, 0.0]))
     np.testing.assert_allclose(guess, expected, atol=1e-9)
 
 

@@ -128,8 +128,8 @@ def test_a_recording_that_starts_at_speed_is_tracked_from_its_first_step():
     seq = SimulatedSequence(spec, "test")
     config = PipelineConfig.model_validate(load_preset("odometry"))
     assert config.initialization.first_step == "correlative_search"
-    poses = run_odometry(seq, LidarOdometry(config, seq)).trajectory.poses
-    truth = seq.ground_truth_lidar().interpolate(np.array([s.stamp_ns for s in seq.scans()]))
+    trajectory = run_odometry(seq, LidarOdometry(config, seq)).trajectory
+    poses, truth = trajectory.poses, seq.ground_truth_lidar().interpolate(trajectory.stamps_ns)
     steps = [np.linalg.norm((se3_inverse(a) @ b)[:3, 3]) for a, b in zip(poses, poses[1:])]
     true_steps = [np.linalg.norm((se3_inverse(a) @ b)[:3, 3]) for a, b in zip(truth, truth[1:])]
     assert min(true_steps) > 1.5
