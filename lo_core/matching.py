@@ -37,6 +37,11 @@ from lo_core.registration import (
 )
 from lo_core.se3 import rotation_angle, transform_points
 
+#: When more than this share of a kind's sources found no match within the radius in a round, the next
+#: round searches the target's wide voxels: a source without a match reads every voxel within the
+#: radius, fewer when they are wide (the matches are exact either way)
+WIDE_VOXELS_MISS_FRACTION = 0.1
+
 @dataclass
 class FeatureCloud:
     """One scan's features as matching needs them, with a voxel index per kind."""
@@ -49,15 +54,20 @@ class FeatureCloud:
     raw_rows: dict[str, np.ndarray]  # kind -> scan line of each raw feature point
     index: dict[str, tuple]  # kind -> voxel index of ``anchors``
     voxel: dict[str, float]
+    wide_index: dict[str, tuple]  # kind -> the same anchors indexed at ``wide_voxel`` (the match radius)
+    wide_voxel: dict[str, float]
     raw_index: dict[str, tuple]  # kind -> voxel index of ``raw``, for fits around source points (else empty)
 
 
-def _indexes(anchors: dict[str, np.ndarray], raw: dict[str, np.ndarray], voxel: dict[str, float], index_raw: bool):
-    """Voxel indexes of the target features (``anchors``) and, for fits around source points, of the raw
-    planar and edge points."""
-    index = {kind: build_voxel_index(np.ascontiguousarray(a, dtype=np.float64), voxel[kind]) for kind, a in anchors.items()}
-    raw_index = {kind: build_voxel_index(raw[kind], voxel[kind]) for kind in ("planar", "edge")} if index_raw else {}
-    return index, raw_index
+def _indexes(anchors: dict[str, np.ndarray], raw: dict[str, np.ndarray], voxel: dict[str, float],
+             wide_voxel: dict[str, float], index_raw: bool):
+    """Voxel indexes of the target features (``anchors``), at two voxel sizes, and, for fits around
+    source points, of the raw planar and edge points."""
+    def indexed(clouds, sizes):
+        return {kind: build_voxel_index(np.ascontiguousarray(a, dtype=np.float64), sizes[kind]) for kind, a in clouds.items()}
+
+    raw_index = indexed({kind: raw[kind] for kind in ("planar", "edge")}, voxel) if index_raw else {}
+    return indexed(anchors, voxel), indexed(anchors, wide_voxel), raw_index
 
 
 def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray,
@@ -83,10 +93,13 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
         "point": np.ascontiguousarray(points[f.point_idx], dtype=np.float64),
     }
     rows = np.asarray(rows)
-    # The search is exact for any voxel size; half the radius (at most 1 m) visits
-    # the fewest points on these clouds (measured: 2 m voxels cost 1.7x more).
+    # The search is exact for any voxel size. Half the radius (at most 1 m) is fastest where most
+    # sources find a match (2 m voxels cost 1.4x more on an OS0-128 walk); where many find none
+    # within the radius, each of those reads every voxel around it, and voxels as wide as the radius
+    # are 2x faster (a 32-beam parking lot, half its planar sources unmatched): registration picks.
     voxel = {kind: min(max(0.5 * radius[kind], 0.25), 1.0) for kind in anchors}
-    index, raw_index = _indexes(anchors, raw, voxel, index_raw)
+    wide_voxel = {kind: max(radius[kind], voxel[kind]) for kind in anchors}
+    index, wide_index, raw_index = _indexes(anchors, raw, voxel, wide_voxel, index_raw)
     return FeatureCloud(
         points={k: np.ascontiguousarray(v[0], dtype=np.float64) for k, v in targets.items()},
         vectors={k: np.ascontiguousarray(v[1], dtype=np.float64) for k, v in targets.items()},
@@ -96,6 +109,8 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
         raw_rows={"planar": rows[f.planar_idx], "edge": rows[f.edge_idx], "point": rows[f.point_idx]},
         index=index,
         voxel=voxel,
+        wide_index=wide_index,
+        wide_voxel=wide_voxel,
         raw_index=raw_index,
     )
 
@@ -120,11 +135,12 @@ def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], index_r
     line_offset = [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0) for c in clouds]
     rows = {kind: np.concatenate([c.raw_rows[kind] + sum(line_offset[:i]) for i, c in enumerate(clouds)])
             for kind in clouds[0].raw_rows}
-    index, raw_index = _indexes(anchors, raw, clouds[0].voxel, index_raw)
+    index, wide_index, raw_index = _indexes(anchors, raw, clouds[0].voxel, clouds[0].wide_voxel, index_raw)
     return FeatureCloud(
         points=points, vectors=moved(lambda c: c.vectors, as_vectors=True), anchors=anchors, raw=raw,
         raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals @ T[:3, :3].T for c, T in zip(clouds, map_T_scans)])),
-        raw_rows=rows, index=index, voxel=dict(clouds[0].voxel), raw_index=raw_index,
+        raw_rows=rows, index=index, voxel=dict(clouds[0].voxel), wide_index=wide_index,
+        wide_voxel=dict(clouds[0].wide_voxel), raw_index=raw_index,
     )
 
 
@@ -178,8 +194,11 @@ class Registration:
         pose = initial.copy()
         damping = LM_INITIAL_DAMPING
         status, cost, condition, counts = STATUS_MAX_ITERATIONS, np.nan, np.nan, {}
+        wide: set[str] = set()  # kinds searched on the target's wide voxels (the same matches, faster)
         for iteration in range(1, self.max_iterations + 1):
-            src, tgt, vec, nrm, types, counts = self.associate(pose, source, target)
+            src, tgt, vec, nrm, types, counts = self.associate(pose, source, target, wide)
+            wide = {kind for kind, hits in counts.items()
+                    if hits < (1.0 - WIDE_VOXELS_MISS_FRACTION) * len(source.raw[kind])}
             new_pose, round_status, _, cost, condition, damping, accepted = solve_pose_damped(
                 pose, src, tgt, vec, nrm, types, self.epsilon, self.robust_code, self.robust_scale,
                 self.solver_code, self.inner_iterations, self.rotation_tolerance, self.translation_tolerance,
@@ -200,8 +219,9 @@ class Registration:
                 break
         return MatchResult(pose, status, iteration, cost, condition, counts)
 
-    def associate(self, pose, source: FeatureCloud, target: FeatureCloud):
-        """Correspondence arrays for the solver at the current pose estimate."""
+    def associate(self, pose, source: FeatureCloud, target: FeatureCloud, wide: set[str] = frozenset()):
+        """Correspondence arrays for the solver at the current pose estimate; the kinds in ``wide``
+        are searched on the target's wide voxels."""
         src, tgt, vec, nrm, types, counts = [], [], [], [], [], {}
         for kind in self.use:
             raw = source.raw[kind]
@@ -222,7 +242,9 @@ class Registration:
             if self.fit_at_source_point and kind != "point":
                 hit, on_target, vectors = self._fit_around(kind, moved, target)
             else:
-                idx, _ = nearest_neighbour(*target.index[kind], target.voxel[kind], moved, self.radius[kind])
+                index, voxel = ((target.wide_index[kind], target.wide_voxel[kind]) if kind in wide
+                                else (target.index[kind], target.voxel[kind]))
+                idx, _ = nearest_neighbour(*index, voxel, moved, self.radius[kind])
                 hit = idx >= 0
                 anchors = target.anchors if (kind == "planar" and self.anchor_at_nearest_point) else target.points
                 on_target, vectors = anchors[kind][idx[hit]], target.vectors[kind][idx[hit]]
