@@ -13,7 +13,7 @@ in-plane directions the anchor is the whole difference.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,9 +42,11 @@ from lo_core.se3 import rotation_angle, transform_points
 #: radius, fewer when they are wide (the matches are exact either way)
 WIDE_VOXELS_MISS_FRACTION = 0.1
 
+
 @dataclass
 class FeatureCloud:
-    """One scan's features as matching needs them, with a voxel index per kind."""
+    """One scan's features as matching needs them. Their voxel indexes are built when first searched:
+    most clouds are only ever sources, and a wide index is searched only where many sources miss."""
 
     points: dict[str, np.ndarray]  # kind -> (K, 3) a point on the target plane / line / the point
     vectors: dict[str, np.ndarray]  # kind -> (K, 3) normals / directions (zeros for points)
@@ -52,26 +54,26 @@ class FeatureCloud:
     raw: dict[str, np.ndarray]  # kind -> (K, 3) the feature points themselves (used as sources)
     raw_normals: np.ndarray  # (P, 3) normals of raw planar points, NaN where the fit failed
     raw_rows: dict[str, np.ndarray]  # kind -> scan line of each raw feature point
-    index: dict[str, tuple]  # kind -> voxel index of ``anchors``
-    voxel: dict[str, float]
-    wide_index: dict[str, tuple]  # kind -> the same anchors indexed at ``wide_voxel`` (the match radius)
-    wide_voxel: dict[str, float]
-    raw_index: dict[str, tuple]  # kind -> voxel index of ``raw``, for fits around source points (else empty)
+    voxel: dict[str, float]  # kind -> voxel size of the indexes
+    wide_voxel: dict[str, float]  # kind -> voxel size of the wide index of ``anchors`` (the match radius)
+    _indexes: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def anchor_index(self, kind: str, wide: bool = False) -> tuple[tuple, float]:
+        """The voxel index of ``anchors[kind]`` and its voxel size."""
+        voxel = self.wide_voxel[kind] if wide else self.voxel[kind]
+        return self._index(("anchors", kind, wide), self.anchors[kind], voxel), voxel
+
+    def raw_index(self, kind: str) -> tuple[tuple, float]:
+        """The voxel index of ``raw[kind]`` (for fits around source points) and its voxel size."""
+        return self._index(("raw", kind), self.raw[kind], self.voxel[kind]), self.voxel[kind]
+
+    def _index(self, key: tuple, points: np.ndarray, voxel: float) -> tuple:
+        if key not in self._indexes:
+            self._indexes[key] = build_voxel_index(points, voxel)
+        return self._indexes[key]
 
 
-def _indexes(anchors: dict[str, np.ndarray], raw: dict[str, np.ndarray], voxel: dict[str, float],
-             wide_voxel: dict[str, float], index_raw: bool):
-    """Voxel indexes of the target features (``anchors``), at two voxel sizes, and, for fits around
-    source points, of the raw planar and edge points."""
-    def indexed(clouds, sizes):
-        return {kind: build_voxel_index(np.ascontiguousarray(a, dtype=np.float64), sizes[kind]) for kind, a in clouds.items()}
-
-    raw_index = indexed({kind: raw[kind] for kind in ("planar", "edge")}, voxel) if index_raw else {}
-    return indexed(anchors, voxel), indexed(anchors, wide_voxel), raw_index
-
-
-def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray,
-                  index_raw: bool = False) -> FeatureCloud:
+def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray) -> FeatureCloud:
     planar_ok = f.planar_fit_ok
     edge_ok = f.edge_fit_ok
     targets = {
@@ -99,7 +101,6 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
     # are 2x faster (a 32-beam parking lot, half its planar sources unmatched): registration picks.
     voxel = {kind: min(max(0.5 * radius[kind], 0.25), 1.0) for kind in anchors}
     wide_voxel = {kind: max(radius[kind], voxel[kind]) for kind in anchors}
-    index, wide_index, raw_index = _indexes(anchors, raw, voxel, wide_voxel, index_raw)
     return FeatureCloud(
         points={k: np.ascontiguousarray(v[0], dtype=np.float64) for k, v in targets.items()},
         vectors={k: np.ascontiguousarray(v[1], dtype=np.float64) for k, v in targets.items()},
@@ -107,15 +108,12 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
         raw=raw,
         raw_normals=np.ascontiguousarray(raw_normals, dtype=np.float64),
         raw_rows={"planar": rows[f.planar_idx], "edge": rows[f.edge_idx], "point": rows[f.point_idx]},
-        index=index,
         voxel=voxel,
-        wide_index=wide_index,
         wide_voxel=wide_voxel,
-        raw_index=raw_index,
     )
 
 
-def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], index_raw: bool) -> FeatureCloud:
+def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray]) -> FeatureCloud:
     """Several scans' features as one target, in the frame ``map``: each scan's points moved by its
     ``map_T_scan``, normals and directions rotated, scan lines kept apart (a plane across two scans'
     lines spans two lines)."""
@@ -135,12 +133,10 @@ def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray], index_r
     line_offset = [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0) for c in clouds]
     rows = {kind: np.concatenate([c.raw_rows[kind] + sum(line_offset[:i]) for i, c in enumerate(clouds)])
             for kind in clouds[0].raw_rows}
-    index, wide_index, raw_index = _indexes(anchors, raw, clouds[0].voxel, clouds[0].wide_voxel, index_raw)
     return FeatureCloud(
         points=points, vectors=moved(lambda c: c.vectors, as_vectors=True), anchors=anchors, raw=raw,
         raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals @ T[:3, :3].T for c, T in zip(clouds, map_T_scans)])),
-        raw_rows=rows, index=index, voxel=dict(clouds[0].voxel), wide_index=wide_index,
-        wide_voxel=dict(clouds[0].wide_voxel), raw_index=raw_index,
+        raw_rows=rows, voxel=dict(clouds[0].voxel), wide_voxel=dict(clouds[0].wide_voxel),
     )
 
 
@@ -242,8 +238,7 @@ class Registration:
             if self.fit_at_source_point and kind != "point":
                 hit, on_target, vectors = self._fit_around(kind, moved, target)
             else:
-                index, voxel = ((target.wide_index[kind], target.wide_voxel[kind]) if kind in wide
-                                else (target.index[kind], target.voxel[kind]))
+                index, voxel = target.anchor_index(kind, wide=kind in wide)
                 idx, _ = nearest_neighbour(*index, voxel, moved, self.radius[kind])
                 hit = idx >= 0
                 anchors = target.anchors if (kind == "planar" and self.anchor_at_nearest_point) else target.points
@@ -267,7 +262,8 @@ class Registration:
         or directions) for the matched ones."""
         cloud = target.raw[kind]
         k = self.plane_fit[0] if kind == "planar" else self.line_fit[0]
-        idx, _ = k_nearest(*target.raw_index[kind], target.voxel[kind], moved, k, self.radius[kind])
+        index, voxel = target.raw_index(kind)
+        idx, _ = k_nearest(*index, voxel, moved, k, self.radius[kind])
         table = np.where(idx < 0, len(cloud), idx)  # the fits read cKDTree's "not found"
         if kind == "planar":
             _, min_points, min_lines, max_mean = self.plane_fit

@@ -166,7 +166,7 @@ class LidarOdometry:
         )
         if f.all_points:
             feats = replace(feats, point_idx=np.flatnonzero(feats.valid))
-        return feature_cloud(points, feats, self.registration.radius, scan.row, self.registration.fit_at_source_point)
+        return feature_cloud(points, feats, self.registration.radius, scan.row)
 
     # ------------------------------------------------------------------ one scan
 
@@ -255,6 +255,5 @@ class LidarOdometry:
             self._target, self._target_pose = cloud, pose
             if len(self._registered) > 1:
                 inverse = np.linalg.inv(pose)
-                self._target = local_map([c for _, c in self._registered], [inverse @ p for p, _ in self._registered],
-                                         self.registration.fit_at_source_point)
+                self._target = local_map([c for _, c in self._registered], [inverse @ p for p, _ in self._registered])
         return pose

@@ -159,14 +159,15 @@ def test_local_map_moves_each_scans_features_into_the_map_frame():
     lo = LidarOdometry(config(registration__fit_at="source_point"), seq)
     a, b = (lo.features(s, s.points) for s in seq._scans[:2])
     T = se3_exp(np.r_[1.0, -2.0, 0.5, 0.1, 0.2, -0.3])
-    merged = local_map([a, b], [np.eye(4), T], index_raw=True)
+    merged = local_map([a, b], [np.eye(4), T])
     n = len(a.raw["planar"])
     np.testing.assert_allclose(merged.raw["planar"][:n], a.raw["planar"])
     np.testing.assert_allclose(merged.raw["planar"][n:], b.raw["planar"] @ T[:3, :3].T + T[:3, 3], atol=1e-12)
     k = len(a.vectors["planar"])
     np.testing.assert_allclose(merged.vectors["planar"][k:], b.vectors["planar"] @ T[:3, :3].T, atol=1e-12)
     assert merged.raw_rows["planar"][n:].min() > a.raw_rows["planar"].max()  # the second scan's lines are new lines
-    assert set(merged.raw_index) == {"planar", "edge"}
+    index, _ = merged.raw_index("planar")  # fits around source points search every scan's raw points
+    assert sorted(index[4]) == list(range(len(merged.raw["planar"])))
 
 
 def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():
