@@ -204,6 +204,25 @@ def test_motion_styles_have_the_rates_of_their_platforms():
     assert car_rate < 0.5 and 7.0 < car_speed < 14.0
 
 
+def test_a_walkers_sway_moves_the_body_but_does_not_turn_it():
+    # A walker faces along the path. Heading from the velocity that includes each step's 3 cm of
+    # sideways sway turned the slow backpack twin at 70 deg/s RMS (161 deg/s peak) against the
+    # 7 deg/s of its own yaw sway.
+    from lo_core.simulator.motion import CH_SWAY_X, MotionStyle, motion_state
+
+    style = MotionStyle("handheld", speed=0.7, loop_radius=400.0, height=1.5)  # nearly straight, no yaw or tilt
+    channels = style.channels(np.random.default_rng(3))
+    assert np.abs(channels[CH_SWAY_X, 0, 0]) > 0.0
+    no_terrain = (np.zeros(3), np.zeros((0, 4)), np.zeros((0, 4)))
+    times = np.linspace(0.0, 10.0, 2001)
+    states = [motion_state(t, channels, style.height, *no_terrain) for t in times]
+    yaw_rates = np.array([w[2] for _p, _v, _a, _R, w in states])
+    assert np.abs(yaw_rates).max() < 2.0 * style.speed / style.loop_radius  # the loop's own turn, with its wobble
+    positions = np.array([p for p, *_ in states])
+    smooth = np.array([np.convolve(positions[:, k], np.ones(223) / 223, mode="same") for k in range(2)]).T
+    assert 0.015 < np.abs(positions[300:-300, :2] - smooth[300:-300]).max() < 0.06  # the 3 cm sway is still there
+
+
 def test_imu_frame_differs_from_lidar_frame():
     seq = open_sequence("synthetic_short/campus_handheld_os1_64")
     assert not np.allclose(seq.imu_T_lidar, np.eye(4))

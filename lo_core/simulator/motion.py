@@ -1,10 +1,13 @@
 """Smooth analytic motion, so velocity, acceleration and angular rate are exact.
 
-A motion is six channels, each a sum of sinusoids ``A sin(W t + P)`` (a
-constant is ``W = 0, P = pi/2``): x, y, a z offset, a yaw offset, pitch and
-roll. The body's z follows the terrain at a fixed height plus the z channel;
-its yaw follows the direction of travel plus the yaw channel. The body frame
-is the IMU frame (x forward, z up).
+A motion is eight channels, each a sum of sinusoids ``A sin(W t + P)`` (a
+constant is ``W = 0, P = pi/2``): x, y, a z offset, a yaw offset, pitch, roll,
+and an x/y sway. The body's z follows the terrain at a fixed height plus the z
+channel; its yaw follows the direction of the path (x, y) plus the yaw channel.
+The sway (a walker's side-to-side step) moves the body but does not turn it:
+a walker faces where they are going, not along each step's few centimetres of
+sideways motion, which at walking speed would swing the heading at tens of
+degrees per second. The body frame is the IMU frame (x forward, z up).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from numba import njit
 from lo_core.se3 import rotation_from_euler_zyx
 from lo_core.simulator.terrain import terrain_derivatives
 
-CH_X, CH_Y, CH_Z, CH_YAW, CH_PITCH, CH_ROLL = range(6)
+CH_X, CH_Y, CH_Z, CH_YAW, CH_PITCH, CH_ROLL, CH_SWAY_X, CH_SWAY_Y = range(8)
 GRAVITY = 9.81
 
 
@@ -44,8 +47,12 @@ def motion_state(t, channels, height, plane, hills, rough):
     Returns (position, velocity, acceleration) in the world frame, the rotation
     world_R_body and the angular rate in the body frame.
     """
-    x, dx, ddx = _channel(channels[CH_X], t)
-    y, dy, ddy = _channel(channels[CH_Y], t)
+    path_x, path_dx, path_ddx = _channel(channels[CH_X], t)
+    path_y, path_dy, path_ddy = _channel(channels[CH_Y], t)
+    sway_x, sway_dx, sway_ddx = _channel(channels[CH_SWAY_X], t)
+    sway_y, sway_dy, sway_ddy = _channel(channels[CH_SWAY_Y], t)
+    x, dx, ddx = path_x + sway_x, path_dx + sway_dx, path_ddx + sway_ddx
+    y, dy, ddy = path_y + sway_y, path_dy + sway_dy, path_ddy + sway_ddy
     zo, dzo, ddzo = _channel(channels[CH_Z], t)
     h, hx, hy, hxx, hxy, hyy = terrain_derivatives(plane, hills, rough, x, y)
     z = h + height + zo
@@ -53,9 +60,9 @@ def motion_state(t, channels, height, plane, hills, rough):
     ddz = hxx * dx * dx + 2.0 * hxy * dx * dy + hyy * dy * dy + hx * ddx + hy * ddy + ddzo
 
     yo, dyo, _ = _channel(channels[CH_YAW], t)
-    speed2 = dx * dx + dy * dy
-    yaw = np.arctan2(dy, dx) + yo
-    dyaw = (dx * ddy - dy * ddx) / speed2 + dyo
+    speed2 = path_dx * path_dx + path_dy * path_dy
+    yaw = np.arctan2(path_dy, path_dx) + yo
+    dyaw = (path_dx * path_ddy - path_dy * path_ddx) / speed2 + dyo
     pitch, dpitch, _ = _channel(channels[CH_PITCH], t)
     roll, droll, _ = _channel(channels[CH_ROLL], t)
 
@@ -122,9 +129,9 @@ class MotionStyle:
     bob_hz: float = 0.0
 
     def channels(self, rng: np.random.Generator) -> np.ndarray:
-        """The (6, K, 3) channel table of one motion of this style."""
+        """The (8, K, 3) channel table of one motion of this style."""
         K = 4
-        ch = np.zeros((6, K, 3))
+        ch = np.zeros((8, K, 3))
         w = self.speed / self.loop_radius
         phase = rng.uniform(0, 2 * np.pi)
         ecc = rng.uniform(0.75, 1.0)
@@ -135,10 +142,10 @@ class MotionStyle:
         ch[CH_X, 1] = [wobble, 3 * w, rng.uniform(0, 2 * np.pi)]
         ch[CH_Y, 1] = [wobble, 3 * w, rng.uniform(0, 2 * np.pi)]
         if self.kind == "handheld":
-            # lateral sway at the step rate, and a slower drift
+            # sideways sway at the step rate: it moves the body, the heading follows the path
             step_hz = 0.9
-            ch[CH_X, 2] = [0.03, 2 * np.pi * step_hz, rng.uniform(0, 2 * np.pi)]
-            ch[CH_Y, 2] = [0.03, 2 * np.pi * step_hz, rng.uniform(0, 2 * np.pi)]
+            ch[CH_SWAY_X, 0] = [0.03, 2 * np.pi * step_hz, rng.uniform(0, 2 * np.pi)]
+            ch[CH_SWAY_Y, 0] = [0.03, 2 * np.pi * step_hz, rng.uniform(0, 2 * np.pi)]
         if self.bob:
             ch[CH_Z, 0] = [self.bob, 2 * np.pi * self.bob_hz, rng.uniform(0, 2 * np.pi)]
         if self.yaw_sway:

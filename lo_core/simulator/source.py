@@ -25,7 +25,7 @@ from lo_core.simulator.world import World, WorldStyle, build_world
 from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory, seconds_to_ns
 
 #: Bumped whenever the simulator's output for a given spec changes.
-SIMULATOR_VERSION = 1
+SIMULATOR_VERSION = 2
 START_NS = 1_600_000_000 * 1_000_000_000
 
 
