@@ -16,11 +16,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
+from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from registration import probe_icp_iterations  # noqa: E402  (the same probe as bench/registration.py's)
 
 DEFAULT_SEQUENCES = ["synthetic_short/campus_handheld_os1_64", "synthetic_short/indoor_handheld_xt32",
                      "synthetic_short/campus_backpack_qt64"]
@@ -28,31 +31,15 @@ EDGE = 25  # scans at each end of a run whose medians are compared
 
 
 def run_kiss(sequence, deskew: bool, scans: int) -> dict:
-    from kiss_icp.registration import Registration
-
     from lo_core.kiss_icp_baseline import KissIcpPipeline
     from lo_core.metrics import evaluate
     from lo_core.odometry import run_odometry
 
     pipeline = KissIcpPipeline(sequence.lidar, deskew=deskew, threads=1)
     kiss = pipeline._kiss
-    sigma, icp_s, one_s, map_points = [], [], [], []
+    sigma, map_points = [], []
+    icp_s, one_s = probe_icp_iterations(kiss, threads=1) if not deskew else ([], [])
     process = pipeline.process
-    if not deskew:  # the iteration probe
-        cfg = kiss.config.registration
-        one = Registration(max_num_iterations=1, convergence_criterion=cfg.convergence_criterion, max_num_threads=1)
-        real = kiss.registration.align_points_to_map
-
-        def probed(**kw):
-            t = time.perf_counter()
-            one.align_points_to_map(**kw)
-            one_s.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            out = real(**kw)
-            icp_s.append(time.perf_counter() - t)
-            return out
-
-        kiss.registration.align_points_to_map = probed
 
     def recorded(scan):
         out = process(scan)

@@ -127,27 +127,15 @@ def _instrument_kiss(pipeline) -> dict[str, list[float]]:
     return stages
 
 
-def _kiss_probe(sequence, params, threads, scans) -> dict:
-    """Why kiss-icp is slow here: ICP seconds per scan vs one capped at a single iteration
-    (same map, same guess), giving an iteration estimate; and ICP of the points just registered, again,
-    from the pose just estimated, against the map they were just added to."""
-    import numpy as np
+def probe_icp_iterations(kiss, threads: int) -> tuple[list[float], list[float]]:
+    """Wrap a KissICP's ICP so that each call first runs a 1-iteration ICP from the same guess on
+    the same map; returns the lists it fills with each call's seconds (real ICP, one iteration)."""
     from kiss_icp.registration import Registration
 
-    pipeline = _make_pipeline("kiss_icp", params, sequence, threads)
-    kiss = pipeline._kiss
     cfg = kiss.config.registration
     one = Registration(max_num_iterations=1, convergence_criterion=cfg.convergence_criterion, max_num_threads=threads)
     real = kiss.registration.align_points_to_map
-    full_s, one_s, repeat_s = [], [], []
-    registered = {}
-    voxelize = kiss.voxelize
-
-    def capture(frame):
-        registered["source"], downsampled = voxelize(frame)
-        return registered["source"], downsampled
-
-    kiss.voxelize = capture
+    full_s, one_s = [], []
 
     def probed(**kw):
         t = time.perf_counter()
@@ -159,6 +147,30 @@ def _kiss_probe(sequence, params, threads, scans) -> dict:
         return out
 
     kiss.registration.align_points_to_map = probed
+    return full_s, one_s
+
+
+def _kiss_probe(sequence, params, threads, scans) -> dict:
+    """Why kiss-icp is slow here: ICP seconds per scan vs one capped at a single iteration
+    (same map, same guess), giving an iteration estimate; and ICP of the points just registered, again,
+    from the pose just estimated, against the map they were just added to."""
+    import numpy as np
+
+    pipeline = _make_pipeline("kiss_icp", params, sequence, threads)
+    kiss = pipeline._kiss
+    cfg = kiss.config.registration
+    real = kiss.registration.align_points_to_map
+    full_s, one_s = probe_icp_iterations(kiss, threads)
+    repeat_s = []
+    registered = {}
+    voxelize = kiss.voxelize
+
+    def capture(frame):
+        registered["source"], downsampled = voxelize(frame)
+        return registered["source"], downsampled
+
+    kiss.voxelize = capture
+
     for k, scan in enumerate(sequence.scans(scans)):
         pipeline.process(scan)
         if k >= 1 and k % 10 == 0:  # the same scan again, right after it was registered
