@@ -148,6 +148,7 @@ class MatchResult:
     cost: float
     condition: float
     correspondences: dict[str, int]
+    wide: frozenset[str] = frozenset()  # the kinds the last round would search on wide voxels next
 
 
 @dataclass(frozen=True)
@@ -185,23 +186,24 @@ class Registration:
     def needs_source_normals(self) -> bool:
         return self.planar_residual in (PLANE_TO_PLANE, PSEUDO_PLANE_TO_PLANE)
 
-    def register(self, initial: np.ndarray, source: FeatureCloud, target: FeatureCloud) -> MatchResult:
-        """``target_T_source``, starting from ``initial``."""
+    def register(self, initial: np.ndarray, source: FeatureCloud, target: FeatureCloud,
+                 wide: frozenset[str] = frozenset()) -> MatchResult:
+        """``target_T_source``, starting from ``initial``; the kinds in ``wide`` start on the target's
+        wide voxels (a registration again on the same target passes the last one's ``wide``)."""
         pose = initial.copy()
         damping = LM_INITIAL_DAMPING
         status, cost, condition, counts = STATUS_MAX_ITERATIONS, np.nan, np.nan, {}
-        wide: set[str] = set()  # kinds searched on the target's wide voxels (the same matches, faster)
         for iteration in range(1, self.max_iterations + 1):
             src, tgt, vec, nrm, types, counts = self.associate(pose, source, target, wide)
-            wide = {kind for kind, hits in counts.items()
-                    if hits < (1.0 - WIDE_VOXELS_MISS_FRACTION) * len(source.raw[kind])}
+            wide = frozenset(kind for kind, hits in counts.items()
+                             if hits < (1.0 - WIDE_VOXELS_MISS_FRACTION) * len(source.raw[kind]))
             new_pose, round_status, _, cost, condition, damping, accepted = solve_pose_damped(
                 pose, src, tgt, vec, nrm, types, self.epsilon, self.robust_code, self.robust_scale,
                 self.solver_code, self.inner_iterations, self.rotation_tolerance, self.translation_tolerance,
                 self.min_associations, 1e3, damping,
             )
             if round_status in (STATUS_TOO_FEW_ASSOCIATIONS, STATUS_DIVERGED):
-                return MatchResult(pose, round_status, iteration, cost, condition, counts)
+                return MatchResult(pose, round_status, iteration, cost, condition, counts, wide)
             if accepted == 0:
                 if round_status == STATUS_CONVERGED:  # no downhill step at any damping: a minimum
                     status = STATUS_CONVERGED
@@ -213,9 +215,9 @@ class Registration:
                     and np.linalg.norm(step[:3, 3]) < self.translation_tolerance):
                 status = STATUS_CONVERGED
                 break
-        return MatchResult(pose, status, iteration, cost, condition, counts)
+        return MatchResult(pose, status, iteration, cost, condition, counts, wide)
 
-    def associate(self, pose, source: FeatureCloud, target: FeatureCloud, wide: set[str] = frozenset()):
+    def associate(self, pose, source: FeatureCloud, target: FeatureCloud, wide: frozenset[str] = frozenset()):
         """Correspondence arrays for the solver at the current pose estimate; the kinds in ``wide``
         are searched on the target's wide voxels."""
         src, tgt, vec, nrm, types, counts = [], [], [], [], [], {}

@@ -230,7 +230,7 @@ class LidarOdometry:
         cloud = self.features(scan, points)
         stages["features"] = stages.get("features", 0.0) + time.perf_counter() - t
         t = time.perf_counter()
-        refined = self.registration.register(result.pose, cloud, self._target)
+        refined = self.registration.register(result.pose, cloud, self._target, result.wide)
         stages["registration"] = stages.get("registration", 0.0) + time.perf_counter() - t
         if refined.status not in (0, 1):
             return None  # keep the first estimate

@@ -40,3 +40,11 @@ def test_wide_voxels_find_the_same_matches_as_the_fine_ones(clouds, shift_m):
     assert fine[5] == wide[5]
     if shift_m == 6.0:  # lifted 6 m, most sources now find nothing within the radius: what switches to wide voxels
         assert fine[5]["planar"] < 0.9 * len(source.raw["planar"])
+
+
+def test_a_registration_started_on_wide_voxels_ends_where_one_started_on_fine_ones(clouds):
+    registration, source, target = clouds
+    plain = registration.register(np.eye(4), source, target)
+    started_wide = registration.register(np.eye(4), source, target, frozenset({"planar", "edge", "point"}))
+    np.testing.assert_array_equal(plain.pose, started_wide.pose)
+    assert plain.iterations == started_wide.iterations and plain.correspondences == started_wide.correspondences
