@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import shutil
 from contextlib import contextmanager
 from functools import lru_cache
+from pathlib import Path
 
 # Before anything reads the service's settings: this process's Celery client talks to the
 # Redis database the tests own, never to a user's queue.
@@ -14,6 +16,20 @@ import pytest  # noqa: E402
 
 from lo_core.catalogue import open_sequence  # noqa: E402
 from lo_core.sequence import Sequence  # noqa: E402
+
+
+SMALL_GICP = Path(__file__).parent / "data" / "small_gicp"
+
+
+@pytest.fixture(scope="session")
+def pair_folder(tmp_path_factory) -> Path:
+    """koide3/small_gicp's real 32-beam pair as a folder of scans: target then source, 0.1 s apart,
+    so the second scan's pose is ``T_target_source.txt``. Read only: tests write elsewhere."""
+    folder = tmp_path_factory.mktemp("small_gicp")
+    shutil.copy(SMALL_GICP / "target.ply", folder / "000000.ply")
+    shutil.copy(SMALL_GICP / "source.ply", folder / "000001.ply")
+    (folder / "times.txt").write_text("0.0\n0.1\n")
+    return folder
 
 
 class RenderedSequence(Sequence):

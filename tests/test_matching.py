@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,16 +10,10 @@ from lo_core.pipeline import LidarOdometry
 from lo_core.se3 import se3_from_rt
 from lo_core.sources.scan_folder import ScanFolderSequence
 
-DATA = Path(__file__).parent / "data" / "small_gicp"
-
 
 @pytest.fixture(scope="module")
-def clouds(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("small_gicp")
-    shutil.copy(DATA / "target.ply", folder / "000000.ply")
-    shutil.copy(DATA / "source.ply", folder / "000001.ply")
-    (folder / "times.txt").write_text("0.0\n0.1\n")
-    sequence = ScanFolderSequence(folder)
+def clouds(pair_folder):
+    sequence = ScanFolderSequence(pair_folder)
     odometry = LidarOdometry(PipelineConfig.from_overrides({"initialization": {"method": "identity"}}, {}), sequence)
     target, source = (odometry.features(scan, scan.points) for scan in sequence.scans())
     return odometry.registration, source, target

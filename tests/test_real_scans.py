@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,16 +14,6 @@ from lo_core.sources import SourceError, open_source
 from lo_core.sources.scan_folder import ScanFolderError, ScanFolderSequence
 
 DATA = Path(__file__).parent / "data" / "small_gicp"
-
-
-@pytest.fixture(scope="module")
-def pair_folder(tmp_path_factory) -> Path:
-    """target then source, 0.1 s apart: the second scan's pose is T_target_source."""
-    folder = tmp_path_factory.mktemp("small_gicp")
-    shutil.copy(DATA / "target.ply", folder / "000000.ply")
-    shutil.copy(DATA / "source.ply", folder / "000001.ply")
-    (folder / "times.txt").write_text("0.0\n0.1\n")
-    return folder
 
 
 def registered_pose(sequence, curvature: str) -> np.ndarray:
