@@ -55,14 +55,14 @@ def motion_row(name: str, scans: int) -> dict:
 
 def heading_split(seq, seconds: np.ndarray) -> dict:
     """RMS yaw rate (deg/s) of the path's heading and of the yaw channel, at the scan times."""
-    from lo_core.simulator.motion import CH_X, CH_Y, CH_YAW, _channel
+    from lo_core.simulator.motion import CH_X, CH_Y, CH_YAW, _channel, path_heading
 
     ch = seq.channels
     heading, channel = [], []
     for t in seconds:
         _, dx, ddx = _channel(ch[CH_X], t)
         _, dy, ddy = _channel(ch[CH_Y], t)
-        heading.append((dx * ddy - dy * ddx) / (dx * dx + dy * dy))
+        heading.append(path_heading(dx, dy, ddx, ddy)[1])
         channel.append(_channel(ch[CH_YAW], t)[1])
     rms = lambda v: float(np.degrees(np.sqrt(np.mean(np.square(v)))))  # noqa: E731
     return {"heading_rate_rms_deg_s": rms(heading), "yaw_channel_rate_rms_deg_s": rms(channel)}

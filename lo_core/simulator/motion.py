@@ -41,6 +41,12 @@ def _channel(ch, t):
 
 
 @njit(cache=True)
+def path_heading(dx, dy, ddx, ddy):
+    """Heading of the path (x, y) with these first and second derivatives, and its rate."""
+    return np.arctan2(dy, dx), (dx * ddy - dy * ddx) / (dx * dx + dy * dy)
+
+
+@njit(cache=True)
 def motion_state(t, channels, height, plane, hills, rough):
     """Exact state at time ``t`` (seconds from the start).
 
@@ -60,9 +66,9 @@ def motion_state(t, channels, height, plane, hills, rough):
     ddz = hxx * dx * dx + 2.0 * hxy * dx * dy + hyy * dy * dy + hx * ddx + hy * ddy + ddzo
 
     yo, dyo, _ = _channel(channels[CH_YAW], t)
-    speed2 = path_dx * path_dx + path_dy * path_dy
-    yaw = np.arctan2(path_dy, path_dx) + yo
-    dyaw = (path_dx * path_ddy - path_dy * path_ddx) / speed2 + dyo
+    heading, heading_rate = path_heading(path_dx, path_dy, path_ddx, path_ddy)
+    yaw = heading + yo
+    dyaw = heading_rate + dyo
     pitch, dpitch, _ = _channel(channels[CH_PITCH], t)
     roll, droll, _ = _channel(channels[CH_ROLL], t)
 
