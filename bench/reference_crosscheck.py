@@ -48,6 +48,7 @@ from pathlib import Path
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 
 PRESET = "reference_loam"
 CV_FROM_ESTIMATE = {"initialization.method": "constant_velocity", "initialization.velocity_source": "estimate"}
@@ -130,7 +131,7 @@ def lo_core_config(kind: str, overrides: dict):
 
 def run_one(task):
     """One (sequence, pipeline) in a worker process: poses, step errors, timing, RTE."""
-    name, label, scans = task
+    name, label, scans, settings = task
     from lo_core.catalogue import open_sequence
     from lo_core.evalio_pipeline import EvalioPipeline
     from lo_core.imu_graph import cache_dir
@@ -148,7 +149,7 @@ def run_one(task):
 
         make = lambda: KissIcpPipeline(sequence.lidar, deskew=params.get("deskew", False), threads=1)  # noqa: E731
     else:
-        make = lambda: LidarOdometry(lo_core_config(kind, params), sequence)  # noqa: E731
+        make = lambda: LidarOdometry(lo_core_config(kind, {**params, **settings}), sequence)  # noqa: E731
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
     started = time.perf_counter()
     run = run_odometry(sequence, make(), limit=scans)
@@ -232,7 +233,16 @@ def main(argv=None) -> int:
                         help="also run the preset with each of its fields back at lo_core's default")
     parser.add_argument("--jobs", type=int, default=1, help="processes side by side (timings noisier above 1)")
     parser.add_argument("--json", type=Path, help="also write the rows (and the raw steps) here")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="dotted lo_core settings applied to every lo_core pipeline, e.g. "
+                             "registration.plane_other_lines=1 (values read as YAML)")
     args = parser.parse_args(argv)
+    settings = {}
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep or not field:
+            parser.error(f"--set {item!r}: expected FIELD=VALUE")
+        settings[field] = yaml.safe_load(value)
     try:
         import evalio  # noqa: F401
     except ImportError:
@@ -245,7 +255,7 @@ def main(argv=None) -> int:
         print(f"no sequence matches {' '.join(args.sequences)}", file=sys.stderr)
         return 2
     labels = list(args.pipelines) + (list(reverted_pipelines()) if args.one_at_a_time else [])
-    tasks = [(n, p, args.scans) for n in names for p in labels]
+    tasks = [(n, p, args.scans, settings) for n in names for p in labels]
     started = time.perf_counter()
     results = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -256,7 +266,8 @@ def main(argv=None) -> int:
     rows = summarise(results)
     print(markdown(rows))
     print(f"\n{len(names)} sequences x {len(labels)} pipelines, {args.scans} scans, "
-          f"{time.perf_counter() - started:.0f} s, {args.jobs} job(s)")
+          f"{time.perf_counter() - started:.0f} s, {args.jobs} job(s)"
+          + (f", lo_core with {' '.join(args.set)}" if args.set else ""))
     if LIKE_FOR_LIKE in labels and REFERENCE in labels:
         misses = verdict(rows)
         print(f"{LIKE_FOR_LIKE} within 15% of loam s2s on every sequence" if not misses

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from enum import Enum
 from typing import Any
 
@@ -200,6 +201,12 @@ class RegistrationConfig(_Strict):
     plane_neighbours: int = Field(5, ge=3, le=50, description="nearest planar points a plane is fitted to")
     plane_min_points: int = Field(5, ge=3, le=50, description="of those, found within plane_radius (reference: 4)")
     plane_min_lines: int = Field(2, ge=1, le=10, description="scan lines a plane's points must span")
+    # A sparse LiDAR's far ground ring: a point's nearest planar points all lie on its own line, so
+    # its plane fails the lines test and nothing holds z and pitch (docs/benchmarks.md, the 32-beam
+    # parking lot). Zhang and Singh's LOAM takes a plane's third point from the next scan line.
+    plane_other_lines: int = Field(0, ge=0, le=10, description="of the plane_neighbours, at least this many "
+                                   "are the nearest planar points on other scan lines than the feature's "
+                                   "(0: the nearest only, as the reference)")
     plane_max_mean_distance: float = Field(0.1, gt=0.0, description="m, mean point-to-plane distance of a fit")
     edge_neighbours: int = Field(5, ge=2, le=50, description="nearest edge points a line is fitted to")
     edge_min_points: int = Field(3, ge=2, le=50, description="of those, found within edge_radius")
@@ -210,6 +217,18 @@ class RegistrationConfig(_Strict):
     def _algebraic_fits_at_source_points(self) -> RegistrationConfig:
         if self.plane_fit == "algebraic" and self.fit_at != "source_point":
             raise ValueError("plane_fit 'algebraic' fits around source points: set fit_at to 'source_point'")
+        return self
+
+    @model_validator(mode="after")
+    def _other_lines_among_the_neighbours(self) -> RegistrationConfig:
+        if self.plane_other_lines >= self.plane_neighbours:
+            raise ValueError(f"plane_other_lines ({self.plane_other_lines}) must be below plane_neighbours "
+                             f"({self.plane_neighbours}): the feature itself is the nearest")
+        if self.plane_other_lines and self.fit_at == "source_point":
+            raise ValueError("plane_other_lines applies to planes fitted at target features: set fit_at to "
+                             "'target_feature' or plane_other_lines to 0")
+        if self.plane_other_lines and not math.isfinite(self.plane_radius):
+            raise ValueError("plane_other_lines needs a finite plane_radius")
         return self
 
 

@@ -841,28 +841,12 @@ def _mean_and_scatter_into(cloud, members, count, centroid, scatter):
     scatter[2, 2] = s22 / count
 
 
-@njit(cache=True, parallel=True)
-def self_k_nearest(cloud, k, radius):
-    """For every point of ``cloud``, its ``k`` nearest points of ``cloud``
-    (itself included) closer than ``radius``: ``cKDTree(cloud).query(cloud, k,
-    distance_upper_bound=radius)[1]`` as a (N, k) int64 table.
-
-    Rows are sorted by distance, ties by index; ``N`` pads missing neighbours.
-    Like the tree's, the bound is strict, and points that are not finite are
-    nobody's neighbour and have none. Needs a finite ``radius > 0``.
-
-    The search runs on a dense grid of square x-y columns, about a quarter
-    of ``radius`` wide (wider if the cloud's footprint would need too many),
-    visited in square rings of growing size around the query's column until
-    no unseen column can hold a closer point -- feature clouds are dense
-    near the sensor, where the k nearest are much closer than the radius.
-    Columns are stored x-major, so a run of columns along y is one
-    contiguous stretch of points, scanned without branching on columns.
-    """
+@njit(cache=True)
+def _column_grid(cloud, radius):
+    """The dense grid of square x-y columns :func:`self_k_nearest` searches: ``(finite, x_lo, y_lo,
+    cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id)``, points sorted by column (x-major),
+    each column in index order; ``starts`` are the columns' CSR offsets."""
     n = cloud.shape[0]
-    out = np.full((n, k), n, dtype=np.int64)
-    if k <= 0:
-        return out
     finite = np.empty(n, dtype=np.bool_)
     x_lo = y_lo = np.inf
     x_hi = y_hi = -np.inf
@@ -873,8 +857,8 @@ def self_k_nearest(cloud, k, radius):
             x_hi = max(x_hi, cloud[i, 0])
             y_lo = min(y_lo, cloud[i, 1])
             y_hi = max(y_hi, cloud[i, 1])
-    if not x_lo <= x_hi:
-        return out
+    if not x_lo <= x_hi:  # no finite point: one empty column
+        x_lo = x_hi = y_lo = y_hi = 0.0
     max_cells = 8 * n + 16384
     cell = 0.25 * radius
     area = (x_hi - x_lo + cell) * (y_hi - y_lo + cell)
@@ -908,66 +892,153 @@ def self_k_nearest(cloud, k, radius):
             sorted_xyz[s, 1] = cloud[i, 1]
             sorted_xyz[s, 2] = cloud[i, 2]
             sorted_id[s] = i
+    return finite, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id
 
+
+@njit(cache=True)
+def _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id,
+                      sorted_line, skip_line, out):
+    """Fill ``out[q]`` with the query's nearest points in the column grid, leaving out those whose
+    ``sorted_line`` equals ``skip_line``."""
+    k = out.shape[1]
+    best_sq = np.empty(k)
+    best_id = np.empty(k, dtype=np.int64)
+    qx, qy, qz = cloud[q, 0], cloud[q, 1], cloud[q, 2]
+    cx, cy = col_x[q], col_y[q]
+    left = x_lo + cx * cell
+    bottom = y_lo + cy * cell
+    margin = max(min(qx - left, left + cell - qx, qy - bottom, bottom + cell - qy), 0.0)
     r_sq = radius * radius
     # Columns more than this many away cannot hold a point within the radius
     # (one extra for rounding in the column of a point).
     reach_cols = np.int64(np.ceil(radius / cell)) + 1
     # Shrinks the stopping distance well past any rounding of the column bounds.
     tolerance = 1e-6 * cell
+    found = 0
+    limit = r_sq  # squared distance a point must be within (strictly) to count
+    for r in range(1, reach_cols + 1):
+        # Square ring r around the query's column (ring 1 includes the
+        # column itself); stop once nothing unseen can be closer.
+        if r > 1:
+            reach = margin + (r - 1) * cell - tolerance
+            if found == k and reach > 0.0 and best_sq[k - 1] < reach * reach:
+                break
+        for ix in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+            full = r == 1 or ix == cx - r or ix == cx + r
+            for part in range(1 if full else 2):
+                if full:
+                    y0, y1 = max(cy - r, 0), min(cy + r, ny - 1)
+                else:
+                    y0 = y1 = cy - r if part == 0 else cy + r
+                    if y0 < 0 or y0 >= ny:
+                        continue
+                for s in range(starts[ix * ny + y0], starts[ix * ny + y1 + 1]):
+                    dx = sorted_xyz[s, 0] - qx
+                    dy = sorted_xyz[s, 1] - qy
+                    dz = sorted_xyz[s, 2] - qz
+                    d_sq = dx * dx + dy * dy + dz * dz
+                    if d_sq > limit or not d_sq < r_sq or sorted_line[s] == skip_line:
+                        continue
+                    j = sorted_id[s]
+                    if found == k and d_sq == best_sq[k - 1] and j > best_id[k - 1]:
+                        continue
+                    m = found if found < k else k - 1
+                    while m > 0 and (
+                        best_sq[m - 1] > d_sq or (best_sq[m - 1] == d_sq and best_id[m - 1] > j)
+                    ):
+                        best_sq[m] = best_sq[m - 1]
+                        best_id[m] = best_id[m - 1]
+                        m -= 1
+                    best_sq[m] = d_sq
+                    best_id[m] = j
+                    if found < k:
+                        found += 1
+                    if found == k:
+                        limit = best_sq[k - 1]
+    for m in range(found):
+        out[q, m] = best_id[m]
+
+
+@njit(cache=True, parallel=True)
+def self_k_nearest(cloud, k, radius):
+    """For every point of ``cloud``, its ``k`` nearest points of ``cloud``
+    (itself included) closer than ``radius``: ``cKDTree(cloud).query(cloud, k,
+    distance_upper_bound=radius)[1]`` as a (N, k) int64 table.
+
+    Rows are sorted by distance, ties by index; ``N`` pads missing neighbours.
+    Like the tree's, the bound is strict, and points that are not finite are
+    nobody's neighbour and have none. Needs a finite ``radius > 0``.
+
+    The search runs on a dense grid of square x-y columns, about a quarter
+    of ``radius`` wide (wider if the cloud's footprint would need too many),
+    visited in square rings of growing size around the query's column until
+    no unseen column can hold a closer point -- feature clouds are dense
+    near the sensor, where the k nearest are much closer than the radius.
+    Columns are stored x-major, so a run of columns along y is one
+    contiguous stretch of points, scanned without branching on columns.
+    """
+    n = cloud.shape[0]
+    out = np.full((n, k), n, dtype=np.int64)
+    if k <= 0 or n == 0:
+        return out
+    finite, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id = _column_grid(cloud, radius)
     for q in prange(n):  # queries are independent: each fills only its own row
-        if not finite[q]:
-            continue
-        best_sq = np.empty(k)
-        best_id = np.empty(k, dtype=np.int64)
-        qx, qy, qz = cloud[q, 0], cloud[q, 1], cloud[q, 2]
-        cx, cy = col_x[q], col_y[q]
-        left = x_lo + cx * cell
-        bottom = y_lo + cy * cell
-        margin = max(min(qx - left, left + cell - qx, qy - bottom, bottom + cell - qy), 0.0)
-        found = 0
-        limit = r_sq  # squared distance a point must be within (strictly) to count
-        for r in range(1, reach_cols + 1):
-            # Square ring r around the query's column (ring 1 includes the
-            # column itself); stop once nothing unseen can be closer.
-            if r > 1:
-                reach = margin + (r - 1) * cell - tolerance
-                if found == k and reach > 0.0 and best_sq[k - 1] < reach * reach:
+        if finite[q]:
+            # point ids are never -1: nothing is left out
+            _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz,
+                              sorted_id, sorted_id, -1, out)
+    return out
+
+
+@njit(cache=True, parallel=True)
+def self_k_nearest_other_lines(cloud, line, k, radius):
+    """:func:`self_k_nearest`, among the points on scan lines other than each query's own
+    (``line`` (N,) int64): LOAM's original plane fit takes a point from the next scan line,
+    where a point's nearest are all on its own line (far ground rings of a sparse LiDAR)."""
+    n = cloud.shape[0]
+    out = np.full((n, k), n, dtype=np.int64)
+    if k <= 0 or n == 0:
+        return out
+    finite, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id = _column_grid(cloud, radius)
+    sorted_line = line[sorted_id]
+    for q in prange(n):
+        if finite[q]:
+            _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz,
+                              sorted_id, sorted_line, line[q], out)
+    return out
+
+
+@njit(cache=True)
+def neighbours_across_lines(nearest, other_lines, missing):
+    """Neighbour tables merged so that other scan lines are represented: each row of ``other_lines``
+    (N, M: the M nearest on other lines) joined by the nearest entries of ``nearest`` (N, K) that are
+    not among them, K in all; ``missing`` pads both. Where a row of ``nearest`` already holds M
+    points of other lines, it is the same set; otherwise its farthest same-line points give way."""
+    n, k = nearest.shape
+    m_count = other_lines.shape[1]
+    out = np.full((n, k), missing, dtype=np.int64)
+    for q in range(n):
+        others = 0
+        for m in range(m_count):
+            if other_lines[q, m] != missing:
+                others += 1
+        taken = 0
+        for j in range(k):
+            c = nearest[q, j]
+            if taken >= k - others or c == missing:
+                break
+            is_other = False
+            for m in range(m_count):
+                if other_lines[q, m] == c:
+                    is_other = True
                     break
-            for ix in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
-                full = r == 1 or ix == cx - r or ix == cx + r
-                for part in range(1 if full else 2):
-                    if full:
-                        y0, y1 = max(cy - r, 0), min(cy + r, ny - 1)
-                    else:
-                        y0 = y1 = cy - r if part == 0 else cy + r
-                        if y0 < 0 or y0 >= ny:
-                            continue
-                    for s in range(starts[ix * ny + y0], starts[ix * ny + y1 + 1]):
-                        dx = sorted_xyz[s, 0] - qx
-                        dy = sorted_xyz[s, 1] - qy
-                        dz = sorted_xyz[s, 2] - qz
-                        d_sq = dx * dx + dy * dy + dz * dz
-                        if d_sq > limit or not d_sq < r_sq:
-                            continue
-                        j = sorted_id[s]
-                        if found == k and d_sq == best_sq[k - 1] and j > best_id[k - 1]:
-                            continue
-                        m = found if found < k else k - 1
-                        while m > 0 and (
-                            best_sq[m - 1] > d_sq or (best_sq[m - 1] == d_sq and best_id[m - 1] > j)
-                        ):
-                            best_sq[m] = best_sq[m - 1]
-                            best_id[m] = best_id[m - 1]
-                            m -= 1
-                        best_sq[m] = d_sq
-                        best_id[m] = j
-                        if found < k:
-                            found += 1
-                        if found == k:
-                            limit = best_sq[k - 1]
-        for m in range(found):
-            out[q, m] = best_id[m]
+            if not is_other:
+                out[q, taken] = c
+                taken += 1
+        for m in range(m_count):
+            if other_lines[q, m] != missing and taken < k:
+                out[q, taken] = other_lines[q, m]
+                taken += 1
     return out
 
 
@@ -1042,6 +1113,7 @@ def extract_features(
     plane_min_points: int | None = None,
     plane_radius: float = 2.0,
     plane_min_lines: int = 2,
+    plane_other_lines: int = 0,
     plane_max_mean_distance: float = 0.1,
     edge_neighbours: int = 5,
     edge_radius: float = 1.0,
@@ -1061,7 +1133,9 @@ def extract_features(
     as registration fits them in a target scan: the nearest *raw* points of
     a point are almost all on its own scan line (columns are denser than
     rows), so a plane through them fails the two-lines test and a line
-    through them traces the scan line rather than the edge.
+    through them traces the scan line rather than the edge. With
+    ``plane_other_lines`` some of a plane's points are the nearest on other
+    lines, as in Zhang and Singh's LOAM (:func:`neighbours_across_lines`).
     """
     if curvature not in CURVATURES:
         raise ValueError(f"unknown curvature {curvature!r}; expected one of {CURVATURES}")
@@ -1097,6 +1171,10 @@ def extract_features(
     if fit_geometry and len(planar_idx):
         planar_points = points[planar_idx]
         idx = feature_neighbours(planar_points, min(plane_neighbours, len(planar_idx)), plane_radius)
+        if plane_other_lines:
+            lines = np.ascontiguousarray(row[planar_idx], dtype=np.int64)
+            other = self_k_nearest_other_lines(planar_points, lines, plane_other_lines, float(plane_radius))
+            idx = neighbours_across_lines(idx, other, len(planar_points))
         normals, plane_centroids, plane_ok = fit_plane_normals(
             planar_points, row[planar_idx], idx, plane_neighbours if plane_min_points is None else plane_min_points,
             plane_min_lines, plane_max_mean_distance,

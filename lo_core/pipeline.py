@@ -159,7 +159,7 @@ class LidarOdometry:
             min_range=self.lidar.min_range if p.min_range is None else p.min_range,
             max_range=self.lidar.max_range if p.max_range is None else p.max_range,
             plane_radius=r.plane_radius, plane_neighbours=r.plane_neighbours, plane_min_points=r.plane_min_points,
-            plane_min_lines=r.plane_min_lines,
+            plane_min_lines=r.plane_min_lines, plane_other_lines=r.plane_other_lines,
             plane_max_mean_distance=r.plane_max_mean_distance, edge_radius=r.edge_radius,
             edge_neighbours=r.edge_neighbours, edge_min_points=r.edge_min_points,
             edge_min_linearity=r.edge_min_linearity,

@@ -451,6 +451,72 @@ def test_self_k_nearest_matches_ckdtree_without_ties():
     np.testing.assert_array_equal(F.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
 
 
+def slow_self_k_nearest_other_lines(cloud, line, k, radius):
+    """Brute force, as slow_self_k_nearest among the finite points on other lines than the query's."""
+    n = len(cloud)
+    out = np.full((n, k), n, dtype=np.int64)
+    finite = np.isfinite(cloud).all(axis=1)
+    for q in np.flatnonzero(finite):
+        pool = np.flatnonzero(finite & (line != line[q]))
+        d = cloud[pool] - cloud[q]
+        d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+        inside = d_sq < radius * radius
+        ranked = np.lexsort((pool[inside], d_sq[inside]))[:k]
+        out[q, : len(ranked)] = pool[inside][ranked]
+    return out
+
+
+@pytest.mark.parametrize("k, radius", [(1, 2.0), (2, 0.5), (3, 100.0)])
+def test_self_k_nearest_other_lines_matches_slow(k, radius):
+    cloud = neighbour_test_cloud(np.random.default_rng(22))
+    line = np.random.default_rng(23).integers(0, 4, len(cloud)).astype(np.int64)
+    got = F.self_k_nearest_other_lines(cloud, line, k, radius)
+    np.testing.assert_array_equal(got, slow_self_k_nearest_other_lines(cloud, line, k, radius))
+    found = got < len(cloud)
+    assert found.any() and not (line[np.where(found, got, 0)] == line[:, None])[found].any()
+
+
+def slow_neighbours_across_lines(nearest, other_lines, missing):
+    out = np.full_like(nearest, missing)
+    for q, (near, other) in enumerate(zip(nearest, other_lines)):
+        other = [o for o in other if o != missing]
+        keep = [c for c in near if c != missing and c not in other][: nearest.shape[1] - len(other)]
+        merged = (keep + other)[: nearest.shape[1]]
+        out[q, : len(merged)] = merged
+    return out
+
+
+def test_neighbours_across_lines_gives_way_to_other_lines_only_where_they_are_missing():
+    m = 9
+    nearest = np.array([[0, 1, 2, 3, 4], [5, 1, 6, 7, m], [2, 3, 4, 1, 0], [8, m, m, m, m]])
+    other = np.array([[7, 8], [6, m], [1, 0], [m, m]])
+    got = F.neighbours_across_lines(nearest, other, m)
+    np.testing.assert_array_equal(got, [[0, 1, 2, 7, 8], [5, 1, 7, 6, m], [2, 3, 4, 1, 0], [8, m, m, m, m]])
+    rng = np.random.default_rng(24)
+
+    def table(width):  # distinct neighbours, then the padding, as the searches return them
+        rows = [rng.choice(40, width, replace=False) for _ in range(200)]
+        return np.array([np.where(np.arange(width) < rng.integers(0, width + 1), r, 40) for r in rows])
+
+    nearest, other = table(6), table(2)
+    np.testing.assert_array_equal(F.neighbours_across_lines(nearest, other, 40),
+                                  slow_neighbours_across_lines(nearest, other, 40))
+
+
+def test_planes_of_a_sparse_ground_need_points_from_the_next_ring():
+    """Far rings of a flat ground 1.3 m apart, points 0.2 m apart along each: the five nearest of a
+    point lie on its own ring, so no plane passes the two-lines test unless one comes from the next."""
+    rings = [np.column_stack([np.arange(-3, 3, 0.2), np.full(30, y), np.zeros(30)]) for y in (10.0, 11.3, 12.6)]
+    cloud = np.vstack(rings)
+    line = np.repeat(np.arange(3), 30).astype(np.int64)
+    nearest = F.self_k_nearest(cloud, 5, 2.0)
+    other = F.self_k_nearest_other_lines(cloud, line, 1, 2.0)
+    _, _, ok_nearest = F.fit_plane_normals(cloud, line, nearest, 5, 2, 0.1)
+    normals, _, ok = F.fit_plane_normals(cloud, line, F.neighbours_across_lines(nearest, other, len(cloud)), 5, 2, 0.1)
+    assert not ok_nearest.any()
+    assert ok.all() and np.allclose(np.abs(normals[:, 2]), 1.0)
+
+
 def test_feature_neighbours_falls_back_to_the_tree():
     cloud = neighbour_test_cloud(np.random.default_rng(21))[:200]
     cloud = cloud[np.isfinite(cloud).all(axis=1)]
