@@ -38,7 +38,7 @@ query gave, several times faster on feature clouds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit, prange
@@ -1060,6 +1060,24 @@ class ScanFeatures:
     edge_directions: np.ndarray  # (E, 3)
     edge_centroids: np.ndarray  # (E, 3)
     edge_fit_ok: np.ndarray  # (E,) bool
+    plane_neighbours: np.ndarray | None = None  # (P, K) planar features each plane was fitted on
+    edge_neighbours: np.ndarray | None = None  # (E, K) edge features each line was fitted on
+
+
+@dataclass(frozen=True)
+class GeometryFit:
+    """How planes and lines are fitted to a scan's planar and edge features (the reference's values)."""
+
+    plane_neighbours: int = 5
+    plane_min_points: int | None = None  # None: all of plane_neighbours
+    plane_radius: float = 2.0
+    plane_min_lines: int = 2
+    plane_other_lines: int = 0
+    plane_max_mean_distance: float = 0.1
+    edge_neighbours: int = 5
+    edge_radius: float = 1.0
+    edge_min_points: int = 3
+    edge_min_linearity: float = 3.0
 
 
 def curvature_scores(
@@ -1108,17 +1126,7 @@ def extract_features(
     nn_neighbours: int | None = None,
     nn_radius: float = 1.0,
     nn_min_lines: int = 2,
-    fit_geometry: bool = True,
-    plane_neighbours: int = 5,
-    plane_min_points: int | None = None,
-    plane_radius: float = 2.0,
-    plane_min_lines: int = 2,
-    plane_other_lines: int = 0,
-    plane_max_mean_distance: float = 0.1,
-    edge_neighbours: int = 5,
-    edge_radius: float = 1.0,
-    edge_min_points: int = 3,
-    edge_min_linearity: float = 3.0,
+    fit: GeometryFit | None = GeometryFit(),
 ) -> ScanFeatures:
     """Edge, planar and point features of a scan, with plane normals and edge lines.
 
@@ -1129,13 +1137,7 @@ def extract_features(
     ``neighbours``; sensors with many more columns than rows need a larger k
     to reach the next scan line.
 
-    Planes and lines are fitted among the scan's own planar and edge features,
-    as registration fits them in a target scan: the nearest *raw* points of
-    a point are almost all on its own scan line (columns are denser than
-    rows), so a plane through them fails the two-lines test and a line
-    through them traces the scan line rather than the edge. With
-    ``plane_other_lines`` some of a plane's points are the nearest on other
-    lines, as in Zhang and Singh's LOAM (:func:`neighbours_across_lines`).
+    Planes and lines are fitted by :func:`fit_geometry` as ``fit`` says (``None``: not fitted).
     """
     if curvature not in CURVATURES:
         raise ValueError(f"unknown curvature {curvature!r}; expected one of {CURVATURES}")
@@ -1162,33 +1164,55 @@ def extract_features(
         edge_threshold, planar_threshold, suppress,
     )
 
-    normals = np.zeros((len(planar_idx), 3))
-    plane_centroids = np.zeros((len(planar_idx), 3))
-    plane_ok = np.zeros(len(planar_idx), dtype=bool)
-    directions = np.zeros((len(edge_idx), 3))
-    edge_centroids = np.zeros((len(edge_idx), 3))
-    edge_ok = np.zeros(len(edge_idx), dtype=bool)
-    if fit_geometry and len(planar_idx):
+    features = ScanFeatures(valid, score, edge_idx, planar_idx, point_idx, *_no_geometry(len(planar_idx), len(edge_idx)))
+    return features if fit is None else fit_geometry(points, row, features, fit)
+
+
+def _no_geometry(planes: int, lines: int) -> tuple:
+    """Empty fits (normals, centroids, ok, directions, centroids, ok) and no neighbour tables."""
+    return (np.zeros((planes, 3)), np.zeros((planes, 3)), np.zeros(planes, dtype=bool),
+            np.zeros((lines, 3)), np.zeros((lines, 3)), np.zeros(lines, dtype=bool), None, None)
+
+
+def fit_geometry(points: np.ndarray, row: np.ndarray, features: ScanFeatures, fit: GeometryFit,
+                 same_neighbours: bool = False) -> ScanFeatures:
+    """``features`` with a plane fitted at each planar feature and a line at each edge feature.
+
+    They are fitted among the scan's own planar and edge features, as registration fits them in a
+    target scan: the nearest *raw* points of a point are almost all on its own scan line (columns
+    are denser than rows), so a plane through them fails the two-lines test and a line through
+    them traces the scan line rather than the edge. With ``plane_other_lines`` some of a plane's
+    points are the nearest on other lines, as in Zhang and Singh's LOAM
+    (:func:`neighbours_across_lines`). With ``same_neighbours`` the fits reuse the neighbour
+    tables ``features`` were fitted on: the same scan's points, moved a little (dewarped again).
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    planar_idx, edge_idx = features.planar_idx, features.edge_idx
+    normals, plane_centroids, plane_ok, directions, edge_centroids, edge_ok, _, _ = _no_geometry(
+        len(planar_idx), len(edge_idx))
+    plane_table = features.plane_neighbours if same_neighbours else None
+    edge_table = features.edge_neighbours if same_neighbours else None
+    if len(planar_idx):
         planar_points = points[planar_idx]
-        idx = feature_neighbours(planar_points, min(plane_neighbours, len(planar_idx)), plane_radius)
-        if plane_other_lines:
-            lines = np.ascontiguousarray(row[planar_idx], dtype=np.int64)
-            other = self_k_nearest_other_lines(planar_points, lines, plane_other_lines, float(plane_radius))
-            idx = neighbours_across_lines(idx, other, len(planar_points))
+        if plane_table is None:
+            plane_table = feature_neighbours(planar_points, min(fit.plane_neighbours, len(planar_idx)),
+                                             fit.plane_radius)
+            if fit.plane_other_lines:
+                lines = np.ascontiguousarray(row[planar_idx], dtype=np.int64)
+                other = self_k_nearest_other_lines(planar_points, lines, fit.plane_other_lines, float(fit.plane_radius))
+                plane_table = neighbours_across_lines(plane_table, other, len(planar_points))
+        min_points = fit.plane_neighbours if fit.plane_min_points is None else fit.plane_min_points
         normals, plane_centroids, plane_ok = fit_plane_normals(
-            planar_points, row[planar_idx], idx, plane_neighbours if plane_min_points is None else plane_min_points,
-            plane_min_lines, plane_max_mean_distance,
-        )
-    if fit_geometry and len(edge_idx):
+            planar_points, row[planar_idx], plane_table, min_points, fit.plane_min_lines, fit.plane_max_mean_distance)
+    if len(edge_idx):
         edge_points = points[edge_idx]
-        idx = feature_neighbours(edge_points, min(edge_neighbours, len(edge_idx)), edge_radius)
+        if edge_table is None:
+            edge_table = feature_neighbours(edge_points, min(fit.edge_neighbours, len(edge_idx)), fit.edge_radius)
         directions, edge_centroids, edge_ok = fit_edge_directions(
-            edge_points, idx, edge_min_points, edge_min_linearity
-        )
-    return ScanFeatures(
-        valid, score, edge_idx, planar_idx, point_idx, normals, plane_centroids, plane_ok,
-        directions, edge_centroids, edge_ok,
-    )
+            edge_points, edge_table, fit.edge_min_points, fit.edge_min_linearity)
+    return replace(features, planar_normals=normals, planar_centroids=plane_centroids, planar_fit_ok=plane_ok,
+                   edge_directions=directions, edge_centroids=edge_centroids, edge_fit_ok=edge_ok,
+                   plane_neighbours=plane_table, edge_neighbours=edge_table)
 
 
 def feature_neighbours(cloud: np.ndarray, k: int, radius: float) -> np.ndarray:

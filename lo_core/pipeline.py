@@ -19,7 +19,7 @@ import numpy as np
 from lo_core import __version__
 from lo_core.config import PipelineConfig
 from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lidar_motion, twist_of_step
-from lo_core.features import extract_features
+from lo_core.features import GeometryFit, ScanFeatures, extract_features, fit_geometry
 from lo_core.first_step import correlative_first_step
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.imu_window import ImuWindow
@@ -57,6 +57,12 @@ class LidarOdometry:
         )
         self.registration = get_registration(config.registration, tuple(config.features.types))
         reg = config.registration
+        self._fit = GeometryFit(
+            plane_neighbours=reg.plane_neighbours, plane_min_points=reg.plane_min_points, plane_radius=reg.plane_radius,
+            plane_min_lines=reg.plane_min_lines, plane_other_lines=reg.plane_other_lines,
+            plane_max_mean_distance=reg.plane_max_mean_distance, edge_neighbours=reg.edge_neighbours,
+            edge_radius=reg.edge_radius, edge_min_points=reg.edge_min_points, edge_min_linearity=reg.edge_min_linearity,
+        )
         self._map_scans = reg.local_map_scans if reg.target == "local_map" else 1
         # state carried from the previous scan
         self._pose: np.ndarray | None = None  # first_lidar_T_lidar
@@ -149,7 +155,11 @@ class LidarOdometry:
         return dewarp_with_poses(scan.points, scan.t, times, relative, sweep), False
 
     def features(self, scan: Scan, points: np.ndarray) -> FeatureCloud:
-        f, p, r = self.config.features, self.config.preprocess, self.config.registration
+        """The scan's features at ``points`` (the scan dewarped), as registration matches them."""
+        return self.feature_cloud(scan, points, self.scan_features(scan, points))
+
+    def scan_features(self, scan: Scan, points: np.ndarray) -> ScanFeatures:
+        f, p = self.config.features, self.config.preprocess
         feats = extract_features(
             replace(scan, points=points), f.curvature, neighbours=f.neighbours, sectors=f.sectors,
             max_edge=f.max_edge, max_planar=f.max_planar, max_point=f.max_point,
@@ -158,14 +168,13 @@ class LidarOdometry:
             parallel_at_jumps=p.parallel_at_jumps, suppress=f.suppression, max_col_gap=f.max_column_gap,
             min_range=self.lidar.min_range if p.min_range is None else p.min_range,
             max_range=self.lidar.max_range if p.max_range is None else p.max_range,
-            plane_radius=r.plane_radius, plane_neighbours=r.plane_neighbours, plane_min_points=r.plane_min_points,
-            plane_min_lines=r.plane_min_lines, plane_other_lines=r.plane_other_lines,
-            plane_max_mean_distance=r.plane_max_mean_distance, edge_radius=r.edge_radius,
-            edge_neighbours=r.edge_neighbours, edge_min_points=r.edge_min_points,
-            edge_min_linearity=r.edge_min_linearity,
+            fit=self._fit,
         )
         if f.all_points:
             feats = replace(feats, point_idx=np.flatnonzero(feats.valid))
+        return feats
+
+    def feature_cloud(self, scan: Scan, points: np.ndarray, feats: ScanFeatures) -> FeatureCloud:
         return feature_cloud(points, feats, self.registration.radius, scan.row)
 
     # ------------------------------------------------------------------ one scan
@@ -198,7 +207,8 @@ class LidarOdometry:
         points, with_own_step = self.dewarp(scan, guess_pose)
         stages["dewarp"] = time.perf_counter() - t
         t = time.perf_counter()
-        cloud = self.features(scan, points)
+        feats = self.scan_features(scan, points)
+        cloud = self.feature_cloud(scan, points, feats)
         stages["features"] = time.perf_counter() - t
         if self._target is None:  # the first scan anchors the trajectory
             self._first_points = scan.points
@@ -213,28 +223,32 @@ class LidarOdometry:
             return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
         if with_own_step:
             for _ in range(self.config.dewarp.refinements):
-                refined = self._refine_with_own_motion(scan, result, stages)
+                refined = self._refine_with_own_motion(scan, result, feats, stages)
                 if refined is None:
                     break
-                result, cloud = refined
+                result, feats, cloud = refined
         return self._advance(scan, self._target_pose @ result.pose, cloud), report
 
-    def _refine_with_own_motion(self, scan: Scan, result, stages: dict):
-        """Dewarp again with the step just estimated for this scan, and register again from it."""
+    def _refine_with_own_motion(self, scan: Scan, result, feats: ScanFeatures, stages: dict):
+        """Dewarp again with the step just estimated for this scan, refit its features there, and
+        register again from it."""
         t = time.perf_counter()
         own_step = np.linalg.inv(self._pose) @ self._target_pose @ result.pose
         dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
         points = dewarp_constant_velocity(scan.points, scan.t, twist_of_step(own_step, dt), self.lidar.sweep_seconds)
         stages["dewarp"] = stages.get("dewarp", 0.0) + time.perf_counter() - t
         t = time.perf_counter()
-        cloud = self.features(scan, points)
+        # The points moved by centimetres: the same features, fitted again on the same neighbours
+        # (choosing features and their neighbours is most of what features cost)
+        feats = fit_geometry(points, scan.row, feats, self._fit, same_neighbours=True)
+        cloud = self.feature_cloud(scan, points, feats)
         stages["features"] = stages.get("features", 0.0) + time.perf_counter() - t
         t = time.perf_counter()
         refined = self.registration.register(result.pose, cloud, self._target, result.wide)
         stages["registration"] = stages.get("registration", 0.0) + time.perf_counter() - t
         if refined.status not in (0, 1):
             return None  # keep the first estimate
-        return refined, cloud
+        return refined, feats, cloud
 
     def _fail(self, scan: Scan, guess_pose: np.ndarray, report: ScanReport, reason: str):
         """Keep going from the motion model; the next scan matches against the last good one."""

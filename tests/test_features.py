@@ -517,6 +517,27 @@ def test_planes_of_a_sparse_ground_need_points_from_the_next_ring():
     assert ok.all() and np.allclose(np.abs(normals[:, 2]), 1.0)
 
 
+def test_refitting_on_the_same_neighbours_moves_the_fits_with_the_points():
+    """A refinement dewarps a scan again and refits its features on the tables of the first fit."""
+    seq, scan, _, _ = simulated("campus_handheld_os1_64")
+    first = features_of("campus_handheld_os1_64")
+    assert first.plane_neighbours.shape == (len(first.planar_idx), 5) and first.edge_neighbours.shape[0] == len(first.edge_idx)
+    turn = np.array([[np.cos(0.3), -np.sin(0.3), 0.0], [np.sin(0.3), np.cos(0.3), 0.0], [0.0, 0.0, 1.0]])
+    moved = scan.points @ turn.T + [0.4, -0.2, 0.1]
+    again = F.fit_geometry(moved, scan.row, first, F.GeometryFit(), same_neighbours=True)
+    assert again.plane_neighbours is first.plane_neighbours and again.edge_neighbours is first.edge_neighbours
+    np.testing.assert_array_equal(again.planar_fit_ok, first.planar_fit_ok)
+    ok = first.planar_fit_ok
+    np.testing.assert_allclose(again.planar_centroids[ok], first.planar_centroids[ok] @ turn.T + [0.4, -0.2, 0.1], atol=1e-9)
+    # a normal faces the sensor, which moved too: compare up to sign
+    dots = np.abs(np.sum(again.planar_normals[ok] * (first.planar_normals[ok] @ turn.T), axis=1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-9)
+    np.testing.assert_array_equal(again.edge_fit_ok, first.edge_fit_ok)
+    # refitted from scratch on the moved points, the same neighbours are found (a rigid motion)
+    fresh = F.fit_geometry(moved, scan.row, first, F.GeometryFit())
+    np.testing.assert_array_equal(fresh.plane_neighbours, first.plane_neighbours)
+
+
 def test_feature_neighbours_falls_back_to_the_tree():
     cloud = neighbour_test_cloud(np.random.default_rng(21))[:200]
     cloud = cloud[np.isfinite(cloud).all(axis=1)]
@@ -642,7 +663,7 @@ def test_campus_edges_are_on_objects_not_on_the_ground():
 def test_sector_caps_and_suppression_hold_on_a_real_scan(curvature):
     seq, scan, _, _ = simulated("campus_handheld_os1_64")
     caps = dict(max_edge=2, max_planar=4, max_point=3, sectors=6)
-    f = F.extract_features(scan, curvature, fit_geometry=False, **caps)
+    f = F.extract_features(scan, curvature, fit=None, **caps)
     starts, ends = F.line_segments(scan.row, scan.col, F.NO_GAP_LIMIT)
     sector_of = np.empty(len(scan), dtype=np.int64)
     for line, (s0, s1) in enumerate(zip(starts, ends)):
@@ -695,8 +716,8 @@ def test_extract_features_handles_edge_cases():
     with pytest.raises(ValueError, match="unknown curvature"):
         F.extract_features(scan, "harris")
     # a larger nn_eigen neighbourhood reaches the next scan line on a 2000-column sensor
-    narrow = F.extract_features(scan, "nn_eigen", fit_geometry=False)
-    wide = F.extract_features(scan, "nn_eigen", nn_neighbours=8, fit_geometry=False)
+    narrow = F.extract_features(scan, "nn_eigen", fit=None)
+    wide = F.extract_features(scan, "nn_eigen", nn_neighbours=8, fit=None)
     assert np.isfinite(wide.score).mean() > np.isfinite(narrow.score).mean()
 
 

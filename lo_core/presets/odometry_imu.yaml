@@ -13,3 +13,8 @@ dewarp:
   method: imu
   velocity_source: estimate
   imu_states: odometry_window
+registration:
+  # a plane's points include the nearest planar point on another scan line, as in Zhang and
+  # Singh's LOAM: on a sparse LiDAR's far ground rings the five nearest all lie on one line,
+  # no plane passes the two-lines test, and nothing holds z and pitch (docs/benchmarks.md)
+  plane_other_lines: 1
