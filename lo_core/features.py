@@ -991,10 +991,11 @@ def self_k_nearest(cloud, k, radius):
 
 
 @njit(cache=True, parallel=True)
-def self_k_nearest_other_lines(cloud, line, k, radius):
-    """:func:`self_k_nearest`, among the points on scan lines other than each query's own
-    (``line`` (N,) int64): LOAM's original plane fit takes a point from the next scan line,
-    where a point's nearest are all on its own line (far ground rings of a sparse LiDAR)."""
+def self_k_nearest_other_lines(cloud, line, k, radius, queries):
+    """:func:`self_k_nearest` for the points where ``queries`` (N,) is true, among the points on
+    scan lines other than each query's own (``line`` (N,) int64); other rows are all padding.
+    LOAM's original plane fit takes a point from the next scan line, where a point's nearest are
+    all on its own line (far ground rings of a sparse LiDAR)."""
     n = cloud.shape[0]
     out = np.full((n, k), n, dtype=np.int64)
     if k <= 0 or n == 0:
@@ -1002,18 +1003,34 @@ def self_k_nearest_other_lines(cloud, line, k, radius):
     finite, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id = _column_grid(cloud, radius)
     sorted_line = line[sorted_id]
     for q in prange(n):
-        if finite[q]:
+        if finite[q] and queries[q]:
             _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz,
                               sorted_id, sorted_line, line[q], out)
     return out
 
 
 @njit(cache=True)
+def lacking_other_lines(nearest, line, count, missing):
+    """Whether fewer than ``count`` of each row of ``nearest`` (N, K; ``missing`` pads) lie on
+    other scan lines than the query's (``line`` (N,))."""
+    n, k = nearest.shape
+    lacking = np.zeros(n, dtype=np.bool_)
+    for q in range(n):
+        others = 0
+        for j in range(k):
+            c = nearest[q, j]
+            if c != missing and line[c] != line[q]:
+                others += 1
+        lacking[q] = others < count
+    return lacking
+
+
+@njit(cache=True)
 def neighbours_across_lines(nearest, other_lines, missing):
     """Neighbour tables merged so that other scan lines are represented: each row of ``other_lines``
     (N, M: the M nearest on other lines) joined by the nearest entries of ``nearest`` (N, K) that are
-    not among them, K in all; ``missing`` pads both. Where a row of ``nearest`` already holds M
-    points of other lines, it is the same set; otherwise its farthest same-line points give way."""
+    not among them, K in all; ``missing`` pads both: the farthest same-line points give way. A
+    row of ``other_lines`` that is all padding leaves the row of ``nearest`` as it is."""
     n, k = nearest.shape
     m_count = other_lines.shape[1]
     out = np.full((n, k), missing, dtype=np.int64)
@@ -1198,8 +1215,11 @@ def fit_geometry(points: np.ndarray, row: np.ndarray, features: ScanFeatures, fi
             plane_table = feature_neighbours(planar_points, min(fit.plane_neighbours, len(planar_idx)),
                                              fit.plane_radius)
             if fit.plane_other_lines:
+                # only where the nearest do not already span other lines (most, on dense sensors)
                 lines = np.ascontiguousarray(row[planar_idx], dtype=np.int64)
-                other = self_k_nearest_other_lines(planar_points, lines, fit.plane_other_lines, float(fit.plane_radius))
+                lacking = lacking_other_lines(plane_table, lines, fit.plane_other_lines, len(planar_points))
+                other = self_k_nearest_other_lines(planar_points, lines, fit.plane_other_lines,
+                                                   float(fit.plane_radius), lacking)
                 plane_table = neighbours_across_lines(plane_table, other, len(planar_points))
         min_points = fit.plane_neighbours if fit.plane_min_points is None else fit.plane_min_points
         normals, plane_centroids, plane_ok = fit_plane_normals(

@@ -56,7 +56,8 @@ class FeatureCloud:
     raw_rows: dict[str, np.ndarray]  # kind -> scan line of each raw feature point
     voxel: dict[str, float]  # kind -> voxel size of the indexes
     wide_voxel: dict[str, float]  # kind -> voxel size of the wide index of ``anchors`` (the match radius)
-    _indexes: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    #: what is worked out from the features when first needed: voxel indexes, a registration's sources
+    derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def anchor_index(self, kind: str, wide: bool = False) -> tuple[tuple, float]:
         """The voxel index of ``anchors[kind]`` and its voxel size."""
@@ -68,9 +69,9 @@ class FeatureCloud:
         return self._index(("raw", kind), self.raw[kind], self.voxel[kind]), self.voxel[kind]
 
     def _index(self, key: tuple, points: np.ndarray, voxel: float) -> tuple:
-        if key not in self._indexes:
-            self._indexes[key] = build_voxel_index(points, voxel)
-        return self._indexes[key]
+        if key not in self.derived:
+            self.derived[key] = build_voxel_index(points, voxel)
+        return self.derived[key]
 
 
 def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float], rows: np.ndarray) -> FeatureCloud:
@@ -115,27 +116,38 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
 
 def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray]) -> FeatureCloud:
     """Several scans' features as one target, in the frame ``map``: each scan's points moved by its
-    ``map_T_scan``, normals and directions rotated, scan lines kept apart (a plane across two scans'
-    lines spans two lines)."""
-    def moved(get, as_vectors=False):
-        out = {}
-        for kind in clouds[0].points:
-            parts = []
-            for c, T in zip(clouds, map_T_scans):
-                a = get(c)[kind]
-                parts.append(a @ T[:3, :3].T if as_vectors else transform_points(T, a))
-            out[kind] = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
-        return out
+    ``map_T_scan``, normals and directions rotated, scan lines kept apart."""
+    return merged_clouds([moved_cloud(c, T) for c, T in zip(clouds, map_T_scans)])
 
-    points = moved(lambda c: c.points)
-    anchors = moved(lambda c: c.anchors)
-    raw = moved(lambda c: c.raw)
-    line_offset = [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0) for c in clouds]
-    rows = {kind: np.concatenate([c.raw_rows[kind] + sum(line_offset[:i]) for i, c in enumerate(clouds)])
+
+def moved_cloud(cloud: FeatureCloud, T: np.ndarray) -> FeatureCloud:
+    """A scan's features moved by ``T``: points moved, normals and directions rotated."""
+    R = T[:3, :3]
+
+    def moved(arrays: dict) -> dict:
+        return {kind: transform_points(T, a) for kind, a in arrays.items()}
+
+    return FeatureCloud(
+        points=moved(cloud.points), vectors={kind: np.ascontiguousarray(v @ R.T) for kind, v in cloud.vectors.items()},
+        anchors=moved(cloud.anchors), raw=moved(cloud.raw), raw_normals=np.ascontiguousarray(cloud.raw_normals @ R.T),
+        raw_rows=cloud.raw_rows, voxel=cloud.voxel, wide_voxel=cloud.wide_voxel,
+    )
+
+
+def merged_clouds(clouds: list[FeatureCloud]) -> FeatureCloud:
+    """Several scans' features in one frame as one target; each scan's lines are new lines (a plane
+    across two scans' lines spans two lines)."""
+    def joined(get) -> dict:
+        return {kind: np.ascontiguousarray(np.concatenate([get(c)[kind] for c in clouds]), dtype=np.float64)
+                for kind in clouds[0].points}
+
+    line_offset = np.cumsum([0] + [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0)
+                                   for c in clouds[:-1]])
+    rows = {kind: np.concatenate([c.raw_rows[kind] + offset for c, offset in zip(clouds, line_offset)])
             for kind in clouds[0].raw_rows}
     return FeatureCloud(
-        points=points, vectors=moved(lambda c: c.vectors, as_vectors=True), anchors=anchors, raw=raw,
-        raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals @ T[:3, :3].T for c, T in zip(clouds, map_T_scans)])),
+        points=joined(lambda c: c.points), vectors=joined(lambda c: c.vectors), anchors=joined(lambda c: c.anchors),
+        raw=joined(lambda c: c.raw), raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals for c in clouds])),
         raw_rows=rows, voxel=dict(clouds[0].voxel), wide_voxel=dict(clouds[0].wide_voxel),
     )
 
@@ -222,17 +234,7 @@ class Registration:
         are searched on the target's wide voxels."""
         src, tgt, vec, nrm, types, counts = [], [], [], [], [], {}
         for kind in self.use:
-            raw = source.raw[kind]
-            normals = source.raw_normals if kind == "planar" else np.zeros_like(raw)
-            codes = np.full(len(raw), {"planar": self.planar_residual, "edge": POINT_TO_LINE,
-                                       "point": POINT_TO_POINT}[kind], dtype=np.int64)
-            if kind == "planar" and self.needs_source_normals:
-                fitted = np.isfinite(normals[:, 0])
-                if self.keep_unfitted_sources:
-                    fallback = PSEUDO_POINT_TO_PLANE if self.planar_residual == PSEUDO_PLANE_TO_PLANE else POINT_TO_PLANE
-                    codes[~fitted] = fallback
-                else:
-                    raw, normals, codes = raw[fitted], normals[fitted], codes[fitted]
+            raw, normals, codes = self.sources(source, kind)
             if len(raw) == 0 or len(target.points[kind]) == 0:
                 counts[kind] = 0
                 continue
@@ -249,7 +251,7 @@ class Registration:
             src.append(raw[hit])
             tgt.append(on_target)
             vec.append(vectors)
-            nrm.append(np.nan_to_num(normals[hit]))
+            nrm.append(normals[hit])
             types.append(codes[hit])
         if not src:
             empty = np.zeros((0, 3))
@@ -257,6 +259,25 @@ class Registration:
         return (np.concatenate(src), np.concatenate(tgt), np.concatenate(vec), np.concatenate(nrm),
                 np.concatenate(types), counts)
 
+
+    def sources(self, source: FeatureCloud, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A kind's source points, their normals (zero where none) and residual codes; the same in
+        every round of a registration, so worked out once per source cloud."""
+        key = ("sources", kind, self.planar_residual, self.keep_unfitted_sources)
+        if key not in source.derived:
+            raw = source.raw[kind]
+            normals = source.raw_normals if kind == "planar" else np.zeros_like(raw)
+            codes = np.full(len(raw), {"planar": self.planar_residual, "edge": POINT_TO_LINE,
+                                       "point": POINT_TO_POINT}[kind], dtype=np.int64)
+            if kind == "planar" and self.needs_source_normals:
+                fitted = np.isfinite(normals[:, 0])
+                if self.keep_unfitted_sources:
+                    fallback = PSEUDO_POINT_TO_PLANE if self.planar_residual == PSEUDO_PLANE_TO_PLANE else POINT_TO_PLANE
+                    codes[~fitted] = fallback
+                else:
+                    raw, normals, codes = raw[fitted], normals[fitted], codes[fitted]
+            source.derived[key] = (raw, np.nan_to_num(normals), codes)
+        return source.derived[key]
 
     def _fit_around(self, kind: str, moved: np.ndarray, target: FeatureCloud):
         """The reference's association: a plane (line) through the target's nearest planar (edge)

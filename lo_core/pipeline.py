@@ -24,7 +24,7 @@ from lo_core.first_step import correlative_first_step
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.imu_window import ImuWindow
 from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
-from lo_core.matching import FeatureCloud, feature_cloud, get_registration, local_map
+from lo_core.matching import FeatureCloud, feature_cloud, get_registration, merged_clouds, moved_cloud
 from lo_core.odometry import ScanReport
 from lo_core.registration import STATUS_NAMES
 from lo_core.sequence import Sequence
@@ -71,8 +71,13 @@ class LidarOdometry:
         self._step_dt = 0.0
         self._first_points: np.ndarray | None = None  # the first scan's, until a step is estimated
         self._target: FeatureCloud | None = None  # what the next scan registers to, in the frame of ...
-        self._target_pose: np.ndarray | None = None  # ... the last registered scan, whose pose this is
+        self._target_pose: np.ndarray | None = None  # ... whose pose this is (the last registered scan, or the map frame)
         self._registered: deque[tuple[np.ndarray, FeatureCloud]] = deque(maxlen=self._map_scans)  # (pose, features)
+        # with a local map: its frame's pose, the registered scans' features moved there, and how many
+        # scans ago the frame was set
+        self._map_frame: np.ndarray | None = None
+        self._in_map_frame: deque[FeatureCloud] = deque(maxlen=self._map_scans)
+        self._since_map_frame = 0
         # world_T_lidar of the first scan: from ground truth where the ground-truth graph's gravity
         # needs its world frame, else the first scan's own frame (the window estimates gravity there)
         self._anchor: np.ndarray | None = None
@@ -266,8 +271,22 @@ class LidarOdometry:
             self._window.add(scan.stamp_ns, pose @ self.lidar_T_imu)
         if cloud is not None:
             self._registered.append((pose, cloud))
-            self._target, self._target_pose = cloud, pose
-            if len(self._registered) > 1:
-                inverse = np.linalg.inv(pose)
-                self._target = local_map([c for _, c in self._registered], [inverse @ p for p, _ in self._registered])
+            if len(self._registered) == 1:  # scan to scan, or a map's first scan
+                self._target, self._target_pose = cloud, pose
+            else:
+                self._target, self._target_pose = self._local_map(pose, cloud)
         return pose
+
+    def _local_map(self, pose: np.ndarray, cloud: FeatureCloud) -> tuple[FeatureCloud, np.ndarray]:
+        """The registered scans' features as one target, and the pose of its frame. Each scan is moved
+        into the map's frame once; the frame moves to the newest scan every ``local_map_scans`` scans,
+        so it stays within a map's length of the scans (moving every scan into the newest scan's frame
+        cost 8% of a 10-scan map's time)."""
+        if self._map_frame is None or self._since_map_frame >= self._map_scans:
+            self._map_frame, self._since_map_frame = pose, 0
+            inverse = np.linalg.inv(pose)
+            self._in_map_frame = deque((moved_cloud(c, inverse @ p) for p, c in self._registered), maxlen=self._map_scans)
+        else:
+            self._in_map_frame.append(moved_cloud(cloud, np.linalg.inv(self._map_frame) @ pose))
+        self._since_map_frame += 1
+        return merged_clouds(list(self._in_map_frame)), self._map_frame

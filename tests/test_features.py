@@ -451,12 +451,12 @@ def test_self_k_nearest_matches_ckdtree_without_ties():
     np.testing.assert_array_equal(F.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
 
 
-def slow_self_k_nearest_other_lines(cloud, line, k, radius):
+def slow_self_k_nearest_other_lines(cloud, line, k, radius, queries):
     """Brute force, as slow_self_k_nearest among the finite points on other lines than the query's."""
     n = len(cloud)
     out = np.full((n, k), n, dtype=np.int64)
     finite = np.isfinite(cloud).all(axis=1)
-    for q in np.flatnonzero(finite):
+    for q in np.flatnonzero(finite & queries):
         pool = np.flatnonzero(finite & (line != line[q]))
         d = cloud[pool] - cloud[q]
         d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
@@ -470,10 +470,19 @@ def slow_self_k_nearest_other_lines(cloud, line, k, radius):
 def test_self_k_nearest_other_lines_matches_slow(k, radius):
     cloud = neighbour_test_cloud(np.random.default_rng(22))
     line = np.random.default_rng(23).integers(0, 4, len(cloud)).astype(np.int64)
-    got = F.self_k_nearest_other_lines(cloud, line, k, radius)
-    np.testing.assert_array_equal(got, slow_self_k_nearest_other_lines(cloud, line, k, radius))
+    queries = np.random.default_rng(25).random(len(cloud)) < 0.7
+    got = F.self_k_nearest_other_lines(cloud, line, k, radius, queries)
+    np.testing.assert_array_equal(got, slow_self_k_nearest_other_lines(cloud, line, k, radius, queries))
     found = got < len(cloud)
     assert found.any() and not (line[np.where(found, got, 0)] == line[:, None])[found].any()
+    assert not found[~queries].any()
+
+
+def test_lacking_other_lines_counts_the_neighbours_off_the_querys_line():
+    line = np.array([0, 0, 1, 1, 2])
+    nearest = np.array([[0, 1, 2, 5], [1, 0, 5, 5], [2, 3, 0, 4], [3, 2, 5, 5], [4, 5, 5, 5]])
+    np.testing.assert_array_equal(F.lacking_other_lines(nearest, line, 1, 5), [False, True, False, True, True])
+    np.testing.assert_array_equal(F.lacking_other_lines(nearest, line, 2, 5), [True, True, False, True, True])
 
 
 def slow_neighbours_across_lines(nearest, other_lines, missing):
@@ -510,7 +519,9 @@ def test_planes_of_a_sparse_ground_need_points_from_the_next_ring():
     cloud = np.vstack(rings)
     line = np.repeat(np.arange(3), 30).astype(np.int64)
     nearest = F.self_k_nearest(cloud, 5, 2.0)
-    other = F.self_k_nearest_other_lines(cloud, line, 1, 2.0)
+    lacking = F.lacking_other_lines(nearest, line, 1, len(cloud))
+    assert lacking.all()
+    other = F.self_k_nearest_other_lines(cloud, line, 1, 2.0, lacking)
     _, _, ok_nearest = F.fit_plane_normals(cloud, line, nearest, 5, 2, 0.1)
     normals, _, ok = F.fit_plane_normals(cloud, line, F.neighbours_across_lines(nearest, other, len(cloud)), 5, 2, 0.1)
     assert not ok_nearest.any()
