@@ -22,7 +22,7 @@ DATASET_COLOURS: dict[str, str] = dict(zip(DATASETS, PAPER_COLOURS))
 #: sequences of no paper dataset (folders, bags): the paper's grey, which no dataset uses
 OTHER_COLOUR = PAPER_COLOURS[7]
 #: the catalogue datasets whose sequences are simulator twins
-SYNTHETIC_DATASETS = ("synthetic", "synthetic_short")
+SYNTHETIC_DATASETS = ("synthetic", "synthetic_short", "synthetic_ideal", "synthetic_ideal_short")
 
 
 @cache

@@ -22,7 +22,8 @@ SPEC_BY_NAME = {s.name: s for s in SPECS}
 
 
 def noiseless(name: str, seconds: float = 3.0) -> SimulatedSequence:
-    return SimulatedSequence(replace(SPEC_BY_NAME[name], noise=False, duration_s=seconds))
+    """The ideal variant without noise: the physics, with an IMU sample on every scan stamp."""
+    return SimulatedSequence(replace(SPEC_BY_NAME[name], noise=False, ideal=True, duration_s=seconds))
 
 
 def test_catalogue_has_a_twin_for_each_dataset_of_table_one():
@@ -231,7 +232,7 @@ def test_imu_frame_differs_from_lidar_frame():
 
 
 def test_stream_merges_scans_and_imu_in_stamp_order():
-    seq = SimulatedSequence(replace(SPEC_BY_NAME["forest_trail_atv_vlp16"], duration_s=0.5))
+    seq = SimulatedSequence(replace(SPEC_BY_NAME["forest_trail_atv_vlp16"], duration_s=0.5, ideal=True))
     items = list(seq.stream())
     stamps = [item.stamp_ns if isinstance(item, Scan) else int(item.stamps_ns[0]) for item in items]
     assert stamps == sorted(stamps)
@@ -240,3 +241,37 @@ def test_stream_merges_scans_and_imu_in_stamp_order():
     # at equal stamps the IMU sample, already measured, comes before the scan that starts then
     first_scan = next(k for k, i in enumerate(items) if isinstance(i, Scan))
     assert not isinstance(items[first_scan - 1], Scan) and int(items[first_scan - 1].stamps_ns[0]) == stamps[first_scan]
+
+
+def test_the_imu_samples_at_its_own_phase_and_the_ideal_variant_on_the_scan_stamps():
+    """An IMU's clock runs apart from the LiDAR's: its samples fall between scan stamps, at a phase
+    of its own per sequence, one before the first scan and past the last; the control keeps one on
+    every scan stamp (docs/simulator.md)."""
+    phases = []
+    for name in ("campus_handheld_os1_64", "urban_road_car_os2_128", "forest_trail_atv_vlp16"):
+        spec = replace(SPEC_BY_NAME[name], duration_s=2.0)
+        real, ideal = SimulatedSequence(spec), SimulatedSequence(replace(spec, ideal=True))
+        period_ns = 1e9 / real.imu_noise.rate_hz
+        scans = np.array([real.scan_stamp_ns(k) for k in range(real.scan_count())])
+        stamps = real.imu().stamps_ns
+        phase = (stamps[0] - scans[0]) % period_ns
+        assert 0 < phase < period_ns
+        assert not np.isin(scans, stamps).any()
+        assert stamps[0] < scans[0] and stamps[-1] > scans[-1] + 1e9 / real.lidar.rate_hz - period_ns
+        np.testing.assert_allclose(np.diff(stamps), period_ns, atol=1)
+        assert np.isin(scans, ideal.imu().stamps_ns).all() and ideal.imu().stamps_ns[0] == scans[0]
+        phases.append(phase / period_ns)
+    assert len(set(np.round(phases, 3))) == 3  # a phase per sequence, not one for all
+
+
+def test_the_imu_at_its_own_phase_is_still_exact_before_noise():
+    seq = SimulatedSequence(replace(SPEC_BY_NAME["campus_aggressive_os0_128"], noise=False, duration_s=2.0))
+    imu = seq.imu()
+    seconds = (imu.stamps_ns - seq.scan_stamp_ns(0)) / 1e9
+    assert seconds[0] < 0.0
+    window = seconds <= seconds[0] + 1.0
+    p0, v0, _a, R0, _w = seq.motion_state(seconds[0])
+    poses, _ = integrate_imu(R0, p0, v0, seconds[window] - seconds[0], imu.gyro[window], imu.accel[window],
+                             np.zeros(3), np.zeros(3), GRAVITY_WORLD)
+    truth = seq.body_poses_at(seconds[window])
+    assert np.linalg.norm(poses[:, :3, 3] - truth[:, :3, 3], axis=1).max() < 1e-3

@@ -113,6 +113,12 @@ def synthetic_sequences() -> dict[str, partial]:
         entries[f"synthetic_short/{spec.name}"] = partial(
             SimulatedSequence, spec.with_duration(SHORT_SECONDS), "synthetic_short"
         )
+        # the control: each twin without the error models of docs/simulator.md
+        ideal = replace(spec, ideal=True)
+        entries[f"synthetic_ideal/{spec.name}"] = partial(SimulatedSequence, ideal, "synthetic_ideal")
+        entries[f"synthetic_ideal_short/{spec.name}"] = partial(
+            SimulatedSequence, ideal.with_duration(SHORT_SECONDS), "synthetic_ideal_short"
+        )
     for group, seed_offset in HELDOUT_GROUPS.items():
         for spec in HELDOUT_SPECS:
             spec = replace(spec, seed=spec.seed + seed_offset)

@@ -25,7 +25,7 @@ from lo_core.simulator.world import World, WorldStyle, build_world
 from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory, seconds_to_ns
 
 #: Bumped whenever the simulator's output for a given spec changes.
-SIMULATOR_VERSION = 2
+SIMULATOR_VERSION = 3
 START_NS = 1_600_000_000 * 1_000_000_000
 
 
@@ -44,6 +44,8 @@ class SimulationSpec:
     #: imu_T_lidar as (x, y, z, yaw, pitch, roll)
     extrinsic: tuple[float, float, float, float, float, float] = (0.02, -0.01, 0.08, np.pi / 2, 0.0, 0.0)
     noise: bool = True
+    #: the control variant: IMU samples on every LiDAR scan stamp, as before simulator version 3
+    ideal: bool = False
     description: str = ""
 
     def with_duration(self, seconds: float) -> SimulationSpec:
@@ -109,9 +111,8 @@ class SimulatedSequence(Sequence):
 
     @cached_property
     def _imu_and_biases(self) -> tuple[ImuMeasurements, np.ndarray, np.ndarray]:
-        rate = self.imu_noise.rate_hz
-        n = int(np.floor(self.spec.duration_s * rate)) + 1
-        seconds = np.arange(n) / rate
+        seconds = self.imu_seconds()
+        rate, n = self.imu_noise.rate_hz, len(seconds)
         gyro, accel = imu_ideal(seconds, *self._motion_args())
         gyro_bias, accel_bias = np.zeros((n, 3)), np.zeros((n, 3))
         if self.spec.noise:
@@ -125,6 +126,17 @@ class SimulatedSequence(Sequence):
             accel = accel + accel_bias + rng.normal(0, q.accel_noise * np.sqrt(rate), (n, 3))
         stamps = START_NS + np.round(seconds * 1e9).astype(np.int64)
         return ImuMeasurements(stamps, gyro, accel), gyro_bias, accel_bias
+
+    def imu_seconds(self) -> np.ndarray:
+        """When the IMU samples, in seconds from the first scan stamp. An IMU's clock runs apart from
+        the LiDAR's, so its samples fall at a random phase against the scan stamps; the first falls
+        within one period before the first scan, so that every scan has a sample before it. The
+        ideal variant samples at the scan stamps."""
+        period = 1.0 / self.imu_noise.rate_hz
+        phase = 0.0 if self.spec.ideal else float(np.random.default_rng([self.spec.seed, 4]).uniform(0.0, period))
+        first = phase - period if phase > 0.0 else 0.0
+        n = int(np.floor((self.spec.duration_s - first) / period + 1e-9)) + 1
+        return first + np.arange(n) * period
 
     def imu(self) -> ImuMeasurements:
         return self._imu_and_biases[0]
