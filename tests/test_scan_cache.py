@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from lo_core.catalogue import open_sequence
@@ -32,6 +34,17 @@ def test_cached_scans_equal_rendered_ones_and_are_rendered_once(tmp_path):
             np.testing.assert_array_equal(getattr(b, field), getattr(c, field))
     cached = CachedScans(plain, tmp_path)
     assert cached.digest() == plain.digest() and cached.scan_count() == plain.scan_count()
+
+
+def test_variants_that_differ_only_in_their_imu_share_their_renders(tmp_path):
+    ideal = open_sequence("synthetic_ideal_short/forest_trail_atv_vlp16")
+    real = open_sequence(NAME)
+    assert ideal.digest() != real.digest()  # the IMU differs, so the IMU graph's cache must too
+    assert not np.array_equal(ideal.imu().stamps_ns, real.imu().stamps_ns)
+    assert CachedScans(ideal, tmp_path).directory == CachedScans(real, tmp_path).directory
+    other_seed = CountingSequence(replace(real.spec, seed=real.spec.seed + 1), real.dataset)
+    assert CachedScans(other_seed, tmp_path).directory != CachedScans(real, tmp_path).directory
+    np.testing.assert_array_equal(ideal.render(0).points, real.render(0).points)
 
 
 def test_a_corrupt_cache_entry_is_rendered_again(tmp_path):

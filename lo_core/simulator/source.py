@@ -27,6 +27,8 @@ from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajecto
 #: Bumped whenever the simulator's output for a given spec changes.
 SIMULATOR_VERSION = 3
 START_NS = 1_600_000_000 * 1_000_000_000
+#: fields of a SimulationSpec that change the IMU but not the scans
+IMU_ONLY_FIELDS = ("imu_grade", "ideal")
 
 
 @dataclass(frozen=True)
@@ -51,8 +53,12 @@ class SimulationSpec:
     def with_duration(self, seconds: float) -> SimulationSpec:
         return replace(self, duration_s=seconds)
 
-    def canonical_json(self) -> str:
-        return json.dumps({"simulator_version": SIMULATOR_VERSION, **asdict(self)}, sort_keys=True, default=float)
+    def canonical_json(self, scans_only: bool = False) -> str:
+        fields = asdict(self)
+        if scans_only:
+            for name in IMU_ONLY_FIELDS:
+                del fields[name]
+        return json.dumps({"simulator_version": SIMULATOR_VERSION, **fields}, sort_keys=True, default=float)
 
 
 class SimulatedSequence(Sequence):
@@ -152,6 +158,10 @@ class SimulatedSequence(Sequence):
 
     def digest(self) -> str:
         return hashlib.sha256(self.spec.canonical_json().encode()).hexdigest()
+
+    def scans_digest(self) -> str:
+        """A content hash of the scans alone: the spec without what only the IMU depends on."""
+        return hashlib.sha256(self.spec.canonical_json(scans_only=True).encode()).hexdigest()
 
     # --------------------------------------------------------------- rendering
 

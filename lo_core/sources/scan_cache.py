@@ -23,7 +23,9 @@ from lo_core.types import ImuMeasurements, Scan, Trajectory
 class CachedScans(Sequence):
     """``sequence`` with its scans served from (and added to) ``directory``.
 
-    The wrapped sequence must offer ``render(k)``: scan ``k`` on its own.
+    The wrapped sequence must offer ``render(k)``: scan ``k`` on its own. The cache is keyed by its
+    ``scans_digest()`` where it has one (the scans alone, so variants that differ only in their IMU
+    share their renders), else by its ``digest()``.
     """
 
     def __init__(self, sequence: Sequence, directory: Path):
@@ -32,7 +34,8 @@ class CachedScans(Sequence):
         self.inner = sequence
         self.name, self.dataset = sequence.name, sequence.dataset
         self.lidar, self.imu_noise, self.imu_T_lidar = sequence.lidar, sequence.imu_noise, sequence.imu_T_lidar
-        self.directory = Path(directory) / "scans" / sequence.digest()
+        key = sequence.scans_digest() if hasattr(sequence, "scans_digest") else sequence.digest()
+        self.directory = Path(directory) / "scans" / key
 
     def scans(self, limit: int | None = None) -> Iterator[Scan]:
         count = self.scan_count() if limit is None else min(limit, self.scan_count())
