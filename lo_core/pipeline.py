@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -57,12 +57,8 @@ class LidarOdometry:
         )
         self.registration = get_registration(config.registration, tuple(config.features.types))
         reg = config.registration
-        self._fit = GeometryFit(
-            plane_neighbours=reg.plane_neighbours, plane_min_points=reg.plane_min_points, plane_radius=reg.plane_radius,
-            plane_min_lines=reg.plane_min_lines, plane_other_lines=reg.plane_other_lines,
-            plane_max_mean_distance=reg.plane_max_mean_distance, edge_neighbours=reg.edge_neighbours,
-            edge_radius=reg.edge_radius, edge_min_points=reg.edge_min_points, edge_min_linearity=reg.edge_min_linearity,
-        )
+        # the fits' settings are registration's, under the same names
+        self._fit = GeometryFit(**{f.name: getattr(reg, f.name) for f in fields(GeometryFit)})
         self._map_scans = reg.local_map_scans if reg.target == "local_map" else 1
         # state carried from the previous scan
         self._pose: np.ndarray | None = None  # first_lidar_T_lidar
