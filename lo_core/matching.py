@@ -114,12 +114,6 @@ def feature_cloud(points: np.ndarray, f: ScanFeatures, radius: dict[str, float],
     )
 
 
-def local_map(clouds: list[FeatureCloud], map_T_scans: list[np.ndarray]) -> FeatureCloud:
-    """Several scans' features as one target, in the frame ``map``: each scan's points moved by its
-    ``map_T_scan``, normals and directions rotated, scan lines kept apart."""
-    return merged_clouds([moved_cloud(c, T) for c, T in zip(clouds, map_T_scans)])
-
-
 def moved_cloud(cloud: FeatureCloud, T: np.ndarray) -> FeatureCloud:
     """A scan's features moved by ``T``: points moved, normals and directions rotated."""
     R = T[:3, :3]

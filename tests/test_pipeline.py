@@ -152,14 +152,14 @@ def test_a_local_map_of_one_scan_is_scan_to_scan_and_a_larger_one_tracks():
 
 
 def test_local_map_moves_each_scans_features_into_the_map_frame():
-    from lo_core.matching import local_map
+    from lo_core.matching import merged_clouds, moved_cloud
     from lo_core.se3 import se3_exp
 
     seq = rendered(INDOOR, 110)
     lo = LidarOdometry(config(registration__fit_at="source_point"), seq)
     a, b = (lo.features(s, s.points) for s in seq._scans[:2])
     T = se3_exp(np.r_[1.0, -2.0, 0.5, 0.1, 0.2, -0.3])
-    merged = local_map([a, b], [np.eye(4), T])
+    merged = merged_clouds([moved_cloud(a, np.eye(4)), moved_cloud(b, T)])
     n = len(a.raw["planar"])
     np.testing.assert_allclose(merged.raw["planar"][:n], a.raw["planar"])
     np.testing.assert_allclose(merged.raw["planar"][n:], b.raw["planar"] @ T[:3, :3].T + T[:3, 3], atol=1e-12)
