@@ -52,6 +52,11 @@ class Sequence(ABC):
     def digest(self) -> str:
         """A content hash of the data: equal digests mean equal data."""
 
+    def scans_digest(self) -> str:
+        """A content hash of the scans alone (what a scan cache is keyed by); sequences whose
+        variants share their scans say so by overriding it."""
+        return self.digest()
+
     def stream(self, limit: int | None = None) -> Iterator[Scan | ImuMeasurements]:
         """Scans and single IMU samples merged in stamp order.
 

@@ -24,8 +24,7 @@ class CachedScans(Sequence):
     """``sequence`` with its scans served from (and added to) ``directory``.
 
     The wrapped sequence must offer ``render(k)``: scan ``k`` on its own. The cache is keyed by its
-    ``scans_digest()`` where it has one (the scans alone, so variants that differ only in their IMU
-    share their renders), else by its ``digest()``.
+    ``scans_digest()``, so variants that differ only in their IMU share their renders.
     """
 
     def __init__(self, sequence: Sequence, directory: Path):
@@ -34,8 +33,7 @@ class CachedScans(Sequence):
         self.inner = sequence
         self.name, self.dataset = sequence.name, sequence.dataset
         self.lidar, self.imu_noise, self.imu_T_lidar = sequence.lidar, sequence.imu_noise, sequence.imu_T_lidar
-        key = sequence.scans_digest() if hasattr(sequence, "scans_digest") else sequence.digest()
-        self.directory = Path(directory) / "scans" / key
+        self.directory = Path(directory) / "scans" / sequence.scans_digest()
 
     def scans(self, limit: int | None = None) -> Iterator[Scan]:
         count = self.scan_count() if limit is None else min(limit, self.scan_count())
@@ -73,6 +71,9 @@ class CachedScans(Sequence):
 
     def digest(self) -> str:
         return self.inner.digest()
+
+    def scans_digest(self) -> str:
+        return self.inner.scans_digest()
 
     def source_notes(self) -> dict[str, str]:
         return self.inner.source_notes()
