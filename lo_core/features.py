@@ -44,6 +44,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
+from lo_core.neighbours import insert_k_best
 from lo_core.types import Scan
 
 CURVATURES = ("loam", "scanline_eigen", "nn_eigen")
@@ -942,17 +943,7 @@ def _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, 
                     j = sorted_id[s]
                     if found == k and d_sq == best_sq[k - 1] and j > best_id[k - 1]:
                         continue
-                    m = found if found < k else k - 1
-                    while m > 0 and (
-                        best_sq[m - 1] > d_sq or (best_sq[m - 1] == d_sq and best_id[m - 1] > j)
-                    ):
-                        best_sq[m] = best_sq[m - 1]
-                        best_id[m] = best_id[m - 1]
-                        m -= 1
-                    best_sq[m] = d_sq
-                    best_id[m] = j
-                    if found < k:
-                        found += 1
+                    found = insert_k_best(best_sq, best_id, found, d_sq, j)
                     if found == k:
                         limit = best_sq[k - 1]
     for m in range(found):

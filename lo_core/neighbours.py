@@ -269,19 +269,24 @@ def _voxel_k_nearest(
             d_sq > best_sq[k - 1] or (d_sq == best_sq[k - 1] and pid > best_id[k - 1])
         ):
             continue
-        # Insertion into the short sorted list; (distance, id) order breaks ties.
-        j = found if found < k else k - 1
-        while j > 0 and (
-            best_sq[j - 1] > d_sq or (best_sq[j - 1] == d_sq and best_id[j - 1] > pid)
-        ):
-            best_sq[j] = best_sq[j - 1]
-            best_id[j] = best_id[j - 1]
-            j -= 1
-        best_sq[j] = d_sq
-        best_id[j] = pid
-        if found < k:
-            found += 1
+        found = insert_k_best(best_sq, best_id, found, d_sq, pid)
     return found
+
+
+@njit(cache=True, inline="always")
+def insert_k_best(best_sq, best_id, found, d_sq, pid):
+    """Insert (``d_sq``, ``pid``) into the sorted k-best lists holding ``found`` entries, dropping
+    the last when they are full; (distance, id) order breaks ties. The caller has checked that it
+    belongs there. Returns the new count."""
+    k = best_sq.shape[0]
+    j = found if found < k else k - 1
+    while j > 0 and (best_sq[j - 1] > d_sq or (best_sq[j - 1] == d_sq and best_id[j - 1] > pid)):
+        best_sq[j] = best_sq[j - 1]
+        best_id[j] = best_id[j - 1]
+        j -= 1
+    best_sq[j] = d_sq
+    best_id[j] = pid
+    return found + 1 if found < k else found
 
 
 @njit(cache=True)
