@@ -11,7 +11,7 @@ from __future__ import annotations
 from functools import cache
 
 from lo_core.datasets import DATASETS
-from lo_core.simulator.catalogue import SPECS
+from lo_core.simulator.catalogue import SPECS, TWIN_SPECS
 from lo_core.simulator.source import SimulationSpec
 
 #: ``\definecolor{colorK}{HTML}{...}`` of the paper, K = 0..9
@@ -27,11 +27,11 @@ SYNTHETIC_DATASETS = ("synthetic", "synthetic_short", "synthetic_ideal", "synthe
 
 @cache
 def _twins() -> dict[str, SimulationSpec]:
-    return {spec.name: spec for spec in SPECS}
+    return {spec.name: spec for spec in TWIN_SPECS}
 
 
 def twin_spec(sequence: str) -> SimulationSpec | None:
-    """The simulation behind ``synthetic*/<name>``, or for a public sequence the twin of its dataset."""
+    """The simulation behind ``synthetic*/<name>`` (any route), or for a public sequence the twin of its dataset."""
     dataset, _, name = sequence.partition("/")
     if dataset in SYNTHETIC_DATASETS:
         return _twins().get(name)

@@ -21,8 +21,8 @@ def test_grid_is_the_cartesian_product_over_sequences():
     s = spec(sequences=["synthetic_short/*"], grid={"dewarp.method": ["none", "imu"],
                                                      "registration.epsilon": [0.0, 0.1, 0.5]})
     planned = expand(s, max_runs=10_000)
-    assert len(planned) == 7 * 2 * 3
-    assert len({p.key for p in planned}) == 42
+    assert len(planned) == 21 * 2 * 3
+    assert len({p.key for p in planned}) == 126
     assert {p.variant for p in planned} == {f"dewarp.method={d},registration.epsilon={e}"
                                             for d in ("none", "imu") for e in ("0.0", "0.1", "0.5")}
     run = next(p for p in planned if p.point == {"dewarp.method": "imu", "registration.epsilon": "0.5"})
@@ -131,7 +131,7 @@ def test_bad_specs_name_the_field(fields, field, words):
 def test_spec_past_the_run_limit_is_refused_with_the_count():
     s = spec(sequences=["synthetic_short/*"], grid={"registration.max_iterations": list(range(1, 101)),
                                                      "features.sectors": list(range(1, 16))})
-    with pytest.raises(SpecError, match="10500 runs, more than the limit of 10000"):
+    with pytest.raises(SpecError, match="31500 runs, more than the limit of 10000"):
         expand(s, 10_000)
 
 

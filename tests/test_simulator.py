@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -11,12 +12,13 @@ from scipy.spatial import cKDTree
 from lo_core.catalogue import UnknownSequenceError, expand, open_sequence, sequence_names
 from lo_core.imu_integration import GRAVITY_WORLD, integrate_imu
 from lo_core.se3 import se3_inverse
-from lo_core.simulator.catalogue import SPECS
+from lo_core.simulator.catalogue import ROUTES, SPECS
 from lo_core.simulator.sensors import LIDARS
 from lo_core.simulator.source import SimulatedSequence
 from lo_core.simulator.terrain import terrain_height
 from lo_core.simulator.world import KIND_BOX, KIND_CYLINDER, KIND_ELLIPSOID, KIND_TERRAIN
 from lo_core.types import Scan
+from service.palette import twin_spec
 
 SPEC_BY_NAME = {s.name: s for s in SPECS}
 
@@ -33,8 +35,26 @@ def test_catalogue_has_a_twin_for_each_dataset_of_table_one():
         "multi_campus", "helipr", "botanic_garden",
     }
     full = expand("synthetic/*")
-    assert len(full) == 7
+    assert len(full) == 7 * ROUTES
     assert all(open_sequence(n).scan_count() >= 1200 for n in full)  # a few minutes at 10 Hz
+
+
+def test_each_twin_has_several_routes_of_its_own():
+    """Route k of a twin: the same sensor, world style and motion style, another seed, so another
+    path and world; globs over a twin's name find all its routes."""
+    name = "campus_handheld_os1_64"
+    routes = expand(f"synthetic/{name}*")
+    assert routes == [f"synthetic/{name}", f"synthetic/{name}/2", f"synthetic/{name}/3"]
+    sequences = [open_sequence(n) for n in routes]
+    assert len({s.spec.seed for s in sequences}) == ROUTES
+    assert {(s.spec.lidar, s.spec.world, s.spec.motion, s.spec.twin_of) for s in sequences} == {
+        (SPEC_BY_NAME[name].lidar, SPEC_BY_NAME[name].world, SPEC_BY_NAME[name].motion, "newer_college_2020")}
+    starts = [s.ground_truth().poses[:50, :3, 3] for s in sequences]
+    assert min(np.abs(a - b).max() for a, b in itertools.combinations(starts, 2)) > 1.0  # other paths
+    # the short slice of a route is the start of that route
+    short = open_sequence(f"synthetic_short/{name}/2")
+    assert np.array_equal(short.render(2).points, sequences[1].render(2).points)
+    assert twin_spec(f"synthetic_short/{name}/3").seed == sequences[2].spec.seed
 
 
 def test_short_slice_is_the_start_of_the_full_sequence():

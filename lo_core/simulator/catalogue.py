@@ -1,6 +1,9 @@
 """The synthetic catalogue: one twin for each dataset of the paper's Table I.
 
-Each twin has the dataset's sensor, its kind of motion and environment. Full
+Each twin has the dataset's sensor, its kind of motion and environment, and ``ROUTES``
+sequences: ``synthetic/<name>`` and ``synthetic/<name>/2``, ``/3``, each its own seed, so its own
+route (loop phase, eccentricity, wobble), world layout and noise. A paper dataset has several
+trajectories, and one sequence cannot tell an effect from the spread between them. Full
 sequences run ``FULL_SECONDS``; ``synthetic_short/<name>`` is the first
 ``SHORT_SECONDS`` of the same data, for tests and quick looks. ``heldout/<name>``
 (``heldout_short/<name>``: the first ``HELDOUT_SHORT_SECONDS``) are worlds,
@@ -63,6 +66,22 @@ SPECS: list[SimulationSpec] = [
                    twin_of="botanic_garden", description="ATV on an uneven forest trail, VLP-16"),
 ]
 
+#: sequences per twin; route k (k >= 2) is named ``<name>/<k>`` and seeded ``ROUTE_SEED_STEP * (k - 1)``
+#: above the twin's seed (clear of the held-out groups' 201-604)
+ROUTES = 3
+ROUTE_SEED_STEP = 1000
+
+
+def route(spec: SimulationSpec, k: int) -> SimulationSpec:
+    """Route ``k`` (1-based) of a twin: the twin itself for 1, else the same styles with another seed."""
+    if k == 1:
+        return spec
+    return replace(spec, name=f"{spec.name}/{k}", seed=spec.seed + ROUTE_SEED_STEP * (k - 1))
+
+
+#: every route of every twin, the twins' own first
+TWIN_SPECS: list[SimulationSpec] = [route(spec, k) for spec in SPECS for k in range(1, ROUTES + 1)]
+
 # ---------------------------------------------------------------------------- held out
 # Worlds, motions and seeds that no default was chosen on: lo_core's defaults are fixed on the
 # twins above, then reported on these (docs/benchmarks.md, "Held-out worlds"). Do not tune on them.
@@ -108,7 +127,7 @@ HELDOUT_GROUPS = {"heldout": 0, "heldout_dev": -100, "heldout_fresh": 100, "held
 def synthetic_sequences() -> dict[str, partial]:
     """Catalogue provider: full sequences and their short slices."""
     entries = {}
-    for spec in SPECS:
+    for spec in TWIN_SPECS:
         entries[f"synthetic/{spec.name}"] = partial(SimulatedSequence, spec, "synthetic")
         entries[f"synthetic_short/{spec.name}"] = partial(
             SimulatedSequence, spec.with_duration(SHORT_SECONDS), "synthetic_short"
