@@ -41,7 +41,7 @@ def ablation(session: Session, experiment: Experiment, metric: str | None = None
     metric = metric or spec.primary_metric
     rows = session.execute(
         select(ExperimentRun.variant, ExperimentRun.sequence, ExperimentRun.point, Run.id, Run.state, Run.dataset,
-               Metric.value)
+               Run.scans_done, Run.failed_scans, Metric.value)
         .join(Run, Run.id == ExperimentRun.run_id)
         .outerjoin(Metric, (Metric.run_id == Run.id) & (Metric.name == metric))
         .where(ExperimentRun.experiment_id == experiment.id)
@@ -58,6 +58,7 @@ def ablation(session: Session, experiment: Experiment, metric: str | None = None
         entries.append({
             "sequence": r.sequence, "dataset": r.dataset, "variant": r.variant, "point": r.point,
             "run_id": r.id, "state": RunState(r.state).value, "value": r.value, "baseline_variant": base_variant,
+            "scans_done": r.scans_done, "failed_scans": r.failed_scans,
             "baseline_value": base_value, "is_baseline": base_variant == r.variant, "percent_change": change,
         })
     return {"experiment_id": experiment.id, "metric": metric, "baseline": spec.baseline,

@@ -285,11 +285,11 @@ def reproduce(
                                     show_progress=not quiet)
     except ReproduceError as e:
         fail(str(e))
-    table = Table(title=f"the paper's conclusions (written to {out})")
-    for col in ("#", "claim", "measured here", "verdict"):
+    table = Table(title=f"the paper's conclusions (measured, with intervals: {out})")
+    for col in ("#", "claim", "verdict"):
         table.add_column(col)
     for f in findings:
-        table.add_row(str(f.number), f.claim, f.measured, f.verdict)
+        table.add_row(f.label, f.claim, f.verdict)
     Console().print(table)
 
 

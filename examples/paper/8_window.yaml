@@ -1,4 +1,6 @@
-# Paper Fig. "window": RTE against window length for basic scan-to-scan odometry.
+# The paper's Sec. IV-B and Fig. 2 ("window"): RTE against window length for the base case (no
+# dewarping, ground-truth initialization, planar + edge features, point-to-plane, scan to scan).
+# Deviations: none.
 name: paper-window
 preset: reference_loam  # the reference LOAM's registration: Huber(1.0), 4 solver steps a round, ...
 sequences: [synthetic/*]
