@@ -678,6 +678,42 @@ def fit_plane_normals(cloud, cloud_row, neighbour_idx, min_points, min_lines, ma
 
 
 @njit(cache=True)
+def solve_3x3_lu(a, b):
+    """``(x, det)`` of ``a x = b`` for a 3x3 ``a``, by LU with partial pivoting in LAPACK's order (getrf:
+    the first largest pivot, multipliers scaled by its reciprocal; getrs: forward, then back substitution);
+    ``x`` is NaN where a pivot is 0. ``a`` and ``b`` are left as they are."""
+    lu = a.copy()
+    x = b.copy()
+    sign = 1.0
+    for k in range(3):
+        p = k
+        for i in range(k + 1, 3):
+            if abs(lu[i, k]) > abs(lu[p, k]):
+                p = i
+        if p != k:
+            sign = -sign
+            for j in range(3):
+                lu[k, j], lu[p, j] = lu[p, j], lu[k, j]
+            x[k], x[p] = x[p], x[k]
+        if lu[k, k] == 0.0:
+            return np.full(3, np.nan), 0.0
+        r = 1.0 / lu[k, k]
+        for i in range(k + 1, 3):
+            lu[i, k] *= r
+            for j in range(k + 1, 3):
+                lu[i, j] -= lu[i, k] * lu[k, j]
+    det = sign * lu[0, 0] * lu[1, 1] * lu[2, 2]
+    for i in range(1, 3):
+        for j in range(i):
+            x[i] -= lu[i, j] * x[j]
+    for i in range(2, -1, -1):
+        for j in range(i + 1, 3):
+            x[i] -= lu[i, j] * x[j]
+        x[i] /= lu[i, i]
+    return x, det
+
+
+@njit(cache=True)
 def fit_planes_algebraic(cloud, cloud_row, neighbour_idx, min_points, min_lines, max_offset, through_nearest):
     """The reference LOAM's plane fit (``geometry_internal::fitPlane``): (normals, origins, valid).
 
@@ -713,9 +749,11 @@ def fit_planes_algebraic(cloud, cloud_row, neighbour_idx, min_points, min_lines,
                 atb[a] += cloud[p, a]
                 for b in range(3):
                     ata[a, b] += cloud[p, a] * cloud[p, b]
-        if abs(np.linalg.det(ata)) < 1e-300:
+        # np.linalg.det and solve call LAPACK per plane, 1.5 us a plane, half of a 128-beam scan's
+        # reference-preset registration: the same LU with partial pivoting, inline (solve_3x3_lu)
+        abc, det = solve_3x3_lu(ata, atb)
+        if abs(det) < 1e-300:
             continue
-        abc = np.linalg.solve(ata, atb)
         norm_sq = abc[0] ** 2 + abc[1] ** 2 + abc[2] ** 2
         if not norm_sq > 0.0:
             continue

@@ -192,6 +192,12 @@ class Registration:
     def needs_source_normals(self) -> bool:
         return self.planar_residual in (PLANE_TO_PLANE, PSEUDO_PLANE_TO_PLANE)
 
+    @property
+    def needs_scan_fits(self) -> bool:
+        """Whether registration reads the planes and lines fitted in each scan: the target's, unless they
+        are fitted around each source point; the source's normals, for plane-to-plane residuals."""
+        return not self.fit_at_source_point or self.needs_source_normals
+
     def register(self, initial: np.ndarray, source: FeatureCloud, target: FeatureCloud,
                  wide: frozenset[str] = frozenset()) -> MatchResult:
         """``target_T_source``, starting from ``initial``; the kinds in ``wide`` start on the target's
@@ -229,11 +235,12 @@ class Registration:
         src, tgt, vec, nrm, types, counts = [], [], [], [], [], {}
         for kind in self.use:
             raw, normals, codes = self.sources(source, kind)
-            if len(raw) == 0 or len(target.points[kind]) == 0:
+            fit_around = self.fit_at_source_point and kind != "point"
+            if len(raw) == 0 or len(target.raw[kind] if fit_around else target.points[kind]) == 0:
                 counts[kind] = 0
                 continue
             moved = transform_points(pose, raw)
-            if self.fit_at_source_point and kind != "point":
+            if fit_around:
                 hit, on_target, vectors = self._fit_around(kind, moved, target)
             else:
                 index, voxel = target.anchor_index(kind, wide=kind in wide)

@@ -57,8 +57,10 @@ class LidarOdometry:
         )
         self.registration = get_registration(config.registration, tuple(config.features.types))
         reg = config.registration
-        # the fits' settings are registration's, under the same names
-        self._fit = GeometryFit(**{f.name: getattr(reg, f.name) for f in fields(GeometryFit)})
+        # the fits' settings are registration's, under the same names; none where registration never
+        # reads a scan's own planes and lines (fitted around each source point, no source normals)
+        self._fit = (GeometryFit(**{f.name: getattr(reg, f.name) for f in fields(GeometryFit)})
+                     if self.registration.needs_scan_fits else None)
         self._map_scans = reg.local_map_scans if reg.target == "local_map" else 1
         # state carried from the previous scan
         self._pose: np.ndarray | None = None  # first_lidar_T_lidar
@@ -241,7 +243,8 @@ class LidarOdometry:
         t = time.perf_counter()
         # The points moved by centimetres: the same features, fitted again on the same neighbours
         # (choosing features and their neighbours is most of what features cost)
-        feats = fit_geometry(points, scan.row, feats, self._fit, same_neighbours=True)
+        if self._fit is not None:
+            feats = fit_geometry(points, scan.row, feats, self._fit, same_neighbours=True)
         cloud = self.feature_cloud(scan, points, feats)
         stages["features"] = stages.get("features", 0.0) + time.perf_counter() - t
         t = time.perf_counter()

@@ -732,6 +732,19 @@ def test_extract_features_handles_edge_cases():
     assert np.isfinite(wide.score).mean() > np.isfinite(narrow.score).mean()
 
 
+def test_solve_3x3_lu_matches_numpys_solve_and_det():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        a, b = rng.normal(size=(3, 3)), rng.normal(size=3)
+        if rng.random() < 0.3:  # ill-conditioned, as the normal equations of a small far patch are
+            a = np.outer(a[0], a[0]) * 1e4 + np.diag(rng.uniform(1e-4, 1e-2, 3))
+        x, det = F.solve_3x3_lu(a, b)
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
+        assert det == pytest.approx(np.linalg.det(a), rel=1e-9)
+    x, det = F.solve_3x3_lu(np.zeros((3, 3)), np.ones(3))
+    assert det == 0.0 and np.isnan(x).all()
+
+
 def slow_algebraic_planes(cloud, rows, idx, min_points, min_lines, max_offset, through_nearest):
     normals, origins, valid = np.zeros((len(idx), 3)), np.zeros((len(idx), 3)), np.zeros(len(idx), bool)
     for q, neighbours in enumerate(idx):
