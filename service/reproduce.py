@@ -22,11 +22,8 @@ from service.claims import (
     CLAIMS,
     CONFIDENCE,
     FAR_PP,
-    HELD,
-    INCONCLUSIVE,
     MAX_FAILED_SHARE,
     MIN_SEQUENCES,
-    NOT_HELD,
     SIMILAR_PP,
     Finding,
     judge,
@@ -41,7 +38,6 @@ DEFAULT_SCANS = 150
 PAPER_SCANS = 3000
 #: the reproduction the issue asks for: the synthetic catalogue at the default length, 2 workers
 DEFAULT_COMMAND = "lobench reproduce --workers 2"
-__all__ = ["HELD", "INCONCLUSIVE", "NOT_HELD", "ReproduceError", "reproduce"]
 
 
 class ReproduceError(ValueError):
