@@ -1,19 +1,11 @@
 #!/usr/bin/env python
-"""How well a sequence's planar features constrain a scan-to-scan registration, measured per scan.
+"""How well a sequence's planar features constrain a scan-to-scan registration, per sequence.
 
-For scans spread over each sequence, the planes lo_core fits among a scan's planar features (the
-`odometry` preset's extraction, the scan as recorded) give a point-to-plane information matrix per
-plane, ``J^T J`` with ``J = [n, q x n]`` (normal ``n`` through ``q``). Averaged over the planes:
-
-* ``along track``: ``d^T H_tt d`` for the direction of travel ``d`` (from ground truth), the mean of
-  ``(n . d)^2``: how much the planes hold the motion itself; small in corridors and on open roads;
-* ``min eig``: the smallest eigenvalue of the translation block ``H_tt``: the worst-held direction;
-* ``up``: the same as along track for the sensor's up axis, what holds height and (with lever arms)
-  pitch and roll;
-* ``planes``: how many planes fitted, of how many planar features.
-
-A measured quantity to call a sequence structured or not, instead of the world's name (issue 14).
-Medians over the scans.
+The numbers are ``lo_core.structure.sequence_structure``'s (see its module for what each means):
+along track (how much the planes hold the direction of travel), min eig (the worst-held direction),
+up (height, pitch and roll), and how many planes fit of how many planar features; medians over
+scans spread over each sequence. ``lobench reproduce`` reads along track per sequence for the edges
+claim, a measured quantity in place of the world's name (issue 14).
 
     python bench/structure.py
     python bench/structure.py --sequences "heldout_dev/*" --scans 10
@@ -27,49 +19,14 @@ import sys
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-
-MIN_STEP_M = 0.02  # slower than this between scans, the direction of travel is left undefined
-
-
-def plane_information(normals: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Mean over the planes of ``J^T J`` with ``J = [n, q x n]``: (6, 6), translation block first."""
-    jacobian = np.hstack([normals, np.cross(points, normals)])
-    return jacobian.T @ jacobian / max(len(normals), 1)
-
-
-def scan_row(odometry, sequence, truth, k: int) -> dict | None:
-    scan = sequence.scan(k)
-    cloud = odometry.features(scan, scan.points)
-    normals, points = cloud.vectors["planar"], cloud.points["planar"]
-    if len(normals) < 10:
-        return None
-    H = plane_information(normals, points)[:3, :3]
-    step = np.linalg.inv(truth[k]) @ truth[k + 1]
-    travel = step[:3, 3]
-    row = {"min_eig": float(np.linalg.eigvalsh(H)[0]), "up": float(H[2, 2]), "planes": len(normals),
-           "planar": len(cloud.raw["planar"]), "along_track": np.nan}
-    if np.linalg.norm(travel) > MIN_STEP_M:
-        d = travel / np.linalg.norm(travel)
-        row["along_track"] = float(d @ H @ d)
-    return row
-
 
 def sequence_row(name: str, scans: int) -> dict:
     from lo_core.catalogue import open_sequence
-    from lo_core.config import PipelineConfig
     from lo_core.imu_graph import cache_dir
-    from lo_core.pipeline import LidarOdometry
-    from lo_core.presets import load_preset
     from lo_core.sources.scan_cache import CachedScans
+    from lo_core.structure import sequence_structure
 
-    sequence = CachedScans(open_sequence(name), cache_dir())
-    odometry = LidarOdometry(PipelineConfig.from_overrides(load_preset("odometry"), {}), sequence)
-    truth = sequence.ground_truth_lidar().poses
-    count = min(sequence.scan_count(), len(truth)) - 1
-    rows = [r for k in np.linspace(0, count - 1, scans).astype(int) if (r := scan_row(odometry, sequence, truth, k))]
-    median = lambda key: float(np.nanmedian([r[key] for r in rows]))  # noqa: E731
-    return {"sequence": name, **{key: median(key) for key in ("along_track", "min_eig", "up", "planes", "planar")}}
+    return {"sequence": name, **sequence_structure(CachedScans(open_sequence(name), cache_dir()), scans)}
 
 
 def main(argv=None) -> int:

@@ -107,6 +107,32 @@ def difference_interval(a, b, samples: int = 10_000, seed: int = 0) -> Interval:
     return Interval(estimate, float(np.percentile(diff, tail)), float(np.percentile(diff, 100.0 - tail)))
 
 
+def rank_correlation_interval(x, y, samples: int = 10_000, seed: int = 0) -> Interval:
+    """Spearman's rank correlation of paired ``x`` and ``y`` (one pair per sequence), with a percentile
+    bootstrap interval resampling the pairs. Resamples whose ranks are all tied on a side are dropped."""
+    from scipy.stats import rankdata
+
+    pairs = np.array([(a, b) for a, b in zip(x, y) if math.isfinite(a) and math.isfinite(b)], dtype=float)
+    if len(pairs) < MIN_SEQUENCES:
+        return Interval(None)
+
+    def spearman(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # (B, n) -> (B,)
+        ra, rb = rankdata(a, axis=-1), rankdata(b, axis=-1)
+        ra, rb = ra - ra.mean(axis=-1, keepdims=True), rb - rb.mean(axis=-1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (ra * rb).sum(axis=-1) / np.sqrt((ra * ra).sum(axis=-1) * (rb * rb).sum(axis=-1))
+
+    estimate = float(spearman(pairs[:, 0], pairs[:, 1]))
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, len(pairs), size=(samples, len(pairs)))
+    rho = spearman(pairs[picks, 0], pairs[picks, 1])
+    rho = rho[np.isfinite(rho)]
+    if not math.isfinite(estimate) or len(rho) == 0:
+        return Interval(None)
+    tail = (1.0 - CONFIDENCE) / 2.0 * 100.0
+    return Interval(estimate, float(np.percentile(rho, tail)), float(np.percentile(rho, 100.0 - tail)))
+
+
 def below(iv: Interval, bound: float = 0.0) -> bool | None:
     """The estimate lies below ``bound``: True if the whole interval does, False if all of it lies above."""
     if not iv.decided:
@@ -348,45 +374,74 @@ def claim_point_features(table: dict) -> Finding:
 
 
 def claim_edges(table: dict) -> Finding:
-    types = "features.types"
+    """The paper's grouping: the twins of the datasets it calls unstructured against the others."""
     unstructured = sequences_where(table, lambda s: s.world.kind in UNSTRUCTURED_WORLDS)
     structured = sequences_where(table, lambda s: s.world.kind in STRUCTURED_WORLDS)
-    u_changes = paired(table, {types: "planar_edge"}, {types: "planar"}, unstructured)
-    s_changes = paired(table, {types: "planar_edge"}, {types: "planar"}, structured)
+    return _edges_finding(
+        table, unstructured, structured, "",
+        "the unstructured twins (forest, urban road)", "the structured twins' (campus, indoor)")
+
+
+def claim_edges_measured(table: dict, along_track: dict[str, float]) -> Finding:
+    """The same claim with structure measured (lo_core.structure): a sequence's planes hold its motion
+    less (``along_track`` lower) below the median of the experiment's sequences than above it; and the
+    rank correlation of that information with what edges change, reported beside."""
+    types = "features.types"
+    changes = paired(table, {types: "planar_edge"}, {types: "planar"})
+    measured = {s: along_track[s] for s in changes if math.isfinite(along_track.get(s, math.nan))}
+    middle = float(np.median(list(measured.values()))) if measured else math.nan
+    finding = _edges_finding(
+        table, {s for s, a in measured.items() if a < middle}, {s for s, a in measured.items() if a >= middle},
+        "structure measured",
+        f"the sequences whose planes hold the motion least (along-track information below the median, {middle:.3f})",
+        "the others'")
+    rho = rank_correlation_interval([measured[s] for s in measured], [changes[s] for s in measured])
+    finding.measured += (f"; rank correlation of along-track information with the change {rho.text('')} "
+                         "(positive: edges help more where planes hold the motion less)")
+    finding.details["along_track"] = measured
+    return finding
+
+
+def _edges_finding(table: dict, lacking: set[str], holding: set[str], variant: str, lacking_text: str,
+                   holding_text: str) -> Finding:
+    types = "features.types"
+    u_changes = paired(table, {types: "planar_edge"}, {types: "planar"}, lacking)
+    s_changes = paired(table, {types: "planar_edge"}, {types: "planar"}, holding)
     u, s = interval(u_changes.values()), interval(s_changes.values())
     gap = difference_interval(u_changes.values(), s_changes.values())
     return Finding(
         7, "Edge features help in unstructured environments and matter little in structured ones.",
-        f"planar + edge against planar (CV initialization), paired per sequence: below 0 on the unstructured "
-        f"twins (forest, urban road), below the structured twins' (campus, indoor; difference of medians), "
-        f"and within +-{SIMILAR_PP:g} points there",
+        f"planar + edge against planar (CV initialization), paired per sequence: below 0 on {lacking_text}, "
+        f"below {holding_text} (difference of medians), and within +-{SIMILAR_PP:g} points there",
         f"planar + edge vs planar: unstructured {u.text()}; structured {s.text()}",
         [Condition(f"edges help unstructured: {u.text()}", below(u)),
          Condition(f"edges help more unstructured than structured: {gap.text(' pp')}", below(gap)),
-         Condition(f"edges matter little structured: {s.text()}", inside(s))])
+         Condition(f"edges matter little structured: {s.text()}", inside(s))], variant=variant)
 
 
 #: the initialization experiment's IMU variants: (grid label, what the finding says), the paper's first
 IMU_VARIANTS = (("imu_reference", "IMU integrated as the reference does"), ("imu_exact", "IMU integrated exactly"))
 
-#: (the spec in examples/paper/ a conclusion is judged on, the rules judging it)
-CLAIMS: list[tuple[str, Callable[[dict], list[Finding]]]] = [
-    ("2_dewarp", lambda t: [claim_dewarp(t)]),
-    ("1_initialization", lambda t: [claim_initialization(t, imu, what) for imu, what in IMU_VARIANTS]),
-    ("3_curvature", lambda t: [claim_curvature(t)]),
-    ("4_pseudo_epsilon", lambda t: [claim_epsilon(t)]),
-    ("5_plane_to_plane", lambda t: [claim_plane_to_plane(t)]),
-    ("6_features_init", lambda t: [claim_point_features(t)]),
-    ("7_edges", lambda t: [claim_edges(t)]),
+#: (the spec in examples/paper/ a conclusion is judged on, its rules: (table, each sequence's along-track
+#: planar information) -> findings; only the measured edges rule reads the second)
+CLAIMS: list[tuple[str, Callable[..., list[Finding]]]] = [
+    ("2_dewarp", lambda t, _: [claim_dewarp(t)]),
+    ("1_initialization", lambda t, _: [claim_initialization(t, imu, what) for imu, what in IMU_VARIANTS]),
+    ("3_curvature", lambda t, _: [claim_curvature(t)]),
+    ("4_pseudo_epsilon", lambda t, _: [claim_epsilon(t)]),
+    ("5_plane_to_plane", lambda t, _: [claim_plane_to_plane(t)]),
+    ("6_features_init", lambda t, _: [claim_point_features(t)]),
+    ("7_edges", lambda t, along_track: [claim_edges(t), claim_edges_measured(t, along_track)]),
 ]
 
 
-def judge(tables: dict[str, dict]) -> list[Finding]:
-    """Every conclusion's findings, from the ablation tables (of one metric) keyed by spec stem."""
+def judge(tables: dict[str, dict], along_track: dict[str, float] | None = None) -> list[Finding]:
+    """Every conclusion's findings, from the ablation tables (of one metric) keyed by spec stem, and each
+    sequence's along-track planar information (lo_core.structure) for the measured edges finding."""
     findings = []
     for stem, rule in CLAIMS:
         table = tables.get(stem, {"entries": []})
-        for finding in rule(table):
+        for finding in rule(table, along_track or {}):
             finding.experiment = stem
             finding.details["left_out"] = left_out(table)
             findings.append(finding)

@@ -183,6 +183,31 @@ def window_table(data) -> str:
     return markdown_table(["sequence", *(f"{w:g} {data.window_unit}" for w in windows)], rows)
 
 
+#: scans spread over each sequence's run for its measured structure
+STRUCTURE_SAMPLES = 6
+
+
+def measured_structure(records: list[ExperimentRecord]) -> dict[str, float]:
+    """sequence -> along-track planar information (lo_core.structure) over the part of it that ran, for
+    the sequences of the edges experiment (a few seconds each, from the scan cache)."""
+    from lo_core.catalogue import open_sequence
+    from lo_core.imu_graph import cache_dir
+    from lo_core.sources.scan_cache import CachedScans
+    from lo_core.structure import sequence_structure
+
+    edges = next((r for r in records if r.stem == "7_edges"), None)
+    if edges is None:
+        return {}
+    sequences = sorted({e["sequence"] for t in edges.tables.values() for e in t["entries"]})
+    scans = max(edges.scans, default=None)
+    out = {}
+    for name in sequences:
+        sequence = open_sequence(name)
+        if sequence.has_ground_truth:
+            out[name] = sequence_structure(CachedScans(sequence, cache_dir()), STRUCTURE_SAMPLES, scans)["along_track"]
+    return out
+
+
 def _cpu_seconds() -> float:
     """CPU time of this process and of its finished children (the local runner's worker processes)."""
     import resource
@@ -274,6 +299,11 @@ def findings_markdown(judged: dict[str, list[Finding]], records: list[Experiment
             lines += [f"- {'yes' if c.holds else 'no' if c.holds is False else 'undecided'}: {c.text}"
                       for c in g.conditions]
             lines.append("")
+        if f.details.get("along_track"):
+            lines += ["Along-track planar information per sequence (`lo_core/structure.py`, the median over "
+                      f"{STRUCTURE_SAMPLES} scans of the run): "
+                      + ", ".join(f"`{s}` {a:.3f}" for s, a in sorted(f.details["along_track"].items(),
+                                                                      key=lambda item: item[1])) + ".", ""]
         if f.details.get("left_out"):
             lines += [f"Left out, registration failed on more than {MAX_FAILED_SHARE:.0%} of the scans "
                       f"(each would score its initial guess): {'; '.join(f.details['left_out'])}.", ""]
@@ -332,7 +362,8 @@ def reproduce(settings, out: Path, command: str, sequences: list[str] | None = N
     started, cpu_started = time.perf_counter(), _cpu_seconds()
     records = run_experiments(specs, settings, workers, show_progress, metrics)
     total, cpu = time.perf_counter() - started, _cpu_seconds() - cpu_started
-    judged = {m: judge({r.stem: r.tables[m] for r in records}) for m in metrics}
+    along_track = measured_structure(records)
+    judged = {m: judge({r.stem: r.tables[m] for r in records}, along_track) for m in metrics}
     reports = collect_reports(records, settings, metric)
     window = window_table(reports[WINDOW_EXPERIMENT]) if WINDOW_EXPERIMENT in reports else ""
     out = Path(out)

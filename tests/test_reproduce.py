@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 import yaml
 from typer.testing import CliRunner
@@ -18,6 +19,7 @@ from service.claims import (
     claim_curvature,
     claim_dewarp,
     claim_edges,
+    claim_edges_measured,
     claim_epsilon,
     claim_initialization,
     claim_plane_to_plane,
@@ -26,6 +28,7 @@ from service.claims import (
     inside,
     interval,
     judge,
+    rank_correlation_interval,
 )
 from service.cli import app
 from service.reproduce import PAPER_SPECS, rotation_metric
@@ -216,10 +219,41 @@ def test_edges_help_where_unstructured():
     assert claim_edges(edges(0.6, 0.7)).verdict == NOT_HELD  # edges matter a lot in structured worlds too
 
 
+def test_edges_judged_on_measured_structure_split_at_the_median():
+    """Edges help where the planes hold the motion least, whatever the world is called."""
+    seqs = UNSTRUCTURED + STRUCTURED
+    along_track = {s: 0.05 + 0.01 * i for i, s in enumerate(seqs)}  # the first half holds the motion least
+    lacking, holding = seqs[:6], seqs[6:]
+    with_edges = {**same(lacking, 0.6, 0.05), **same(holding, 0.99, 0.005)}
+    t = table(axis("features.types", planar=same(seqs, 1.0), planar_edge=with_edges), {"features.types": "planar"})
+    finding = claim_edges_measured(t, along_track)
+    assert finding.verdict == HELD and finding.label == "7 (structure measured)"
+    assert "rank correlation of along-track information with the change +" in finding.measured
+    assert finding.details["along_track"] == along_track
+    # the opposite: edges help only where the planes already hold the motion
+    flipped = table(axis("features.types", planar=same(seqs, 1.0),
+                         planar_edge={**same(lacking, 0.99, 0.005), **same(holding, 0.6, 0.05)}),
+                    {"features.types": "planar"})
+    assert claim_edges_measured(flipped, along_track).verdict == NOT_HELD
+    assert claim_edges_measured(t, {}).verdict == INCONCLUSIVE  # nothing measured: nothing decided
+
+
+def test_rank_correlation_interval():
+    x = np.arange(10.0)
+    rho = rank_correlation_interval(x, 3 * x + 1)
+    assert rho.estimate == pytest.approx(1.0) and rho.low == pytest.approx(1.0)
+    anti = rank_correlation_interval(x, -x ** 3)
+    assert anti.estimate == pytest.approx(-1.0) and above(anti) is False
+    noise = rank_correlation_interval(x, np.random.default_rng(3).normal(size=10))
+    assert noise.low < 0 < noise.high
+    assert rank_correlation_interval([1.0, 2.0], [2.0, 1.0]).estimate is None
+
+
 def test_no_data_makes_every_claim_inconclusive():
     findings = judge({})
     assert [f.label for f in findings] == ["1", "2 (IMU integrated as the reference does)",
-                                           "2 (IMU integrated exactly)", "3", "4", "5", "6", "7"]
+                                           "2 (IMU integrated exactly)", "3", "4", "5", "6", "7",
+                                           "7 (structure measured)"]
     assert {f.verdict for f in findings} == {INCONCLUSIVE}
 
 
@@ -248,7 +282,8 @@ def test_reproduce_writes_one_row_per_conclusion(reproduced):
     assert "lobench reproduce --sequences synthetic_short/forest_trail_atv_vlp16 --scans 6" in text.split("\n\n")[1]
     rows = [line for line in text.splitlines() if re.match(r"\| \d( \(|\s\|)", line)]
     assert [r.split("|")[1].strip() for r in rows] == [
-        "1", "2 (IMU integrated as the reference does)", "2 (IMU integrated exactly)", "3", "4", "5", "6", "7"]
+        "1", "2 (IMU integrated as the reference does)", "2 (IMU integrated exactly)", "3", "4", "5", "6", "7",
+        "7 (structure measured)"]
     header = next(line for line in text.splitlines() if line.startswith("| # |"))
     assert header.endswith("| `rte_trans_m@2` | `rte_rot_deg@2` |")  # a verdict in translation and in rotation
     for r in rows:
