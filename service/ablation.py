@@ -79,7 +79,8 @@ class AblationSpec(BaseModel):
 
     def base_config(self) -> dict[str, Any]:
         """``base`` over the preset, if any: the partial configuration every grid point starts from."""
-        return merged(load_preset(self.preset), self.base) if self.preset else self.base
+        base = undotted(self.base)
+        return merged(load_preset(self.preset), base) if self.preset else base
 
     @field_validator("metrics")
     @classmethod
@@ -251,6 +252,19 @@ def _refuse_unstorable(spec: dict[str, Any]) -> None:
             raise SpecError(path, "NUL characters are not accepted")
 
 
+def undotted(partial: dict[str, Any]) -> dict[str, Any]:
+    """A partial configuration with dotted keys (``dewarp.method: imu``, as the grid takes them) as nested
+    sections, merged with its nested ones."""
+    out: dict[str, Any] = {}
+    for key, value in partial.items():
+        *parents, leaf = str(key).split(".")
+        nested: dict[str, Any] = {leaf: value}
+        for parent in reversed(parents):
+            nested = {parent: nested}
+        out = merged(out, nested)
+    return out
+
+
 def value_label(value: Any) -> str:
     """A configuration value as grid labels and leaderboard entries show it: lists joined by '+'."""
     if isinstance(value, (list, tuple)):
@@ -260,16 +274,28 @@ def value_label(value: Any) -> str:
     return str(value)
 
 
-def _is_field(axis: str) -> bool:
-    if axis == "pipeline" or axis.startswith("kiss_icp."):
-        return True
+def _config_node(axis: str) -> Any:
+    """The type a dotted path of the configuration names (a section's model, or a field's type), or
+    None where the path names nothing."""
     node: Any = PipelineConfig
     for part in axis.split("."):
         fields = getattr(node, "model_fields", None)
         if fields is None or part not in fields:
-            return False
+            return None
         node = fields[part].annotation
-    return True
+    return node
+
+
+def _is_section(axis: str) -> bool:
+    return hasattr(_config_node(axis), "model_fields")
+
+
+def _is_field(axis: str) -> bool:
+    """A dotted path to one setting (not a whole section such as ``features``)."""
+    if axis == "pipeline" or axis.startswith("kiss_icp."):
+        return True
+    node = _config_node(axis)
+    return node is not None and not hasattr(node, "model_fields")
 
 
 def axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -288,10 +314,12 @@ def axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, di
         if field:
             out[str(label)] = {axis: setting}
         elif isinstance(setting, dict) and setting:
-            bad = [k for k in setting if not _is_field(k)]
+            # an axis named after a section (features:) may also name its fields relative to it
+            fields = {(f"{axis}.{k}" if _is_section(axis) and not _is_field(k) else k): v for k, v in setting.items()}
+            bad = [k for k in fields if not _is_field(k)]
             if bad:
-                raise SpecError(f"grid.{axis}.{label}.{bad[0]}", "not a configuration field")
-            out[str(label)] = dict(setting)
+                raise SpecError(f"grid.{axis}.{label}.{bad[0].removeprefix(axis + '.')}", "not a configuration field")
+            out[str(label)] = fields
         else:
             raise SpecError(f"grid.{axis}.{label}", "a named variant of a non-field axis must map fields to values")
     return out

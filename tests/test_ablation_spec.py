@@ -157,3 +157,50 @@ def test_every_example_config_is_a_configuration_that_changes_something(path):
 
     config = load_config(path, [])  # what lobench odometry --config does
     assert config != PipelineConfig()
+
+
+def _documented_specs():
+    """Every YAML block of the README and docs/ that is a spec (it names sequences)."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for path in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for block in re.findall(r"```yaml\n(.*?)```", path.read_text(), re.S):
+            data = yaml.safe_load(block)
+            if isinstance(data, dict) and "sequences" in data:
+                yield path.name, data
+
+
+def test_every_spec_the_documentation_shows_expands():
+    documented = list(_documented_specs())
+    assert any(name == "README.md" for name, _ in documented)
+    for name, data in documented:
+        planned = expand(parse_spec(data), max_runs=100_000)
+        assert planned, name
+
+
+def test_the_readme_spec_runs_each_named_variant_of_a_section_axis():
+    (readme,) = [data for name, data in _documented_specs() if name == "README.md"]
+    planned = expand(parse_spec(readme), max_runs=100_000)
+    types = {p.point["features"]: p.definition.params["features"]["types"] for p in planned}
+    assert types == {"planar": ["planar"], "planar_edge": ["planar", "edge"]}
+
+
+def test_base_takes_dotted_fields_as_the_grid_does():
+    nested = spec(base={"dewarp": {"method": "imu"}, "features": {"types": ["planar"]}})
+    dotted = spec(base={"dewarp.method": "imu", "features": {"types": ["planar"]}})
+    mixed = spec(base={"dewarp.method": "imu", "features.types": ["planar"]})
+    keys = {expand(s, 10)[0].key for s in (nested, dotted, mixed)}
+    assert len(keys) == 1
+    with pytest.raises(SpecError, match="Extra inputs"):
+        expand(spec(base={"dewarp.nope": 1}), 10)
+
+
+def test_an_axis_named_after_a_section_takes_its_fields_dotted_or_relative():
+    s = spec(grid={"features": {"a": {"features.curvature": "nn_eigen"}, "b": {"curvature": "scanline_eigen"}}})
+    by_label = {p.point["features"]: p.definition.params["features"]["curvature"] for p in expand(s, 10)}
+    assert by_label == {"a": "nn_eigen", "b": "scanline_eigen"}
+    with pytest.raises(SpecError) as err:
+        expand(spec(grid={"features": {"a": {"colour": "red"}}}), 10)
+    assert err.value.field == "grid.features.a.colour"
