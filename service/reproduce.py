@@ -67,6 +67,8 @@ class ExperimentRecord:
     tables: dict[str, dict]
     #: the scan counts its runs had (a sequence shorter than the spec's cap runs in full)
     scans: list[int] = field(default_factory=list)
+    #: run id -> the seconds that run took, whenever it was computed (runs are shared between experiments)
+    run_seconds: dict[int, float] = field(default_factory=dict)
 
 
 def paper_specs(sequences: list[str] | None, scans: int | None, metric: str | None, max_runs: int,
@@ -117,11 +119,12 @@ def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show
             with session_factory(settings.database_url)() as session:
                 experiment = session.get(Experiment, result.experiment_id)
                 tables = {m: ablation(session, experiment, m) for m in (metrics or [spec.primary_metric])}
-                scans = sorted(session.scalars(
-                    select(Run.scans).join(ExperimentRun, ExperimentRun.run_id == Run.id)
-                    .where(ExperimentRun.experiment_id == result.experiment_id).distinct()))
+                runs = session.execute(
+                    select(Run.id, Run.scans, Run.seconds).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+                    .where(ExperimentRun.experiment_id == result.experiment_id)).all()
             records.append(ExperimentRecord(stem, spec, result.experiment_id, result.runs, result.already_known,
-                                            result.states, seconds, tables, scans))
+                                            result.states, seconds, tables, sorted({r.scans for r in runs}),
+                                            {r.id: r.seconds or 0.0 for r in runs}))
     return records
 
 
@@ -235,6 +238,7 @@ def findings_markdown(judged: dict[str, list[Finding]], records: list[Experiment
     scans = sorted({n for r in records for n in r.scans})
     scans_text = (f"{scans[0]}" if len(scans) == 1 else f"{scans[0]} to {scans[-1]}") if scans else "no"
     computed = sum(r.runs - r.already_known for r in records)
+    run_seconds = {run: seconds for r in records for run, seconds in r.run_seconds.items()}
     lines = [
         "# The paper's conclusions, reproduced",
         "",
@@ -250,7 +254,8 @@ def findings_markdown(judged: dict[str, list[Finding]], records: list[Experiment
          + (f" ({cpu_seconds / 60:.1f} CPU-minutes: about {cpu_seconds / 120:.0f} minutes on 2 idle cores)"
             if cpu_seconds else "")
          + f"; {computed} runs computed, the rest shared between "
-         f"experiments or already in the database."),
+         f"experiments or already in the database; the {len(run_seconds)} distinct runs took "
+         f"{sum(run_seconds.values()) / 60:.1f} minutes of run time in all, whenever they were computed."),
         "",
     ]
     if scans and scans[-1] < PAPER_SCANS:

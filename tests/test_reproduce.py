@@ -295,6 +295,7 @@ def test_reproduce_writes_one_row_per_conclusion(reproduced):
     assert "; 6 scans per run;" in text and "A reduced run" in text
     assert "Shorter than the paper: it ran the first 3000 scans" in text
     assert re.search(r"minutes in all \(\d+\.\d CPU-minutes: about \d+ minutes on 2 idle cores\)", text)
+    assert re.search(r"the \d+ distinct runs took \d+\.\d minutes of run time in all, whenever", text)
     assert "### Time per experiment" in text and "8_window" in text
     assert "In `rte_rot_deg@2`: **inconclusive**" in text
 
