@@ -31,9 +31,14 @@ def bootstrap_median_interval(values: np.ndarray, level: float = 0.95, samples: 
     if len(values) == 0:
         return (math.nan, math.nan)
     rng = np.random.default_rng(seed)
-    medians = np.median(rng.choice(values, size=(samples, len(values)), replace=True), axis=1)
+    return percentile_interval(np.median(rng.choice(values, size=(samples, len(values)), replace=True), axis=1),
+                               level)
+
+
+def percentile_interval(draws: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """The central ``level`` of bootstrap draws of a statistic: (low, high)."""
     tail = (1.0 - level) / 2.0 * 100.0
-    return (float(np.percentile(medians, tail)), float(np.percentile(medians, 100.0 - tail)))
+    return (float(np.percentile(draws, tail)), float(np.percentile(draws, 100.0 - tail)))
 
 
 def ablation(session: Session, experiment: Experiment, metric: str | None = None) -> dict[str, Any]:

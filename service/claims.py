@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from lo_core.metrics import percent_change
-from service.analysis import bootstrap_median_interval
+from service.analysis import BOOTSTRAP_SAMPLES, bootstrap_median_interval, percentile_interval
 from service.palette import twin_spec
 
 #: "similar" / "matters little": a median change within this many percentage points of 0
@@ -91,7 +91,7 @@ def interval(values) -> Interval:
     return Interval(float(np.median(x)), low, high, tuple(x))
 
 
-def difference_interval(a, b, samples: int = 10_000, seed: int = 0) -> Interval:
+def difference_interval(a, b, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> Interval:
     """median(a) - median(b) for two groups of different sequences (not paired), with a percentile
     bootstrap interval resampling each group on its own."""
     a, b = _finite(a), _finite(b)
@@ -103,11 +103,10 @@ def difference_interval(a, b, samples: int = 10_000, seed: int = 0) -> Interval:
     rng = np.random.default_rng(seed)
     diff = (np.median(rng.choice(a, size=(samples, len(a))), axis=1)
             - np.median(rng.choice(b, size=(samples, len(b))), axis=1))
-    tail = (1.0 - CONFIDENCE) / 2.0 * 100.0
-    return Interval(estimate, float(np.percentile(diff, tail)), float(np.percentile(diff, 100.0 - tail)))
+    return Interval(estimate, *percentile_interval(diff, CONFIDENCE))
 
 
-def rank_correlation_interval(x, y, samples: int = 10_000, seed: int = 0) -> Interval:
+def rank_correlation_interval(x, y, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0) -> Interval:
     """Spearman's rank correlation of paired ``x`` and ``y`` (one pair per sequence), with a percentile
     bootstrap interval resampling the pairs. Resamples whose ranks are all tied on a side are dropped."""
     from scipy.stats import rankdata
@@ -129,8 +128,7 @@ def rank_correlation_interval(x, y, samples: int = 10_000, seed: int = 0) -> Int
     rho = rho[np.isfinite(rho)]
     if not math.isfinite(estimate) or len(rho) == 0:
         return Interval(None)
-    tail = (1.0 - CONFIDENCE) / 2.0 * 100.0
-    return Interval(estimate, float(np.percentile(rho, tail)), float(np.percentile(rho, 100.0 - tail)))
+    return Interval(estimate, *percentile_interval(rho, CONFIDENCE))
 
 
 def below(iv: Interval, bound: float = 0.0) -> bool | None:

@@ -18,6 +18,7 @@ import yaml
 
 from lo_core.metrics import metric_name, parse_metric
 from service.ablation import AblationSpec, parse_spec
+from service.analysis import BOOTSTRAP_SAMPLES
 from service.claims import (
     CLAIMS,
     CONFIDENCE,
@@ -277,8 +278,8 @@ def findings_markdown(judged: dict[str, list[Finding]], records: list[Experiment
         "",
         ("Percent change is `100 (a - b) / b` in the metric (an error: negative is better), paired per "
          "sequence: the same sequence with one variant against another. Over the sequences a claim reads the "
-         f"median change and its {CONFIDENCE:.0%} percentile-bootstrap interval (10,000 resamples of the "
-         "sequences, seeded), and the sign count (sequences lower / higher). A condition \"a beats b\" is "
+         f"median change and its {CONFIDENCE:.0%} percentile-bootstrap interval ({BOOTSTRAP_SAMPLES:,} resamples of "
+         "the sequences, seeded), and the sign count (sequences lower / higher). A condition \"a beats b\" is "
          "true when the whole interval lies below 0, false when it lies above 0, and undecided when it "
          f"straddles 0; \"similar\" and \"matters little\" mean within +-{SIMILAR_PP:g} percentage points "
          f"(true when the interval lies inside, false when it lies outside), \"far more\" means by more than "
