@@ -31,11 +31,11 @@ EDGE = 25  # scans at each end of a run whose medians are compared
 
 
 def run_kiss(sequence, deskew: bool, scans: int) -> dict:
-    from lo_core.kiss_icp_baseline import KissIcpPipeline
+    from lo_core.kiss_icp_baseline import KissIcpConfig, KissIcpPipeline
     from lo_core.metrics import evaluate
     from lo_core.odometry import run_odometry
 
-    pipeline = KissIcpPipeline(sequence.lidar, deskew=deskew, threads=1)
+    pipeline = KissIcpPipeline(sequence.lidar, KissIcpConfig(deskew=deskew), threads=1)
     kiss = pipeline._kiss
     sigma, map_points = [], []
     icp_s, one_s = probe_icp_iterations(kiss, threads=1) if not deskew else ([], [])

@@ -133,7 +133,7 @@ def run_one(task):
     """One (sequence, pipeline) in a worker process: poses, step errors, timing, RTE."""
     name, label, scans, settings = task
     from lo_core.catalogue import open_sequence
-    from lo_core.evalio_pipeline import EvalioPipeline
+    from lo_core.evalio_pipeline import EvalioPipeline, evalio_kit
     from lo_core.imu_graph import cache_dir
     from lo_core.metrics import evaluate
     from lo_core.odometry import run_odometry
@@ -143,11 +143,11 @@ def run_one(task):
     sequence = CachedScans(open_sequence(name), cache_dir())
     kind, params = {**PIPELINES, **reverted_pipelines()}[label]
     if kind == "evalio":
-        make = lambda: EvalioPipeline("loam", sequence, params)  # noqa: E731
+        make = lambda: EvalioPipeline("loam", params, *evalio_kit(sequence))  # noqa: E731
     elif kind == "kiss_icp":
-        from lo_core.kiss_icp_baseline import KissIcpPipeline
+        from lo_core.kiss_icp_baseline import KissIcpConfig, KissIcpPipeline
 
-        make = lambda: KissIcpPipeline(sequence.lidar, deskew=params.get("deskew", False), threads=1)  # noqa: E731
+        make = lambda: KissIcpPipeline(sequence.lidar, KissIcpConfig(**params), threads=1)  # noqa: E731
     else:
         make = lambda: LidarOdometry(lo_core_config(kind, {**params, **settings}), sequence)  # noqa: E731
     run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator

@@ -75,9 +75,9 @@ def _make_pipeline(kind: str, params: dict, sequence, threads: int):
         from lo_core.pipeline import LidarOdometry
 
         return LidarOdometry(PipelineConfig.from_overrides(overrides=params), sequence)
-    from lo_core.kiss_icp_baseline import KissIcpPipeline
+    from lo_core.kiss_icp_baseline import KissIcpConfig, KissIcpPipeline
 
-    return KissIcpPipeline(sequence.lidar, deskew=params["deskew"], threads=threads)
+    return KissIcpPipeline(sequence.lidar, KissIcpConfig(deskew=params["deskew"]), threads=threads)
 
 
 def _accuracy(run, sequence) -> dict:

@@ -12,9 +12,12 @@ import hashlib
 import json
 import math
 from enum import Enum
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+
+M = TypeVar("M", bound=BaseModel)
 
 
 class _Strict(BaseModel):
@@ -313,19 +316,24 @@ class PipelineConfig(_Strict):
 
     @classmethod
     def from_overrides(cls, base: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None) -> PipelineConfig:
-        """A configuration from a (partial, nested) dict plus dotted-key overrides
-        such as ``{"registration.epsilon": 0.1}``."""
-        data = _nested_copy(base or {})
-        for dotted, value in (overrides or {}).items():
-            node = data
-            *parents, leaf = dotted.split(".")
-            for key in parents:
-                child = node.setdefault(key, {})
-                if not isinstance(child, dict):
-                    raise ValueError(f"{dotted}: {key!r} is not a section")
-                node = child
-            node[leaf] = value
-        return cls.model_validate(data)
+        return config_from_overrides(cls, base, overrides)
+
+
+def config_from_overrides(model: type[M], base: dict[str, Any] | None = None,
+                          overrides: dict[str, Any] | None = None) -> M:
+    """A configuration of ``model`` from a (partial, nested) dict plus dotted-key overrides
+    such as ``{"registration.epsilon": 0.1}``."""
+    data = _nested_copy(base or {})
+    for dotted, value in (overrides or {}).items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            child = node.setdefault(key, {})
+            if not isinstance(child, dict):
+                raise ValueError(f"{dotted}: {key!r} is not a section")
+            node = child
+        node[leaf] = value
+    return model.model_validate(data)
 
 
 def _nested_copy(d: dict) -> dict:

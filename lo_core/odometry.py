@@ -46,6 +46,9 @@ class Pipeline(Protocol):
     def process(self, scan: Scan) -> tuple[np.ndarray, ScanReport]:
         """The pose ``first_lidar_T_lidar`` of this scan, and its report."""
 
+    def close(self) -> None:
+        """Let go of what the pipeline holds (a process of its own, for one); called once, after the last scan."""
+
     #: seconds added to a scan's stamp to get the instant its pose refers to
     pose_offset_s: float
 
@@ -97,7 +100,8 @@ def run_odometry(
             break
         t0 = time.perf_counter()
         pose, report = pipeline.process(scan)
-        report.seconds = time.perf_counter() - t0
+        # a pipeline in a process of its own times itself, without the cost of the messages
+        report.seconds = report.seconds or time.perf_counter() - t0
         stamp = scan.stamp_ns + int(round(pipeline.pose_offset_s * 1e9))
         if world_T_first is None:
             # Anchor the estimate at the ground truth of the first pose, as evaluation aligns it anyway;

@@ -83,6 +83,9 @@ class LidarOdometry:
     def params(self) -> dict:
         return self.config.model_dump(mode="json")
 
+    def close(self) -> None:
+        pass
+
     # ------------------------------------------------------------------ stages
 
     def _gt_at(self, stamp_ns: int) -> np.ndarray:

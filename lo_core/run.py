@@ -8,31 +8,39 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from pydantic import BaseModel
+
 from lo_core import __version__
-from lo_core.config import PipelineConfig
 from lo_core.metrics import evaluate
-from lo_core.odometry import OdometryRun, run_odometry
+from lo_core.odometry import OdometryRun, Pipeline, run_odometry
+from lo_core.registry import SCAN_TIMEOUT_S, PipelineEntry, get_pipeline
 from lo_core.sequence import Sequence
 from lo_core.trajectory_files import experiment_header, write_trajectory
-
-PIPELINES = ("lo_core", "kiss_icp")
 
 
 @dataclass(frozen=True)
 class RunSpec:
+    """One run of a registered pipeline: its name, its configuration (its defaults if left out)."""
+
     pipeline: str = "lo_core"
-    config: PipelineConfig = PipelineConfig()
+    config: BaseModel | None = None
     scans: int | None = None
     threads: int = 1
-    kiss_deskew: bool = False
+    #: seconds a pipeline in a process of its own may take over one scan before its run fails
+    scan_timeout_s: float = SCAN_TIMEOUT_S
 
     def __post_init__(self) -> None:
-        if self.pipeline not in PIPELINES:
-            raise ValueError(f"pipeline must be one of {', '.join(PIPELINES)}, not {self.pipeline!r}")
+        entry = get_pipeline(self.pipeline)  # an unknown name fails here, listing the known ones
+        if self.config is None:
+            object.__setattr__(self, "config", entry.config_model())
+        elif not isinstance(self.config, entry.config_model):
+            raise TypeError(f"{self.pipeline} takes a {entry.config_model.__name__}, not a {type(self.config).__name__}")
+
+    @property
+    def entry(self) -> PipelineEntry:
+        return get_pipeline(self.pipeline)
 
     def params(self) -> dict:
-        if self.pipeline == "kiss_icp":
-            return {"deskew": self.kiss_deskew, "threads": self.threads}
         return self.config.model_dump(mode="json")
 
 
@@ -42,9 +50,9 @@ class NeedsGroundTruth(ValueError):
 
 def check_oracles(spec: RunSpec, sequence: Sequence) -> None:
     """Refuse, before any work, a configuration whose oracles need the ground truth ``sequence`` lacks."""
-    if spec.pipeline != "lo_core" or sequence.has_ground_truth:
+    if sequence.has_ground_truth:
         return
-    fields = spec.config.oracle_fields()
+    fields = spec.entry.oracle_fields(spec.config)
     if fields:
         raise NeedsGroundTruth(
             f"{sequence.name} has no ground truth, but the configuration reads it: {'; '.join(fields)}. "
@@ -53,17 +61,8 @@ def check_oracles(spec: RunSpec, sequence: Sequence) -> None:
         )
 
 
-def create_pipeline(spec: RunSpec, sequence: Sequence):
-    if spec.pipeline == "kiss_icp":
-        from lo_core.kiss_icp_baseline import KissIcpPipeline
-
-        return KissIcpPipeline(sequence.lidar, deskew=spec.kiss_deskew, threads=spec.threads)
-    import numba
-
-    from lo_core.pipeline import LidarOdometry
-
-    numba.set_num_threads(max(1, min(spec.threads, numba.config.NUMBA_NUM_THREADS)))
-    return LidarOdometry(spec.config, sequence)
+def create_pipeline(spec: RunSpec, sequence: Sequence) -> Pipeline:
+    return spec.entry.build(spec.config, sequence, spec.threads, spec.scan_timeout_s)
 
 
 def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: OdometryRun) -> dict:
@@ -74,7 +73,7 @@ def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: Odometry
         sequence=sequence.name,
         sequence_length=len(run.reports),
         pipeline=spec.pipeline,
-        pipeline_version=getattr(pipeline, "version", __version__),
+        pipeline_version=pipeline.version,
         params=spec.params(),
         status="complete",
         total_elapsed=timing["total_seconds"],
@@ -91,6 +90,7 @@ def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: Odometry
             "pose_frame": "world_T_imu (ground-truth body frame)" if sequence.has_ground_truth
             else "first_imu_T_imu (no ground truth: the first scan's IMU frame is the world)",
             "pose_offset_s": pipeline.pose_offset_s,
+            "pipeline_params": pipeline.params(),  # as run: e.g. kiss-icp's voxel size from the sensor's range
         },
     )
 
@@ -108,8 +108,11 @@ def run_and_write(
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)  # fail before hours of work, not after
     pipeline = create_pipeline(spec, sequence)
-    run = run_odometry(sequence, pipeline, limit=spec.scans, progress=progress, should_stop=should_stop)
-    run.trajectory.metadata = trajectory_header(sequence, spec, pipeline, run)
+    try:
+        run = run_odometry(sequence, pipeline, limit=spec.scans, progress=progress, should_stop=should_stop)
+        run.trajectory.metadata = trajectory_header(sequence, spec, pipeline, run)
+    finally:
+        pipeline.close()
     if out is not None:
         write_trajectory(run.trajectory, Path(out), format="evalio")
     metrics = evaluate(run.trajectory, sequence.ground_truth(), window="10s") if sequence.has_ground_truth else None

@@ -5,8 +5,15 @@ are the cartesian product of the grid's axes over the sequences. An axis is
 either a dotted configuration field with a list of values (each value labels
 itself) or a mapping ``label -> value``; an axis that is not a field (e.g.
 ``residual``) maps labels to dicts of field overrides, so one variant can set
-several fields. The special axis ``pipeline`` switches between lo_core and
-kiss-icp inside one experiment.
+several fields.
+
+Fields belong to the spec's ``pipeline`` (``lo_core`` unless it says otherwise),
+as do ``base`` and ``preset``. The axis ``pipeline`` switches between registered
+pipelines (``lobench pipelines list``) inside one experiment; another
+pipeline's fields carry its name as a prefix (``kiss_icp.deskew``,
+``evalio/genz.voxel_size``), in the grid and in ``base``, and a named variant of
+the ``pipeline`` axis may set them relative to it
+(``kiss_deskew: {pipeline: kiss_icp, deskew: true}``).
 
 Every planned run carries a *key*: the hash of everything that determines its
 result. Equal keys are one computation, whichever experiment asked for it.
@@ -27,13 +34,12 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, f
 from lo_core import __version__ as ALGORITHM_VERSION
 from lo_core.catalogue import expand as expand_sequences
 from lo_core.catalogue import open_sequence
-from lo_core.config import PipelineConfig
 from lo_core.metrics import metric_name, parse_metric
-from lo_core.presets import load_preset, merged, preset_names
-from lo_core.run import PIPELINES, RunSpec
+from lo_core.presets import merged
+from lo_core.registry import (SCAN_TIMEOUT_S, UnknownPipelineError, get_pipeline, pipeline_names,
+                              split_pipeline_prefix, value_label)
+from lo_core.run import RunSpec
 
-#: fields of the kiss-icp baseline an ablation may set (``kiss_icp.deskew``)
-KISS_FIELDS = {"deskew": bool}
 MAX_AXES = 12
 MAX_VALUES_PER_AXIS = 1000
 
@@ -53,9 +59,11 @@ class AblationSpec(BaseModel):
     name: str = Field(min_length=1, max_length=200)
     description: str = Field("", max_length=5000)
     sequences: list[str] = Field(min_length=1, max_length=1000, description="catalogue names or globs")
-    pipeline: str = Field("lo_core", description=f"one of {', '.join(PIPELINES)}")
-    preset: str | None = Field(None, description=f"a named partial lo_core configuration under base: {', '.join(preset_names())}")
-    base: dict[str, Any] = Field(default_factory=dict, description="a partial lo_core configuration")
+    pipeline: str = Field("lo_core", description="a registered pipeline (lobench pipelines list)")
+    preset: str | None = Field(None, description="a named partial configuration of the pipeline, under base "
+                               "(lo_core's: lobench pipelines list)")
+    base: dict[str, Any] = Field(default_factory=dict, description="a partial configuration of the pipeline; "
+                                 "sections named after another pipeline configure that one")
     grid: dict[str, list[Any] | dict[str, Any]] = Field(default_factory=dict, max_length=MAX_AXES)
     #: axis -> label of the grid point percent change is measured against; axes left
     #: out are compared within their own value (e.g. per feature set)
@@ -66,21 +74,35 @@ class AblationSpec(BaseModel):
     @field_validator("pipeline")
     @classmethod
     def _known_pipeline(cls, v: str) -> str:
-        if v not in PIPELINES:
-            raise ValueError(f"must be one of {', '.join(PIPELINES)}")
+        try:
+            get_pipeline(v)
+        except UnknownPipelineError as e:
+            raise ValueError(str(e)) from None
         return v
 
-    @field_validator("preset")
-    @classmethod
-    def _known_preset(cls, v: str | None) -> str | None:
-        if v is not None and v not in preset_names():
-            raise ValueError(f"must be one of {', '.join(preset_names())}")
-        return v
+    @model_validator(mode="after")
+    def _known_preset(self) -> AblationSpec:
+        names = get_pipeline(self.pipeline).preset_names()
+        if self.preset is not None and self.preset not in names:
+            raise SpecError("preset", f"{self.pipeline}'s presets are {', '.join(names) or 'none'}, not {self.preset!r}")
+        return self
 
-    def base_config(self) -> dict[str, Any]:
-        """``base`` over the preset, if any: the partial configuration every grid point starts from."""
+    def base_config(self, pipeline: str | None = None) -> dict[str, Any]:
+        """The partial configuration every grid point of ``pipeline`` (the spec's own by default) starts
+        from: its section of ``base`` (``base: {kiss_icp.deskew: true}``), over, for the spec's own
+        pipeline, the rest of ``base`` over the preset."""
+        pipeline = pipeline or self.pipeline
         base = undotted(self.base)
-        return merged(load_preset(self.preset), base) if self.preset else base
+        section = base.get(pipeline, {})
+        if not isinstance(section, dict):
+            raise SpecError(f"base.{pipeline}", "must map that pipeline's fields to values")
+        if pipeline != self.pipeline:
+            return section
+        names = set(pipeline_names())
+        own = {k: v for k, v in base.items() if k not in names}
+        if self.preset:
+            own = merged(get_pipeline(pipeline).load_preset(self.preset), own)
+        return merged(own, section)
 
     @field_validator("metrics")
     @classmethod
@@ -97,8 +119,9 @@ class AblationSpec(BaseModel):
         for axis, label in self.baseline.items():
             if axis not in self.grid:
                 raise SpecError(f"baseline.{axis}", f"not a grid axis; axes: {', '.join(self.grid) or 'none'}")
-            if value_label(label) not in axis_variants(axis, self.grid[axis]):
-                raise SpecError(f"baseline.{axis}", f"{label!r} is not one of the axis' values {list(axis_variants(axis, self.grid[axis]))}")
+            variants = axis_variants(axis, self.grid[axis], self.pipeline)
+            if value_label(label) not in variants:
+                raise SpecError(f"baseline.{axis}", f"{label!r} is not one of the axis' values {list(variants)}")
         return self
 
     @property
@@ -126,11 +149,9 @@ class RunDefinition:
     def config_key(self) -> str:
         return hashlib.sha256(f"{self.pipeline}|{self.params_json}".encode()).hexdigest()
 
-    def run_spec(self, scans: int, threads: int = 1) -> RunSpec:
-        if self.pipeline == "kiss_icp":
-            return RunSpec(pipeline="kiss_icp", scans=scans, threads=threads, kiss_deskew=self.params["deskew"])
-        return RunSpec(pipeline="lo_core", config=PipelineConfig.model_validate(self.params), scans=scans,
-                       threads=threads)
+    def run_spec(self, scans: int, threads: int = 1, scan_timeout_s: float = SCAN_TIMEOUT_S) -> RunSpec:
+        config = get_pipeline(self.pipeline).config_model.model_validate(self.params)
+        return RunSpec(self.pipeline, config, scans=scans, threads=threads, scan_timeout_s=scan_timeout_s)
 
 
 @dataclass(frozen=True)
@@ -155,8 +176,10 @@ class PlannedRun:
 
 
 def run_key(definition: RunDefinition, sequence: SequenceIdentity, scans: int) -> str:
-    identity = "|".join((definition.pipeline, definition.params_json, sequence.name, sequence.digest, str(scans),
-                         ALGORITHM_VERSION))
+    """Everything the result depends on: the pipeline, its version and parameters, the data, the
+    harness (alignment, metrics: lo-bench's version)."""
+    identity = "|".join((definition.pipeline, get_pipeline(definition.pipeline).version(), definition.params_json,
+                         sequence.name, sequence.digest, str(scans), ALGORITHM_VERSION))
     return hashlib.sha256(identity.encode()).hexdigest()
 
 
@@ -189,7 +212,7 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
             identities.append(sequence_identity(name))
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
-    axes = [(axis, axis_variants(axis, values)) for axis, values in spec.grid.items()]
+    axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]
     definitions = []
     for combo in itertools.product(*(list(variants.items()) for _, variants in axes)):
         point = {axis: label for (axis, _), (label, _) in zip(axes, combo)}
@@ -265,20 +288,12 @@ def undotted(partial: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def value_label(value: Any) -> str:
-    """A configuration value as grid labels and leaderboard entries show it: lists joined by '+'."""
-    if isinstance(value, (list, tuple)):
-        return "+".join(value_label(v) for v in value)
-    if isinstance(value, bool):
-        return str(value).lower()
-    return str(value)
-
-
-def _config_node(axis: str) -> Any:
-    """The type a dotted path of the configuration names (a section's model, or a field's type), or
-    None where the path names nothing."""
-    node: Any = PipelineConfig
-    for part in axis.split("."):
+def _config_node(axis: str, pipeline: str) -> Any:
+    """The type a dotted path names in ``pipeline``'s configuration, or in the configuration of the
+    pipeline whose name prefixes it (a section's model, or a field's type); None where it names nothing."""
+    prefix, path = split_pipeline_prefix(axis)
+    node: Any = get_pipeline(prefix or pipeline).config_model
+    for part in path.split("."):
         fields = getattr(node, "model_fields", None)
         if fields is None or part not in fields:
             return None
@@ -286,24 +301,24 @@ def _config_node(axis: str) -> Any:
     return node
 
 
-def _is_section(axis: str) -> bool:
-    return hasattr(_config_node(axis), "model_fields")
+def _is_section(axis: str, pipeline: str) -> bool:
+    return hasattr(_config_node(axis, pipeline), "model_fields")
 
 
-def _is_field(axis: str) -> bool:
-    """A dotted path to one setting (not a whole section such as ``features``)."""
-    if axis == "pipeline" or axis.startswith("kiss_icp."):
+def _is_field(axis: str, pipeline: str) -> bool:
+    """A dotted path to one setting (not a whole section such as ``features``), or ``pipeline``."""
+    if axis == "pipeline":
         return True
-    node = _config_node(axis)
+    node = _config_node(axis, pipeline)
     return node is not None and not hasattr(node, "model_fields")
 
 
-def axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """label -> field overrides of that value of the axis."""
-    field = _is_field(axis)
+def axis_variants(axis: str, values: list[Any] | dict[str, Any], pipeline: str = "lo_core") -> dict[str, dict[str, Any]]:
+    """label -> field overrides of that value of the axis, in a spec whose pipeline is ``pipeline``."""
+    field = _is_field(axis, pipeline)
     if isinstance(values, list):
         if not field:
-            raise SpecError(f"grid.{axis}", "not a configuration field: give named variants "
+            raise SpecError(f"grid.{axis}", f"{_not_a_field(axis, pipeline)}: give named variants "
                             "(label: {field: value, ...}) or use a dotted field such as registration.epsilon")
         variants = {value_label(v): {axis: v} for v in values}
         if len(variants) != len(values):
@@ -311,45 +326,71 @@ def axis_variants(axis: str, values: list[Any] | dict[str, Any]) -> dict[str, di
         return variants
     out = {}
     for label, setting in values.items():
-        if field:
+        if axis == "pipeline" and isinstance(setting, dict):
+            out[str(label)] = _pipeline_variant(str(label), setting)
+        elif field:
             out[str(label)] = {axis: setting}
         elif isinstance(setting, dict) and setting:
             # an axis named after a section (features:) may also name its fields relative to it
-            fields = {(f"{axis}.{k}" if _is_section(axis) and not _is_field(k) else k): v for k, v in setting.items()}
-            bad = [k for k in fields if not _is_field(k)]
+            section = _is_section(axis, pipeline)
+            fields = {(f"{axis}.{k}" if section and not _is_field(k, pipeline) else k): v for k, v in setting.items()}
+            bad = [k for k in fields if not _is_field(k, pipeline)]
             if bad:
-                raise SpecError(f"grid.{axis}.{label}.{bad[0].removeprefix(axis + '.')}", "not a configuration field")
+                raise SpecError(f"grid.{axis}.{label}.{bad[0].removeprefix(axis + '.')}", _not_a_field(bad[0], pipeline))
             out[str(label)] = fields
         else:
             raise SpecError(f"grid.{axis}.{label}", "a named variant of a non-field axis must map fields to values")
     return out
 
 
+def _not_a_field(axis: str, pipeline: str) -> str:
+    prefix, _ = split_pipeline_prefix(axis)
+    name = prefix or pipeline
+    return f"not a configuration field of {name} (its fields: {', '.join(get_pipeline(name).config_model.model_fields)})"
+
+
+def _pipeline_variant(label: str, setting: dict[str, Any]) -> dict[str, Any]:
+    """``{pipeline: kiss_icp, deskew: true}`` as overrides ``{pipeline: kiss_icp, kiss_icp.deskew: true}``."""
+    name = setting.get("pipeline")
+    if not isinstance(name, str):
+        raise SpecError(f"grid.pipeline.{label}", "a named variant of the pipeline axis names its pipeline: "
+                        "{pipeline: NAME, field: value, ...}")
+    try:
+        get_pipeline(name)
+    except UnknownPipelineError as e:
+        raise SpecError(f"grid.pipeline.{label}.pipeline", str(e)) from None
+    out: dict[str, Any] = {"pipeline": name}
+    for key, value in setting.items():
+        if key != "pipeline":
+            if not _is_field(key, name):
+                raise SpecError(f"grid.pipeline.{label}.{key}", _not_a_field(key, name))
+            out[f"{name}.{key}"] = value
+    return out
+
+
 def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str]) -> RunDefinition:
     pipeline = overrides.get("pipeline", spec.pipeline)
     where = f"grid point {variant_label(point)}" if point else "base"
-    if pipeline not in PIPELINES:
-        raise SpecError("grid.pipeline", f"must be one of {', '.join(PIPELINES)}")
-    if pipeline == "kiss_icp":
-        params: dict[str, Any] = {"deskew": False}
-        for key, value in overrides.items():
-            if key.startswith("kiss_icp."):
-                name = key.split(".", 1)[1]
-                if name not in KISS_FIELDS or not isinstance(value, KISS_FIELDS[name]):
-                    raise SpecError(f"grid.{key}", f"kiss_icp fields: {', '.join(f'{k} ({t.__name__})' for k, t in KISS_FIELDS.items())}")
-                params[name] = value
-        return RunDefinition("kiss_icp", params)
-    config_overrides = {k: v for k, v in overrides.items() if k != "pipeline" and not k.startswith("kiss_icp.")}
     try:
-        config = PipelineConfig.from_overrides(spec.base_config(), config_overrides)
+        entry = get_pipeline(pipeline)
+    except UnknownPipelineError as e:
+        raise SpecError("grid.pipeline", str(e)) from None
+    # the run's own fields: unprefixed ones if it is the spec's pipeline, and those its name prefixes
+    own = {}
+    for key, value in overrides.items():
+        prefix, path = split_pipeline_prefix(key)
+        if key != "pipeline" and (prefix or spec.pipeline) == pipeline:
+            own[path] = value
+    try:
+        config = entry.config(spec.base_config(pipeline), own)
     except ValidationError as e:
         first = e.errors()[0]
         path = ".".join(str(p) for p in first["loc"])
         raise SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})") from None
     except ValueError as e:
         raise SpecError("grid", f"{e} ({where})") from None
-    # pydantic serialises fields in their declared order: canonical for a given lo-bench version
-    return RunDefinition("lo_core", config.model_dump(mode="json"), config.model_dump_json())
+    # pydantic serialises fields in their declared order: canonical for a given version of the pipeline
+    return RunDefinition(pipeline, config.model_dump(mode="json"), config.model_dump_json())
 
 
 def _sequence_names(spec: AblationSpec) -> list[str]:

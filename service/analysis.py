@@ -15,9 +15,9 @@ import numpy as np
 from sqlalchemy import Float, cast, func, select
 from sqlalchemy.orm import Session
 
-from lo_core.config import PipelineConfig
 from lo_core.metrics import percent_change
-from service.ablation import baseline_point, parse_spec, value_label, variant_label
+from lo_core.registry import UnknownPipelineError, get_pipeline
+from service.ablation import baseline_point, parse_spec, variant_label
 from service.models import Experiment, ExperimentRun, LeaderboardCell, Metric, ResultsVersion, Run, RunState
 
 BOOTSTRAP_SAMPLES = 2000
@@ -194,29 +194,11 @@ def params_of(session: Session, keys: list[str]) -> dict[str, dict]:
 
 
 def describe_config(pipeline: str, params: dict) -> str:
-    """A configuration as its differences from the defaults: what a reader needs to tell entries apart."""
-    if pipeline == "kiss_icp":
-        return f"kiss-icp (deskew {'on' if params.get('deskew') else 'off'})"
-    default = PipelineConfig().model_dump(mode="json")
-    diffs = [f"{path}={value_label(value)}" for path, value in _flatten(params) if _lookup(default, path) != value]
-    return "lo_core " + (", ".join(diffs) if diffs else "(paper base case)")
-
-
-def _flatten(d: dict, prefix: str = ""):
-    for k, v in sorted(d.items()):
-        path = f"{prefix}{k}"
-        if isinstance(v, dict):
-            yield from _flatten(v, path + ".")
-        else:
-            yield path, v
-
-
-def _lookup(d: dict, path: str):
-    for part in path.split("."):
-        if not isinstance(d, dict) or part not in d:
-            return None
-        d = d[part]
-    return d
+    """A configuration as its differences from the pipeline's defaults: what a reader needs to tell entries apart."""
+    try:
+        return get_pipeline(pipeline).describe(params)
+    except UnknownPipelineError:  # stored by a worker that had a pipeline this process lacks
+        return f"{pipeline} (not installed here)"
 
 
 def _finite_or_none(x: float) -> float | None:

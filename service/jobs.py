@@ -61,7 +61,8 @@ def execute_run(
         sequence = prepared_sequence(run.sequence)
         if sequence.digest() != run.sequence_digest:
             raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
-        spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads)
+        spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
+                                                                scan_timeout_s=settings.scan_timeout_s)
         beat = _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress)
         try:
             odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)

@@ -84,7 +84,7 @@ class ReportData:
 
 def variant_order(spec: AblationSpec) -> list[str]:
     """The grid's variant labels in the order the spec lists its axes and values."""
-    axes = [(axis, list(axis_variants(axis, values))) for axis, values in spec.grid.items()]
+    axes = [(axis, list(axis_variants(axis, values, spec.pipeline))) for axis, values in spec.grid.items()]
     return [variant_label(dict(zip([a for a, _ in axes], combo)))
             for combo in itertools.product(*(labels for _, labels in axes))]
 

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import yaml
+
+from lo_core.kiss_icp_baseline import KissIcpConfig
 
 from service.ablation import SpecError, baseline_point, expand, parse_spec, variant_label
 
@@ -81,6 +84,37 @@ def test_identical_runs_share_a_key_and_kiss_icp_ignores_lo_core_axes():
     assert {p.key for p in planned if p.definition.pipeline == "lo_core"} == {p.key for p in again}
 
 
+def test_every_pipeline_is_configured_by_its_own_fields_in_one_grid():
+    """Fields without a prefix are the spec's pipeline's; another pipeline's carry its name, in the grid,
+    in base, and relative to a named variant of the pipeline axis."""
+    s = spec(base={"registration": {"epsilon": 0.2}, "kiss_icp": {"max_points_per_voxel": 10}},
+             grid={"pipeline": {"ours": "lo_core", "kiss": "kiss_icp",
+                                "kiss_deskew": {"pipeline": "kiss_icp", "deskew": True, "voxel_size": 0.5}},
+                   "kiss_icp.initial_threshold": [1.0, 2.0]})
+    runs = {(p.point["pipeline"], p.point["kiss_icp.initial_threshold"]): p.definition for p in expand(s, 100)}
+    assert runs[("ours", "1.0")].params["registration"]["epsilon"] == 0.2
+    assert runs[("ours", "1.0")].config_key == runs[("ours", "2.0")].config_key  # lo_core ignores kiss's axis
+    kiss, deskew = runs[("kiss", "1.0")].params, runs[("kiss_deskew", "2.0")].params
+    assert kiss == {**KissIcpConfig().model_dump(), "max_points_per_voxel": 10, "initial_threshold": 1.0}
+    assert deskew == {**kiss, "deskew": True, "voxel_size": 0.5, "initial_threshold": 2.0}
+
+
+def test_a_spec_of_another_pipeline_takes_its_fields_unprefixed():
+    s = spec(pipeline="kiss_icp", base={"deskew": True}, grid={"voxel_size": [0.5, 1.0]})
+    planned = expand(s, 10)
+    assert [p.definition.params["voxel_size"] for p in planned] == [0.5, 1.0]
+    assert all(p.definition.pipeline == "kiss_icp" and p.definition.params["deskew"] for p in planned)
+
+
+def test_the_run_key_holds_the_pipelines_version(monkeypatch):
+    from lo_core import registry
+
+    before = expand(spec(pipeline="kiss_icp"), 10)[0].key
+    entry = registry.get_pipeline("kiss_icp")
+    monkeypatch.setitem(registry._ENTRIES, "kiss_icp", replace(entry, version=lambda: "99.0"))
+    assert expand(spec(pipeline="kiss_icp"), 10)[0].key != before
+
+
 def test_run_key_changes_with_scans_and_sequence():
     a = expand(spec(scans=10), 10)[0].key
     assert a != expand(spec(scans=11), 10)[0].key
@@ -112,14 +146,21 @@ def test_baseline_point_replaces_only_the_baseline_axes():
     ({"metrics": ["speed"]}, "metrics", "unknown metric"),
     ({"sequences": ["nowhere/*"]}, "sequences.0", "matches no catalogue sequence"),
     ({"sequences": ["nowhere/x"]}, "sequences.0", "unknown sequence"),
-    ({"pipeline": "loam"}, "pipeline", "must be one of"),
+    ({"pipeline": "loam"}, "pipeline", "unknown pipeline 'loam'; registered: lo_core, kiss_icp"),
     ({"colour": "red"}, "colour", "Extra inputs"),
     ({"scans": 0}, "scans", "greater than or equal to 1"),
     ({"scans": True}, "scans", "valid integer"),
     ({"grid": {"dewarp.method": 3}}, "grid.dewarp.method", "valid list"),
     ({"base": {"registration": {"robust_scale": float("inf")}}}, "base.registration.robust_scale", "finite number"),
     ({"description": "a\x00b"}, "description", "NUL characters"),  # from any entry point, not only HTTP
-    ({"grid": {"kiss_icp.voxel": {"a": 1}, "pipeline": ["kiss_icp"]}}, "grid.kiss_icp.voxel", "kiss_icp fields"),
+    ({"grid": {"kiss_icp.voxel": [1], "pipeline": ["kiss_icp"]}}, "grid.kiss_icp.voxel",
+     "not a configuration field of kiss_icp (its fields: deskew, max_range"),
+    ({"grid": {"pipeline": {"k": {"pipeline": "kiss_icp", "voxel": 1}}}}, "grid.pipeline.k.voxel",
+     "not a configuration field of kiss_icp"),
+    ({"grid": {"pipeline": {"k": {"deskew": True}}}}, "grid.pipeline.k", "names its pipeline"),
+    ({"grid": {"pipeline": ["lo_core", "kiss"]}}, "grid.pipeline", "unknown pipeline 'kiss'"),
+    ({"grid": {"kiss_icp.deskew": ["yes please"]}, "pipeline": "kiss_icp"}, "deskew", "valid boolean"),
+    ({"preset": "reference_loam", "pipeline": "kiss_icp"}, "preset", "kiss_icp's presets are none"),
 ])
 def test_bad_specs_name_the_field(fields, field, words):
     with pytest.raises(SpecError) as err:
@@ -154,8 +195,9 @@ def test_every_example_spec_expands(path):
 def test_every_example_config_is_a_configuration_that_changes_something(path):
     from lo_core.cli.odometry import load_config
     from lo_core.config import PipelineConfig
+    from lo_core.registry import get_pipeline
 
-    config = load_config(path, [])  # what lobench odometry --config does
+    config = load_config(get_pipeline("lo_core"), path, [])  # what lobench odometry --config does
     assert config != PipelineConfig()
 
 

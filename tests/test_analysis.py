@@ -99,7 +99,7 @@ def test_leaderboard_ranks_configurations_and_kiss_icp(stored):
     assert means == sorted(means)
     assert means[0] == pytest.approx(np.mean(VALUES[("imu", "lo_core")]))
     assert labels[0] == "lo_core dewarp.method=imu"
-    assert "kiss-icp (deskew off)" in labels and "lo_core (paper base case)" in labels
+    assert "kiss_icp (defaults)" in labels and "lo_core (paper base case)" in labels
     assert [e["position"] for e in page["entries"]] == [2, 3]
     assert [e["label"] for e in page["entries"]] == labels[1:3]
     assert other["entries"] == []

@@ -223,7 +223,7 @@ def test_leaderboard_sorts_by_a_clicked_column_and_filters_by_dataset(watched):
         return page.locator("table.leaderboard tbody tr td:nth-child(2)").all_inner_texts()
 
     ranked = labels()
-    assert "kiss-icp (deskew off)" in ranked and len(ranked) >= 4
+    assert "kiss_icp (defaults)" in ranked and len(ranked) >= 4
     assert ranked != sorted(ranked, key=str.lower)  # so sorting by name is a change the test can see
     page.click("th:has-text('configuration')")
     assert labels() == sorted(ranked, key=str.lower)

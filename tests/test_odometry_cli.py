@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from conftest import rendered
 from lo_core.cli import app
 from lo_core.config import PipelineConfig
-from lo_core.kiss_icp_baseline import KissIcpPipeline
+from lo_core.kiss_icp_baseline import KissIcpConfig, KissIcpPipeline
 from lo_core.metrics import evaluate
 from lo_core.odometry import run_odometry
 from lo_core.pipeline import LidarOdometry
@@ -45,12 +45,12 @@ def test_cli_writes_the_same_trajectory_as_the_library(tmp_path):
 
 def test_kiss_icp_baseline_runs_on_the_same_sequence(tmp_path):
     seq = rendered(SHORT, 110)
-    run = run_odometry(seq, KissIcpPipeline(seq.lidar, deskew=False, threads=1), limit=20)
+    run = run_odometry(seq, KissIcpPipeline(seq.lidar, KissIcpConfig(), threads=1), limit=20)
     assert run.failed_scans == 0 and len(run.trajectory) == 20
     metrics = evaluate(run.trajectory, seq.ground_truth(), window="1")
     assert metrics["matched_poses"] == 20
     assert metrics["rte_trans_m"] < 0.2  # it tracks (scan-to-map, 12 cm steps)
-    deskewed = KissIcpPipeline(seq.lidar, deskew=True, threads=1)
+    deskewed = KissIcpPipeline(seq.lidar, KissIcpConfig(deskew=True), threads=1)
     assert deskewed.pose_offset_s == pytest.approx(seq.lidar.sweep_seconds)
 
 
@@ -70,7 +70,9 @@ def test_console_script_runs_kiss_icp_and_prints_json(tmp_path):
         (["--set", "registration.epsilon=2"], "registration.epsilon"),
         (["--set", "registration.nope=1"], "registration.nope"),
         (["--set", "nonsense"], "expected key=value"),
-        (["--pipeline", "loam"], "--pipeline must be one of"),
+        (["--pipeline", "loam"], "unknown pipeline 'loam' (did you mean evalio/loam?); registered: lo_core"),
+            (["--pipeline", "kiss_icp", "--set", "deskew=maybe"], "kiss_icp configuration field deskew"),
+            (["--pipeline", "kiss_icp", "--preset", "reference_loam"], "kiss_icp's presets are none"),
     ],
 )
 def test_bad_options_name_the_field_and_write_nothing(tmp_path, args, message):

@@ -29,17 +29,35 @@ def test_dense_grid_puts_each_point_at_row_times_columns_plus_column():
     seq = rendered("synthetic_short/forest_trail_atv_vlp16", 2)
     scan = seq._scans[0]
     grid = dense_grid(scan, seq.lidar.rows, seq.lidar.columns)
-    assert grid.shape == (seq.lidar.rows * seq.lidar.columns, 3)
+    assert grid.shape == (seq.lidar.rows * seq.lidar.columns,)
+    xyz = np.stack([grid["x"], grid["y"], grid["z"]], axis=1)
     for k in (0, len(scan.points) // 2, len(scan.points) - 1):
-        np.testing.assert_array_equal(grid[scan.row[k] * seq.lidar.columns + scan.col[k]], scan.points[k])
-    assert (np.abs(grid).sum(axis=1) > 0).sum() == len(scan.points)  # the rest are the zeros of no return
+        at = scan.row[k] * seq.lidar.columns + scan.col[k]
+        np.testing.assert_array_equal(xyz[at], scan.points[k])
+        assert grid["t"][at] == scan.t[k] and grid["ring"][at] == scan.row[k]
+    assert (np.abs(xyz).sum(axis=1) > 0).sum() == len(scan.points)  # the rest are the zeros of no return
+    assert (grid["ring"] == np.repeat(np.arange(seq.lidar.rows), seq.lidar.columns)).all()
+
+
+def test_evalio_receives_the_scan_as_given():
+    """What evalio reads out of the buffer: each point's position, time since the stamp and row, in order."""
+    seq = rendered("synthetic_short/forest_trail_atv_vlp16", 2)
+    scan = seq._scans[0]
+    measurement = _evalio_loam(seq, {}).measurement(scan)
+    points = measurement.points
+    assert len(points) == seq.lidar.rows * seq.lidar.columns
+    for k in (0, len(scan.points) // 2, len(scan.points) - 1):
+        p = points[int(scan.row[k]) * seq.lidar.columns + int(scan.col[k])]
+        np.testing.assert_allclose([p.x, p.y, p.z], scan.points[k], atol=0)
+        assert abs(p.t.to_sec() - scan.t[k]) < 1e-9 and p.row == scan.row[k] and p.col == scan.col[k]
+    assert measurement.stamp.to_nsec() == scan.stamp_ns
 
 
 def _evalio_loam(seq, params):
     pytest.importorskip("evalio.pipelines", reason="the compiled reference needs the evalio extra (pip install 'lo-bench[evalio]')")
-    from lo_core.evalio_pipeline import EvalioPipeline
+    from lo_core.evalio_pipeline import EvalioPipeline, evalio_kit
 
-    return EvalioPipeline("loam", seq, params)
+    return EvalioPipeline("loam", params, *evalio_kit(seq))
 
 
 def test_an_unknown_evalio_parameter_is_refused_by_name():

@@ -73,7 +73,7 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     board = httpx.get(f"{base}/leaderboard", params={"metric": "ate_trans_m"}, timeout=10).json()
     order = sorted(direct, key=lambda m: direct[m]["ate_trans_m"])
     expected_labels = {"base": "lo_core (paper base case)", "imu": "lo_core dewarp.method=imu",
-                       "kiss": "kiss-icp (deskew off)"}
+                       "kiss": "kiss_icp (defaults)"}
     assert [e["label"] for e in board["entries"]] == [expected_labels[m] for m in order]
 
     run_id = entries["imu"]["run_id"]

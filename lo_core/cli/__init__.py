@@ -52,7 +52,7 @@ def echo_json(data: dict) -> None:
 
 
 def _register_commands() -> None:
-    from lo_core.cli import datasets, evaluate, inspect, odometry, simulate  # noqa: F401  (registration side effect)
+    from lo_core.cli import datasets, evaluate, inspect, odometry, pipelines, simulate  # noqa: F401  (registration side effect)
 
 
 _register_commands()

@@ -1,4 +1,4 @@
-"""``lobench odometry``: run lo_core or kiss-icp over a sequence, write its trajectory."""
+"""``lobench odometry``: run a registered pipeline over a sequence, write its trajectory."""
 
 from __future__ import annotations
 
@@ -6,12 +6,12 @@ from pathlib import Path
 
 import typer
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from lo_core.cli import app, echo_json, fail, scan_progress
-from lo_core.config import PipelineConfig
-from lo_core.presets import load_preset, merged, preset_names
-from lo_core.run import PIPELINES, NeedsGroundTruth, RunSpec, check_oracles, run_and_write
+from lo_core.presets import merged, preset_names
+from lo_core.registry import PipelineEntry, UnknownPipelineError, get_pipeline
+from lo_core.run import NeedsGroundTruth, RunSpec, check_oracles, run_and_write
 from lo_core.sequence import Sequence
 from lo_core.simulator.sensors import LIDARS
 from lo_core.sources import open_source, source_errors
@@ -28,14 +28,14 @@ def open_checked(source: str, **options) -> Sequence:
     return sequence
 
 
-def load_config(config_file: Path | None, assignments: list[str], preset: str | None = None) -> PipelineConfig:
-    """``--preset``, then ``--config`` over it field by field, then every ``--set``."""
+def load_config(entry: PipelineEntry, config_file: Path | None, assignments: list[str],
+                preset: str | None = None) -> BaseModel:
+    """``entry``'s configuration: ``--preset``, then ``--config`` over it field by field, then every ``--set``."""
     base = {}
     if preset is not None:
-        try:
-            base = load_preset(preset)
-        except KeyError as e:
-            fail(f"--preset: {e.args[0]}")
+        if preset not in entry.preset_names():
+            fail(f"--preset: {entry.name}'s presets are {', '.join(entry.preset_names()) or 'none'}, not {preset!r}")
+        base = entry.load_preset(preset)
     if config_file is not None:
         try:
             loaded = yaml.safe_load(config_file.read_text()) or {}
@@ -51,10 +51,10 @@ def load_config(config_file: Path | None, assignments: list[str], preset: str | 
             fail(f"--set {item!r}: expected key=value, e.g. registration.epsilon=0.1")
         overrides[key.strip()] = yaml.safe_load(value)
     try:
-        return PipelineConfig.from_overrides(base, overrides)
+        return entry.config(base, overrides)
     except ValidationError as e:
         first = e.errors()[0]
-        fail(f"configuration field {'.'.join(str(p) for p in first['loc'])}: {first['msg']}")
+        fail(f"{entry.name} configuration field {'.'.join(str(p) for p in first['loc'])}: {first['msg']}")
     except ValueError as e:
         fail(str(e))
 
@@ -64,15 +64,16 @@ def odometry(
     source: str = typer.Argument(..., help="Catalogue name (e.g. synthetic/campus_atv_os1_128), a ROS bag "
                                  "(.bag, .mcap, .db3, ROS 2 bag directory), a folder of scans or a lobench folder."),
     out: Path = typer.Option(..., "--out", help="Trajectory file to write (evalio CSV)."),
-    pipeline: str = typer.Option("lo_core", help=f"One of: {', '.join(PIPELINES)}."),
+    pipeline: str = typer.Option("lo_core", help="A registered pipeline (lobench pipelines list): lo_core, "
+                                 "kiss_icp, evalio/loam ..."),
     preset: str = typer.Option(None, "--preset", help=f"A named lo_core configuration: {', '.join(preset_names())}; "
                                "'odometry' and 'odometry_imu' read no ground truth."),
-    config: Path = typer.Option(None, "--config", help="YAML/JSON file with a (partial) lo_core configuration "
-                                "(over --preset)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a configuration field: key=value (repeatable)."),
+    config: Path = typer.Option(None, "--config", help="YAML/JSON file with a (partial) configuration of the "
+                                "pipeline (over --preset)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a field of the pipeline's configuration: key=value "
+                                   "(repeatable), e.g. registration.epsilon=0.1, or deskew=true for kiss_icp."),
     scans: int = typer.Option(None, "--scans", min=1, help="Only the first N scans."),
     threads: int = typer.Option(1, "--threads", min=1, help="Threads for the pipeline."),
-    deskew: bool = typer.Option(False, "--deskew/--no-deskew", help="kiss-icp only: its own deskewing."),
     as_json: bool = typer.Option(False, "--json", help="Print timing and metrics as JSON."),
     lidar_topic: str = typer.Option(None, "--lidar-topic", help="Bag: the PointCloud2 topic (needed if several)."),
     imu_topic: str = typer.Option(None, "--imu-topic", help="Bag: the Imu topic (needed if several)."),
@@ -89,14 +90,16 @@ def odometry(
 ) -> None:
     """Estimate a trajectory and write it in the ground truth's body frame at scan stamps
     (without ground truth: in the first scan's IMU frame, metrics skipped)."""
-    if pipeline not in PIPELINES:
-        fail(f"--pipeline must be one of {', '.join(PIPELINES)}, not {pipeline!r}")
+    try:
+        entry = get_pipeline(pipeline)
+    except UnknownPipelineError as e:
+        fail(f"--pipeline: {e}")
     if stamp_at not in (None, "start", "end"):
         fail(f"--stamp-at must be 'start' or 'end', not {stamp_at!r}")
-    cfg = load_config(config, set_, preset)
+    cfg = load_config(entry, config, set_, preset)
     sequence = open_checked(source, lidar_topic=lidar_topic, imu_topic=imu_topic, ground_truth=gt,
                             imu_T_lidar=imu_t_lidar, stamp_at=stamp_at, lidar_rows=lidar_rows, sensor=sensor)
-    spec = RunSpec(pipeline=pipeline, config=cfg, scans=scans, threads=threads, kiss_deskew=deskew)
+    spec = RunSpec(pipeline=pipeline, config=cfg, scans=scans, threads=threads)
     try:
         check_oracles(spec, sequence)
     except NeedsGroundTruth as e:

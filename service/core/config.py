@@ -39,6 +39,13 @@ class Settings(BaseSettings):
     #: request bodies above this are refused with 413 before they are parsed
     max_request_bytes: int = Field(1_000_000, ge=1024)
 
+    @property
+    def scan_timeout_s(self) -> float:
+        """A pipeline in a process of its own (evalio's compiled ones) that spends longer on one scan is
+        stopped and its run failed: half the heartbeat timeout, since a scan that never ends also stops
+        the beats, and the run would otherwise look lost and be queued again, to hang again."""
+        return self.heartbeat_timeout_s / 2
+
 
 @lru_cache
 def get_settings() -> Settings:
