@@ -48,12 +48,13 @@ class IsolatedPipeline:
     def __init__(self, name: str, factory: str, args: tuple[Any, ...], scan_timeout_s: float):
         self.name = name
         self.scan_timeout_s = scan_timeout_s
+        self._scans = 0
         self._stderr = tempfile.TemporaryFile()
         self._child = subprocess.Popen([sys.executable, "-m", "lo_core.isolated"], stdin=subprocess.PIPE,
                                        stdout=subprocess.PIPE, stderr=self._stderr)
         try:
             self._send((factory, args))
-            ready = self._receive("starting")
+            ready = self._receive("while starting")
         except BaseException:
             self.close()
             raise
@@ -63,8 +64,9 @@ class IsolatedPipeline:
         return dict(self._params)
 
     def process(self, scan: Scan) -> tuple[np.ndarray, ScanReport]:
+        self._scans += 1
         self._send(scan)
-        pose, report = self._receive(f"scan {scan.stamp_ns}")
+        pose, report = self._receive(f"on scan {self._scans} (stamp {scan.stamp_ns / 1e9:.3f} s)")
         return pose, report
 
     def close(self) -> None:
@@ -78,8 +80,10 @@ class IsolatedPipeline:
             self._child.kill()
             self._child.wait()
         for stream in (self._child.stdin, self._child.stdout, self._stderr):
-            if stream is not None and not stream.closed:
+            try:
                 stream.close()
+            except OSError:  # what was still buffered for a child that died
+                pass
 
     def __del__(self) -> None:
         if getattr(self, "_child", None) is not None:
@@ -92,7 +96,7 @@ class IsolatedPipeline:
             pickle.dump(message, self._child.stdin, protocol=pickle.HIGHEST_PROTOCOL)
             self._child.stdin.flush()
         except (BrokenPipeError, OSError):
-            raise self._crashed("receiving its input") from None
+            raise self._crashed("before it could read its input") from None
 
     def _receive(self, doing: str) -> Any:
         ready, _, _ = select.select([self._child.stdout], [], [], self.scan_timeout_s)
@@ -106,7 +110,7 @@ class IsolatedPipeline:
         except (EOFError, pickle.UnpicklingError, OSError):
             raise self._crashed(doing) from None
         if kind == "error":
-            raise RuntimeError(f"{self.name}, {doing}: {payload}")
+            raise RuntimeError(f"{self.name} failed {doing}: {payload}")
         return payload
 
     def _crashed(self, doing: str) -> PipelineCrashed:

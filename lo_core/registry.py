@@ -60,6 +60,12 @@ class PipelineEntry:
     def default_params(self) -> dict[str, Any]:
         return self.config_model().model_dump(mode="json")
 
+    def listing(self) -> dict[str, Any]:
+        """What ``lobench pipelines list --json`` and ``GET /pipelines`` show of the entry."""
+        return {"name": self.name, "version": self.version(), "summary": self.summary, "url": self.url,
+                "presets": self.preset_names(), "params": self.default_params(),
+                "schema": self.config_model.model_json_schema()}
+
     def describe(self, params: dict[str, Any]) -> str:
         """The configuration as its differences from the defaults: what a reader needs to tell entries apart.
         Not validated: params stored by an older version still describe themselves."""
@@ -97,9 +103,10 @@ def get_pipeline(name: str) -> PipelineEntry:
         hint = ""
         if name.startswith(EVALIO_PREFIX) and evalio_missing():
             hint = f" ({evalio_missing()})"
-        near = [n for n in _ENTRIES if n.endswith("/" + name)] or difflib.get_close_matches(name, list(_ENTRIES), 1)
+        near = [n for n in _ENTRIES if n.endswith("/" + name) or n.startswith(name + "_")]
+        near += [n for n in difflib.get_close_matches(name, list(_ENTRIES), 2) if n not in near]
         if near:
-            hint += f" (did you mean {near[0]}?)"
+            hint += f" (did you mean {' or '.join(near[:3])}?)"
         raise UnknownPipelineError(f"unknown pipeline {name!r}{hint}; registered: {', '.join(pipeline_names())}") from None
 
 

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import json
-from typing import Any
-
 import typer
 
 from lo_core.cli import app, fail
-from lo_core.registry import (PipelineEntry, UnknownPipelineError, evalio_missing, flat_fields, get_pipeline,
+from lo_core.registry import (UnknownPipelineError, evalio_missing, flat_fields, get_pipeline,
                               pipeline_names)
 
 pipelines_app = typer.Typer(help="The odometry pipelines a run or a spec may name: lo_core, kiss_icp, evalio/*.",
@@ -16,23 +14,11 @@ pipelines_app = typer.Typer(help="The odometry pipelines a run or a spec may nam
 app.add_typer(pipelines_app, name="pipelines")
 
 
-def describe(entry: PipelineEntry) -> dict[str, Any]:
-    return {
-        "name": entry.name,
-        "version": entry.version(),
-        "summary": entry.summary,
-        "url": entry.url,
-        "presets": entry.preset_names(),
-        "params": entry.default_params(),
-        "schema": entry.config_model.model_json_schema(),
-    }
-
-
 @pipelines_app.command("list")
 def list_(as_json: bool = typer.Option(False, "--json", help="Print JSON (with each one's parameters)."),
           ) -> None:
     """List every registered pipeline with its version (its parameters: ``--json``, or ``pipelines show``)."""
-    rows = [describe(get_pipeline(n)) for n in pipeline_names()]
+    rows = [get_pipeline(n).listing() for n in pipeline_names()]
     if as_json:
         typer.echo(json.dumps({"pipelines": rows, "evalio": evalio_missing() or "installed"}, indent=2))
         return
@@ -60,7 +46,7 @@ def show(name: str = typer.Argument(..., help="A registered pipeline, e.g. evali
         entry = get_pipeline(name)
     except UnknownPipelineError as e:
         fail(str(e))
-    row = describe(entry)
+    row = entry.listing()
     if as_json:
         typer.echo(json.dumps(row, indent=2))
         return

@@ -2,8 +2,8 @@
 
 from fastapi import APIRouter
 
-from service.api.routes import experiments, health, leaderboard, runs, sequences
+from service.api.routes import experiments, health, leaderboard, pipelines, runs, sequences
 
 api_router = APIRouter()
-for module in (experiments, runs, leaderboard, sequences, health):
+for module in (experiments, runs, leaderboard, sequences, pipelines, health):
     api_router.include_router(module.router)
