@@ -89,6 +89,44 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     assert len(scans["iterations"]) == 12 and scans["ok"][0] is True
 
 
+def test_every_evalio_pipeline_through_a_celery_worker(service):
+    """One spec whose pipeline axis names every compiled pipeline: each computed by a worker (in a process
+    of its own), each on the leaderboard under its name, one of them checked against a direct run."""
+    from test_pipelines import evalio_names
+
+    names = evalio_names()
+    if not names:
+        pytest.skip("evalio's pipelines need the evalio extra (pip install 'lo-bench[evalio]'), a test dependency")
+    base, auth = service["base"], service["auth"]
+    listed = httpx.get(f"{base}/pipelines", timeout=30).json()
+    assert {p["name"] for p in listed["pipelines"]} >= {"lo_core", "kiss_icp", *names}
+    spec = {"name": "compiled", "sequences": [SEQ], "scans": 6, "metrics": ["ate_trans_m"],
+            "grid": {"pipeline": names}, "base": {"evalio/genz.voxel_size": 0.5}}
+    response = httpx.post(f"{base}/experiments", json=spec, headers=auth, timeout=60)
+    assert response.status_code == 201, response.text
+    experiment = response.json()
+    with process(["worker", "--concurrency", "1"], service["env"], service["tmp"] / "worker.log"):
+        def finished():
+            progress = httpx.get(f"{base}/experiments/{experiment['id']}", timeout=10).json()["progress"]
+            return progress if progress["done"] + progress["failed"] == progress["total"] else None
+
+        progress = wait_for(finished, 300, "the worker to finish the compiled pipelines")
+    assert progress["done"] == len(names), (service["tmp"] / "worker.log").read_text()[-3000:]
+    ablation = httpx.get(f"{base}/experiments/{experiment['id']}/ablation", timeout=10).json()
+    entries = {e["point"]["pipeline"]: e for e in ablation["entries"]}
+    assert set(entries) == set(names)
+    run = httpx.get(f"{base}/runs/{entries['evalio/genz']['run_id']}", timeout=10).json()
+    assert run["params"]["voxel_size"] == 0.5 and run["scans_done"] == 6
+
+    planned = next(p for p in expand(parse_spec(spec), 100) if p.definition.pipeline == "evalio/kiss")
+    direct, _ = run_and_write(open_sequence(SEQ), planned.definition.run_spec(scans=6))
+    ate = evaluate_metrics(direct.trajectory, open_sequence(SEQ).ground_truth(), windows=[])["ate_trans_m"]
+    assert entries["evalio/kiss"]["value"] == pytest.approx(ate, rel=1e-9)
+    board = httpx.get(f"{base}/leaderboard", params={"metric": "ate_trans_m"}, timeout=10).json()
+    labels = {e["label"] for e in board["entries"]}
+    assert {"evalio/loam (defaults)", "evalio/genz voxel_size=0.5"} <= labels
+
+
 def test_concurrent_identical_submissions_make_one_set_of_runs(service):
     base, auth = service["base"], service["auth"]
     spec = {**SPEC, "grid": {"registration.max_iterations": list(range(1, 31))}, "baseline": {}}
