@@ -19,9 +19,10 @@ evalio's ``register_pipeline`` / ``get_pipeline`` / ``default_params`` is the mo
 from __future__ import annotations
 
 import difflib
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from functools import cache, lru_cache
+from functools import cache
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, create_model
@@ -184,10 +185,23 @@ def evalio_missing() -> str | None:
     return None
 
 
-@lru_cache(maxsize=1)
+_EVALIO_LOCK = threading.Lock()
+_evalio_registered = False
+
+
 def _register_evalio() -> None:
-    if evalio_missing():
-        return
+    """Once per process, and only once however many threads ask at the same moment (the API's do)."""
+    global _evalio_registered
+    with _EVALIO_LOCK:
+        if _evalio_registered:
+            return
+        _evalio_registered = True
+        if evalio_missing():
+            return
+        _register_evalio_entries()
+
+
+def _register_evalio_entries() -> None:
     import evalio.pipelines as pipelines
 
     for name in sorted(pipelines.all_pipelines()):

@@ -9,8 +9,16 @@ from functools import lru_cache
 from pathlib import Path
 
 # Before anything reads the service's settings: this process's Celery client talks to the
-# Redis database the tests own, never to a user's queue.
-os.environ["LOBENCH_BROKER_URL"] = "redis://127.0.0.1:6379/15"
+# Redis database the tests own, never to a user's queue. Under ``pytest -n N`` (scripts/test.sh)
+# each xdist worker owns a Redis database (14 is test_deployment's) and a Numba cache: two
+# processes compiling the same kernel into one cache at once can corrupt it.
+_XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+_WORKER_INDEX = int(_XDIST_WORKER.removeprefix("gw") or 0)
+os.environ["LOBENCH_BROKER_URL"] = f"redis://127.0.0.1:6379/{(15, 13, 12, 11, 10, 9, 8, 7)[_WORKER_INDEX]}"
+if _XDIST_WORKER:
+    _numba_root = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "lobench", "numba")
+    os.environ["NUMBA_CACHE_DIR"] = os.path.join(_numba_root, f"tests-{_XDIST_WORKER}")
 
 import pytest  # noqa: E402
 

@@ -146,7 +146,7 @@ def test_baseline_point_replaces_only_the_baseline_axes():
     ({"metrics": ["speed"]}, "metrics", "unknown metric"),
     ({"sequences": ["nowhere/*"]}, "sequences.0", "matches no catalogue sequence"),
     ({"sequences": ["nowhere/x"]}, "sequences.0", "unknown sequence"),
-    ({"pipeline": "loam"}, "pipeline", "unknown pipeline 'loam'; registered: lo_core, kiss_icp"),
+    ({"pipeline": "loam"}, "pipeline", "unknown pipeline 'loam' (did you mean evalio/loam?); registered: lo_core, kiss_icp"),
     ({"colour": "red"}, "colour", "Extra inputs"),
     ({"scans": 0}, "scans", "greater than or equal to 1"),
     ({"scans": True}, "scans", "valid integer"),

@@ -173,3 +173,15 @@ def test_a_run_whose_pipeline_crashes_fails_and_writes_no_trajectory(importable_
     assert not out.exists()
     finished, _ = run_and_write(seq, RunSpec("test_faulty", FaultyConfig(at=10)), out)  # the next run is unaffected
     assert len(finished.reports) == 4 and out.exists()
+
+
+def test_the_baselines_spec_runs_every_registered_pipeline():
+    import yaml
+
+    from service.ablation import expand, parse_spec
+
+    spec = parse_spec(yaml.safe_load((TESTS.parent / "examples" / "baselines.yaml").read_text()))
+    planned = expand(spec, 10_000)
+    assert {p.definition.pipeline for p in planned} == set(pipeline_names())
+    assert not any(get_pipeline(p.definition.pipeline).oracle_fields(
+        get_pipeline(p.definition.pipeline).config_model.model_validate(p.definition.params)) for p in planned)

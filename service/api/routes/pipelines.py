@@ -6,6 +6,7 @@ from fastapi import APIRouter, HTTPException
 
 from lo_core.registry import UnknownPipelineError, evalio_missing, get_pipeline, pipeline_names
 from service.api.deps import ReadAccess
+from service.schemas import ErrorBody
 
 router = APIRouter(tags=["catalogue"], dependencies=[ReadAccess])
 
@@ -18,8 +19,9 @@ def list_pipelines() -> dict:
             "evalio": evalio_missing() or "installed"}
 
 
-@router.get("/pipelines/{name:path}")
+@router.get("/pipelines/{name:path}", responses={404: {"model": ErrorBody, "description": "no such pipeline"}})
 def show_pipeline(name: str) -> dict:
+    """One pipeline, e.g. ``/pipelines/evalio/genz``."""
     try:
         return get_pipeline(name).listing()
     except UnknownPipelineError as e:
