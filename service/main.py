@@ -102,7 +102,7 @@ def create_app() -> FastAPI:
     for logger in ("uvicorn.access", "uvicorn.error"):
         logging.getLogger(logger).addFilter(REDACT_TOKENS)  # once: the same filter is not added twice
     app = FastAPI(title="lo-bench", version=__version__, openapi_url=f"{API_PREFIX}/openapi.json",
-                  docs_url="/docs", description="Ablation benchmarks for LiDAR odometry building blocks.")
+                  docs_url=None, redoc_url=None, description="Ablation benchmarks for LiDAR odometry building blocks.")
     app.include_router(api_router, prefix=API_PREFIX, responses=ERROR_RESPONSES)
     app.include_router(dashboard_router)
 

@@ -334,3 +334,13 @@ def test_unfinished_pages_say_so_and_refresh_until_done(stored, watched):
     traces = [t for t in chart_data(page, "ablation") if t["meta"] == {"kind": "sequence"}]
     assert sum(len(t["x"]) for t in traces) == 1
     watched.assert_clean()
+
+
+def test_the_api_page_renders_offline_from_its_own_assets(watched):
+    """Swagger UI's scripts and styles come from the server, not a CDN (none is reachable offline)."""
+    watched.open("/docs")
+    watched.page.wait_for_selector(".opblock-summary-path", timeout=30_000)
+    paths = watched.page.locator(".opblock-summary-path").all_inner_texts()
+    assert "/api/v1/experiments" in [p.replace("\u200b", "") for p in paths]
+    assert "/api/v1/pipelines" in [p.replace("\u200b", "") for p in paths]
+    watched.assert_clean()

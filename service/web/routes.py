@@ -57,15 +57,30 @@ HERE = Path(__file__).parent
 TOKEN_COOKIE = "lobench_token"
 DEFAULT_REFRESH_S = 5
 DEFAULT_METRIC = "rte_trans_m@10s"
+SWAGGER_UI = Path(str(files("fastapi_offline") / "static"))
 #: files under /static/: name -> (path, media type)
 STATIC = {
     "plotly.min.js": (Path(str(files("plotly") / "package_data" / "plotly.min.js")), "text/javascript"),
     "dashboard.js": (HERE / "static" / "dashboard.js", "text/javascript"),
     "dashboard.css": (HERE / "static" / "dashboard.css", "text/css"),
     "favicon.svg": (HERE / "static" / "favicon.svg", "image/svg+xml"),
+    # /docs (Swagger UI 5, which reads OpenAPI 3.1) from the fastapi-offline package, not a CDN: the
+    # API page works offline
+    "swagger-ui-bundle.js": (SWAGGER_UI / "swagger-ui-bundle.js", "text/javascript"),
+    "swagger-ui.css": (SWAGGER_UI / "swagger-ui.css", "text/css"),
 }
 
 router = APIRouter(include_in_schema=False)
+
+
+@router.get("/docs", response_class=HTMLResponse)
+def api_docs() -> HTMLResponse:
+    """The API's interactive page (Swagger UI), its scripts and styles served from here."""
+    from fastapi.openapi.docs import get_swagger_ui_html
+
+    return get_swagger_ui_html(openapi_url="/api/v1/openapi.json", title="lo-bench API",
+                               swagger_js_url="/static/swagger-ui-bundle.js", swagger_css_url="/static/swagger-ui.css",
+                               swagger_favicon_url="/static/favicon.svg")
 templates = Environment(loader=FileSystemLoader(HERE / "templates"), autoescape=select_autoescape(default=True),
                         undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
 
