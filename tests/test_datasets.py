@@ -314,6 +314,15 @@ def test_datasets_list_shows_missing_with_paths(roots):
     table = runner.invoke(app, ["datasets", "list", "--dataset", "helipr"], env={"COLUMNS": "200"})
     assert table.exit_code == 0 and table.stdout.count("missing 3 of 3 files") == 6
     assert str(lobench / "helipr" / "dcc_05") in table.stdout
+    # at 80 columns: what can run first, the twins leading; the missing public datasets one line each
+    everything = runner.invoke(app, ["datasets", "list"], env={"COLUMNS": "80"}).stdout.splitlines()
+    assert max(len(line) for line in everything) <= 80
+    assert everything[0].startswith(f"lo-bench sequences: {len(sequence_names()) - len(public_sequence_names())} "
+                                    f"ready to run, {len(public_sequence_names())} not on this machine")
+    names = [line.split()[0] for line in everything if line.strip()]
+    assert names.index("synthetic_short/campus_aggressive_os0_128") < names.index("heldout/highway_car_os2_128")
+    assert "helipr/dcc_05" not in names and names.count("helipr") == 1
+    assert len(everything) < len(sequence_names()) + 25
     unknown = runner.invoke(app, ["datasets", "list", "--dataset", "kitti"])
     assert unknown.exit_code == 2 and "no sequences of dataset 'kitti'" in unknown.stderr
 

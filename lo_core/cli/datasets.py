@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -62,9 +63,11 @@ def _status_text(row: dict[str, Any]) -> str:
 @datasets_app.command("list")
 def list_(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
-    dataset: str | None = typer.Option(None, "--dataset", help="Only this dataset's sequences, e.g. hilti_2022."),
+    dataset: str | None = typer.Option(None, "--dataset", help="Only this dataset's sequences, each one with "
+                                       "where it was looked for, e.g. hilti_2022."),
 ) -> None:
-    """List every catalogue sequence with its availability (present, or the files missing and where)."""
+    """List what can run first (the twins, the held-out worlds, what is downloaded), then what is not on
+    this machine: one line per dataset, or per sequence with ``--dataset``."""
     rows = [describe(n) for n in sequence_names()]
     if dataset is not None:
         known = sorted({r["dataset"] for r in rows})
@@ -74,17 +77,48 @@ def list_(
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="lo-bench sequences")
-    table.add_column("name", no_wrap=True)
-    for col in ("sensor", "rows x cols", "status"):
-        table.add_column(col)
-    table.add_column("looked in" if any(r["status"] != "present" for r in rows) else "where", overflow="fold")
-    for r in rows:
-        table.add_row(r["name"], r["sensor"], f"{r['rows']} x {r['columns']}", _status_text(r), r["path"])
-    Console().print(table)
+    console = Console()
+    # downloaded recordings first, then the twins a first try runs on, then the rest
+    first = {"synthetic_short": 1, "synthetic": 2}
+    ready = sorted((r for r in rows if r["status"] == "present"),
+                   key=lambda r: (0 if r["path"] != "(simulated)" else first.get(r["dataset"], 3), r["name"]))
+    absent = [r for r in rows if r["status"] != "present"]
+    console.print(f"[bold]lo-bench sequences[/bold]: {len(ready)} ready to run, {len(absent)} not on this machine")
+    if ready:
+        table = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="ready to run", title_justify="left")
+        table.add_column("name", no_wrap=True)
+        table.add_column("sensor", no_wrap=True)
+        table.add_column("beams", justify="right")
+        table.add_column("secs", justify="right")
+        for r in ready:
+            seconds = "" if r["seconds"] is None else f"{r['seconds']:.0f}"
+            table.add_row(r["name"], r["sensor"], str(r["rows"]), seconds)
+        console.print(table)
+    if absent and dataset is None:
+        table = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="not on this machine (--dataset NAME: each "
+                      "sequence and its files)", title_justify="left")
+        table.add_column("dataset", no_wrap=True)
+        table.add_column("seqs", justify="right")
+        table.add_column("looked in", overflow="fold")
+        by_dataset: dict[str, list[dict[str, Any]]] = {}
+        for r in absent:
+            by_dataset.setdefault(r["dataset"], []).append(r)
+        for name, group in by_dataset.items():
+            places = sorted({str(Path(p).parent) for r in group for p in r["looked_at"]})
+            table.add_row(name, str(len(group)), ", ".join(places))
+        console.print(table)
+    elif absent:
+        table = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="not on this machine", title_justify="left")
+        table.add_column("name", no_wrap=True)
+        table.add_column("status")
+        table.add_column("looked in", overflow="fold")
+        for r in absent:
+            table.add_row(r["name"], _status_text(r), r["path"])
+        console.print(table)
 
 
 def _check_any(name: str) -> dict[str, Any]:
