@@ -16,6 +16,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # help as Markdown: a docstring's lines join into paragraphs, never broken mid-sentence at 80 columns
+    rich_markup_mode="markdown",
 )
 
 
