@@ -209,10 +209,24 @@ def test_experiment_page_draws_one_dot_per_compared_sequence(stored, watched):
     page = watched.page
     assert page.locator("table.runs tbody tr").count() == 9
     assert FAILURE in page.locator("ul.failures").inner_text()
+    # the metric menu offers what some run of it has a value of, never a window longer than every run
+    offered = page.locator("select[name=metric] option").all_inner_texts()
+    valued = {name for (pipeline, _, _), result in metrics.items() if result and pipeline == "lo_core"
+              for name, value in result.items() if value is not None and np.isfinite(value)}
+    assert set(offered) == valued and offered[:2] == ABLATION["metrics"]
     page.select_option("select[name=metric]", "ate_trans_m")
     page.wait_for_url("**metric=ate_trans_m")
     assert "ate_trans_m" in page.evaluate("() => document.getElementById('chart-ablation').layout.title.text")
     watched.assert_clean()
+
+
+def test_the_leaderboard_opens_on_a_metric_its_runs_have():
+    from service.web.routes import DEFAULT_METRIC, _default_metric
+
+    assert _default_metric(["ate_trans_m", "rte_trans_m@10s", "rte_rot_deg@10s"]) == DEFAULT_METRIC
+    assert _default_metric(["ate_trans_m", "rte_rot_deg@5s", "rte_trans_m@5s"]) == "rte_trans_m@5s"  # the quickstart's
+    assert _default_metric(["ate_rot_deg", "ate_trans_m"]) == "ate_trans_m"
+    assert _default_metric([]) == DEFAULT_METRIC  # nothing finished: the page says so
 
 
 def test_leaderboard_sorts_by_a_clicked_column_and_filters_by_dataset(watched):

@@ -153,6 +153,15 @@ def _sorted_metrics(names) -> list[str]:
     return [name for _, name in sorted(known)]
 
 
+def _default_metric(available) -> str:
+    """The leaderboard's first view: RTE over 10 s where runs have it, else the first metric they have
+    (in reading order), so a first visit never opens on an empty board."""
+    if DEFAULT_METRIC in available or not available:
+        return DEFAULT_METRIC
+    translation = [m for m in _sorted_metrics(available) if m.startswith(RTE_METRICS[0] + "@")]
+    return (translation or _sorted_metrics(available) or [DEFAULT_METRIC])[0]
+
+
 def _windows_of(metrics: dict) -> list[str]:
     """The RTE windows a run has metrics for, in reading order."""
     names = [n for n in _sorted_metrics(metrics) if n.startswith(RTE_METRICS[0] + "@")]
@@ -210,9 +219,10 @@ def experiment_page(request: Request, session: SessionDep, settings: SettingsDep
     progress = crud.progress_counts(session, experiment_id)
     run_ids = {e["run_id"] for e in table["entries"]}
     runs = {r.id: r for r in session.scalars(select(Run).where(Run.id.in_(run_ids)))} if run_ids else {}
+    # the metrics some run of the experiment has a value of (a 30 m window on a 20 m sequence has none)
     stored = session.scalars(
         select(Metric.name).distinct().join(ExperimentRun, ExperimentRun.run_id == Metric.run_id)
-        .where(ExperimentRun.experiment_id == experiment_id)
+        .where(ExperimentRun.experiment_id == experiment_id, Metric.value.is_not(None))
     ).all()
     spec_metrics = list(experiment.spec.get("metrics") or [])
     metrics = spec_metrics + [m for m in _sorted_metrics(stored) if m not in spec_metrics]
@@ -292,17 +302,17 @@ def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_i
 
 
 @router.get("/leaderboard", response_class=HTMLResponse)
-def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, metric: str = DEFAULT_METRIC,
+def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, metric: str | None = None,
                      dataset: str | None = None, limit: PageLimit = 100, offset: PageOffset = 0):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
+    choices = leaderboard_choices(session)
     try:
-        metric = _normalised_metric(metric)
+        metric = _normalised_metric(metric) if metric else _default_metric(choices["metrics"])
     except ValueError as e:
         return _message(422, "Unknown metric", str(e))
     dataset = dataset or None
     board = leaderboard(session, metric, dataset=dataset, limit=limit, offset=offset)
-    choices = leaderboard_choices(session)
     metrics, datasets = _sorted_metrics(choices["metrics"] + [metric]), choices["datasets"]
     return _page("leaderboard.html", board=board, metric=metric, dataset=dataset, metrics=metrics,
                  datasets=datasets, colours={d: group_colour(d) for d in board["datasets"]}, page_title="Leaderboard",
