@@ -157,6 +157,7 @@ def test_errors_are_json_with_a_message(service):
     assert httpx.get(f"{base}/experiments/999999/ablation").status_code == 404
     unknown = httpx.get(f"{base}/leaderboard", params={"metric": "speed"})
     assert unknown.status_code == 422 and "unknown metric" in unknown.json()["message"]
+    assert unknown.json()["field"] == "metric"
     too_big = httpx.post(f"{base}/experiments", content=b"{" + b" " * 2_000_000 + b"}", headers=auth)
     assert too_big.status_code == 413
     assert httpx.get(f"{base}/health").json() == {"status": "ok", "database": True, "broker": True}

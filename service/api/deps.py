@@ -54,6 +54,17 @@ def read_access(request: Request, session: SessionDep, settings: SettingsDep) ->
         _valid_token(session, bearer_token(request.headers.get("authorization")))
 
 
+def metric_parameter(metric: str) -> str:
+    """A ``metric`` query parameter in its canonical spelling; a 422 naming the parameter otherwise."""
+    from lo_core.metrics import metric_name, parse_metric
+    from service.ablation import SpecError
+
+    try:
+        return metric_name(*parse_metric(metric))
+    except ValueError as e:
+        raise SpecError("metric", str(e)) from None
+
+
 def get_or_404(session: Session, model, key: int, what: str):
     """The row of ``model`` with primary key ``key``, or a 404 saying ``no <what> <key>``."""
     row = session.get(model, key)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, BackgroundTasks, Body, HTTPException, Query
+from fastapi import APIRouter, BackgroundTasks, Body, Query
 from sqlalchemy import func, select
 
 from service import crud, queue
@@ -19,6 +19,7 @@ from service.api.deps import (
     SettingsDep,
     WriteToken,
     get_or_404,
+    metric_parameter,
 )
 from service.models import Experiment, ExperimentRun, Run
 from service.schemas import (
@@ -96,12 +97,5 @@ def get_ablation(session: SessionDep, experiment_id: RowId,
                  metric: str | None = Query(None, description="e.g. rte_trans_m@10s; default: the spec's first")):
     """Per sequence and variant: the metric and its percent change against the baseline; per dataset:
     the median change with a bootstrap 95% interval and how many sequences improved or worsened."""
-    from lo_core.metrics import metric_name, parse_metric
-
     experiment = _experiment_or_404(session, experiment_id)
-    if metric is not None:
-        try:
-            metric = metric_name(*parse_metric(metric))
-        except ValueError as e:
-            raise HTTPException(422, str(e)) from None
-    return ablation(session, experiment, metric)
+    return ablation(session, experiment, None if metric is None else metric_parameter(metric))
