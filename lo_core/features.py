@@ -38,7 +38,7 @@ query gave, several times faster on feature clouds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numba import njit, prange
@@ -1112,18 +1112,30 @@ class ScanFeatures:
 
 @dataclass(frozen=True)
 class GeometryFit:
-    """How planes and lines are fitted to a scan's planar and edge features (the reference's values)."""
+    """How planes and lines are fitted to a scan's planar and edge features: registration's settings of
+    the same names (``RegistrationConfig`` holds their defaults, the reference's values)."""
 
-    plane_neighbours: int = 5
-    plane_min_points: int | None = None  # None: all of plane_neighbours
-    plane_radius: float = 2.0
-    plane_min_lines: int = 2
-    plane_other_lines: int = 0
-    plane_max_mean_distance: float = 0.1
-    edge_neighbours: int = 5
-    edge_radius: float = 1.0
-    edge_min_points: int = 3
-    edge_min_linearity: float = 3.0
+    plane_neighbours: int
+    plane_min_points: int | None  # None: all of plane_neighbours
+    plane_radius: float
+    plane_min_lines: int
+    plane_other_lines: int
+    plane_max_mean_distance: float
+    edge_neighbours: int
+    edge_radius: float
+    edge_min_points: int
+    edge_min_linearity: float
+
+    @classmethod
+    def of(cls, registration) -> GeometryFit:
+        """The fit a registration configuration (or anything with these fields) describes."""
+        return cls(**{f.name: getattr(registration, f.name) for f in fields(cls)})
+
+
+def default_fit() -> GeometryFit:
+    from lo_core.config import RegistrationConfig
+
+    return GeometryFit.of(RegistrationConfig())
 
 
 def curvature_scores(
@@ -1172,7 +1184,7 @@ def extract_features(
     nn_neighbours: int | None = None,
     nn_radius: float = 1.0,
     nn_min_lines: int = 2,
-    fit: GeometryFit | None = GeometryFit(),
+    fit: GeometryFit | None = None,
 ) -> ScanFeatures:
     """Edge, planar and point features of a scan, with plane normals and edge lines.
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -59,8 +59,7 @@ class LidarOdometry:
         reg = config.registration
         # the fits' settings are registration's, under the same names; none where registration never
         # reads a scan's own planes and lines (fitted around each source point, no source normals)
-        self._fit = (GeometryFit(**{f.name: getattr(reg, f.name) for f in fields(GeometryFit)})
-                     if self.registration.needs_scan_fits else None)
+        self._fit = GeometryFit.of(reg) if self.registration.needs_scan_fits else None
         self._map_scans = reg.local_map_scans if reg.target == "local_map" else 1
         # state carried from the previous scan
         self._pose: np.ndarray | None = None  # first_lidar_T_lidar

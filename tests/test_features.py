@@ -55,7 +55,8 @@ def simulated(name: str):
 @lru_cache(maxsize=None)
 def features_of(name: str, curvature: str = "loam"):
     seq, scan, _, _ = simulated(name)
-    return F.extract_features(scan, curvature, min_range=seq.lidar.min_range, max_range=seq.lidar.max_range)
+    return F.extract_features(scan, curvature, min_range=seq.lidar.min_range, max_range=seq.lidar.max_range,
+                              fit=F.default_fit())
 
 
 # --------------------------------------------------------------------------- slow references
@@ -535,7 +536,7 @@ def test_refitting_on_the_same_neighbours_moves_the_fits_with_the_points():
     assert first.plane_neighbours.shape == (len(first.planar_idx), 5) and first.edge_neighbours.shape[0] == len(first.edge_idx)
     turn = np.array([[np.cos(0.3), -np.sin(0.3), 0.0], [np.sin(0.3), np.cos(0.3), 0.0], [0.0, 0.0, 1.0]])
     moved = scan.points @ turn.T + [0.4, -0.2, 0.1]
-    again = F.fit_geometry(moved, scan.row, first, F.GeometryFit(), same_neighbours=True)
+    again = F.fit_geometry(moved, scan.row, first, F.default_fit(), same_neighbours=True)
     assert again.plane_neighbours is first.plane_neighbours and again.edge_neighbours is first.edge_neighbours
     np.testing.assert_array_equal(again.planar_fit_ok, first.planar_fit_ok)
     ok = first.planar_fit_ok
@@ -545,7 +546,7 @@ def test_refitting_on_the_same_neighbours_moves_the_fits_with_the_points():
     np.testing.assert_allclose(dots, 1.0, atol=1e-9)
     np.testing.assert_array_equal(again.edge_fit_ok, first.edge_fit_ok)
     # refitted from scratch on the moved points, the same neighbours are found (a rigid motion)
-    fresh = F.fit_geometry(moved, scan.row, first, F.GeometryFit())
+    fresh = F.fit_geometry(moved, scan.row, first, F.default_fit())
     np.testing.assert_array_equal(fresh.plane_neighbours, first.plane_neighbours)
 
 

@@ -185,7 +185,7 @@ def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():
 def test_scan_fits_are_skipped_only_where_registration_never_reads_them():
     """Fitted around each source point (the reference's way), a scan's own planes and lines are read only
     for plane-to-plane's source normals; skipping them elsewhere changes no pose."""
-    from lo_core.features import GeometryFit
+    from lo_core.features import default_fit
     from lo_core.presets import load_preset
 
     seq = rendered(INDOOR, 110)
@@ -193,7 +193,7 @@ def test_scan_fits_are_skipped_only_where_registration_never_reads_them():
     skipping = LidarOdometry(reference, seq)
     assert skipping._fit is None
     fitting = LidarOdometry(reference, seq)
-    fitting._fit = GeometryFit()  # what it did before: fit them anyway
+    fitting._fit = default_fit()  # what it did before: fit them anyway
     np.testing.assert_array_equal(run_odometry(seq, skipping, limit=6).trajectory.poses,
                                   run_odometry(seq, fitting, limit=6).trajectory.poses)
     plane_to_plane = PipelineConfig.from_overrides(load_preset("reference_loam"),
