@@ -233,14 +233,19 @@ def finish_cancelled(session: Session, run_id: int, worker: str, scans_done: int
 
 
 def cancel_experiment(session: Session, experiment: Experiment) -> int:
-    """Cancel the experiment's unfinished runs that no other live experiment still needs."""
+    """Cancel the experiment's unfinished runs that no other live experiment still needs. A finished
+    experiment has nothing to cancel and stays as it is (not marked cancelled)."""
+    mine = select(ExperimentRun.run_id).where(ExperimentRun.experiment_id == experiment.id)
+    unfinished = session.scalar(select(func.count()).select_from(Run).where(
+        Run.id.in_(mine), Run.state.in_([RunState.queued, RunState.running])))
+    if not unfinished:
+        return 0
     experiment.cancelled = True
     session.flush()
     needed_elsewhere = (
         select(ExperimentRun.run_id).join(Experiment)
         .where(Experiment.id != experiment.id, Experiment.cancelled.is_(False))
     )
-    mine = select(ExperimentRun.run_id).where(ExperimentRun.experiment_id == experiment.id)
     count = session.execute(
         update(Run).where(Run.id.in_(mine), Run.id.not_in(needed_elsewhere),
                           Run.state.in_([RunState.queued, RunState.running]))

@@ -115,6 +115,18 @@ def test_cancel_stops_queued_and_running_runs(db):
         assert s.get(Run, second).state == RunState.cancelled and s.get(Run, second).attempts == 0
 
 
+def test_cancelling_a_finished_experiment_leaves_it_finished(db):
+    sub = submit(db)
+    sessions = session_factory(db)
+    for run_id, _ in sub.to_enqueue:
+        assert execute_run(run_id, sessions, settings(db)) == "done"
+    with sessions() as s:
+        assert crud.cancel_experiment(s, s.get(Experiment, sub.experiment.id)) == 0
+    with sessions() as s:
+        assert s.get(Experiment, sub.experiment.id).cancelled is False
+        assert {s.get(Run, rid).state for rid, _ in sub.to_enqueue} == {RunState.done}
+
+
 def test_resubmission_shares_runs_and_requeues_failures(db):
     first = submit(db)
     sessions = session_factory(db)
