@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs everything lo-bench needs on a Debian machine: system packages, then the Python package.
-#   scripts/install.sh          runtime only
+#   scripts/install.sh          runtime only (with evalio's compiled pipelines)
 #   scripts/install.sh test     plus the test dependencies
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,6 +19,8 @@ if [ "${#APT_PACKAGES[@]}" -gt 0 ]; then
   fi
 fi
 
-extra=""
-[ "${1:-}" = "test" ] && extra="[test]"
+# evalio's compiled pipelines (evalio/loam, evalio/genz, ...) are baselines the service offers, so the
+# runtime (and the image) installs them too
+extra="[evalio]"
+[ "${1:-}" = "test" ] && extra="[evalio,test]"
 python3 -m pip install --quiet --disable-pip-version-check -e ".${extra}"
