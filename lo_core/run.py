@@ -90,7 +90,7 @@ def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: Odometry
             "pose_frame": "world_T_imu (ground-truth body frame)" if sequence.has_ground_truth
             else "first_imu_T_imu (no ground truth: the first scan's IMU frame is the world)",
             "pose_offset_s": pipeline.pose_offset_s,
-            "pipeline_params": pipeline.params(),  # as run: e.g. kiss-icp's voxel size from the sensor's range
+            "params_as_run": pipeline.params(),  # e.g. kiss-icp's voxel size, derived from the sensor's range
         },
     )
 

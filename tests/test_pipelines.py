@@ -81,13 +81,19 @@ def test_evalio_entries_are_typed_by_evalios_own_defaults():
 @pytest.mark.parametrize("name", evalio_names() or ["evalio/none"])
 def test_each_evalio_pipeline_runs_through_the_cli(name, tmp_path):
     out = tmp_path / "traj.csv"
-    result = runner.invoke(app, ["odometry", SHORT, "--pipeline", name, "--scans", "6", "--out", str(out), "--json"])
+    setting = ["--set", "voxel_size=0.5"] if name == "evalio/genz" else []  # a field of its own, by name
+    result = runner.invoke(app, ["odometry", SHORT, "--pipeline", name, "--scans", "6", "--out", str(out), "--json",
+                                 *setting])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output.strip().splitlines()[-1])
     trajectory = read_trajectory(out)
     assert len(trajectory) == 6 and np.isfinite(trajectory.poses).all()
     header = trajectory.metadata
     assert header["pipeline"] == name and header["pipeline_version"] == get_pipeline(name).version()
+    assert header["pipeline_params"]["lobench"]["params_as_run"] == {
+        k: v for k, v in header["pipeline_params"].items() if k != "lobench"}
+    if setting:
+        assert header["pipeline_params"]["voxel_size"] == 0.5
     assert summary["matched_poses"] == 6 and summary["scan_median_ms"] > 0
 
 
