@@ -25,6 +25,9 @@ from lo_core.types import NS_PER_S, Trajectory
 ALIGNMENTS = ("first", "umeyama", "none")
 SUMMARIES = ("rmse", "mean", "median")
 WINDOW_KINDS = ("seconds", "metres", "scans")
+#: the longest window of each kind: a day, 1000 km, ten million scans (longer ones describe no recording,
+#: and an unbounded one overflows or prints as "inf")
+MAX_WINDOW = {"seconds": 86_400.0, "metres": 1_000_000.0, "scans": 10_000_000}
 
 _WINDOW_PATTERN = re.compile(r"^\s*(?P<number>[0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*(?P<unit>[sm]?)\s*$")
 
@@ -209,6 +212,8 @@ class Window:
             raise ValueError(f"window kind must be one of {WINDOW_KINDS}, got {self.kind!r}")
         if not self.value > 0:
             raise ValueError(f"window must be positive, got {self.value}")
+        if not self.value <= MAX_WINDOW[self.kind]:  # also refuses inf and nan
+            raise ValueError(f"a window of {self.kind} is at most {MAX_WINDOW[self.kind]:g}, got {self.value:g}")
         if self.kind == "scans" and int(self.value) != self.value:
             raise ValueError(f"a scan window must be a whole number, got {self.value}")
 

@@ -160,13 +160,23 @@ def claim_run(session: Session, run_id: int, worker: str) -> Run | None:
 
 
 def requested_windows(session: Session, run_id: int) -> list[str]:
-    """RTE windows the experiments sharing this run asked for, beyond the standard ones."""
+    """RTE windows the live experiments sharing this run asked for, beyond the standard ones.
+
+    A window this version cannot compute (stored by an older one that let it through) is left out:
+    one experiment's metric never fails a run other experiments share."""
     from lo_core.metrics import STANDARD_WINDOWS, parse_metric
 
     specs = session.scalars(
-        select(Experiment.spec).join(ExperimentRun).where(ExperimentRun.run_id == run_id)
+        select(Experiment.spec).join(ExperimentRun)
+        .where(ExperimentRun.run_id == run_id, Experiment.cancelled.is_(False))
     ).all()
-    windows = {parse_metric(m)[1] for spec in specs for m in spec.get("metrics", [])}
+    windows = set()
+    for spec in specs:
+        for metric in spec.get("metrics", []):
+            try:
+                windows.add(parse_metric(metric)[1])
+            except ValueError:
+                continue
     return sorted(w for w in windows if w is not None and w not in STANDARD_WINDOWS)
 
 

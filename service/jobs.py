@@ -53,11 +53,12 @@ def execute_run(
     worker = worker_name()
     with sessions() as session:
         run = crud.claim_run(session, run_id, worker)
-        windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id)) if run else ()
     if run is None:
         return "skipped"  # done, cancelled, or claimed by another worker: a duplicate delivery
     store = partial(_store_with_patience, sessions, run_id, worker, settings.heartbeat_s)
-    try:
+    try:  # from the claim on, whatever goes wrong is the run's failure, recorded; never the task's
+        with sessions() as session:
+            windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id))
         sequence = prepared_sequence(run.sequence)
         if sequence.digest() != run.sequence_digest:
             raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")

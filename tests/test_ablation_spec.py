@@ -144,6 +144,8 @@ def test_baseline_point_replaces_only_the_baseline_axes():
     ({"grid": {"dewarp.method": ["none"]}, "baseline": {"dewarp.method": "imu"}}, "baseline.dewarp.method", "not one of"),
     ({"metrics": ["rte_trans_m"]}, "metrics", "needs a window"),
     ({"metrics": ["speed"]}, "metrics", "unknown metric"),
+    ({"metrics": ["rte_trans_m@1e400s"]}, "metrics", "at most 86400, got inf"),
+    ({"metrics": ["rte_trans_m@" + "9" * 60]}, "metrics", "a window of scans is at most"),
     ({"sequences": ["nowhere/*"]}, "sequences.0", "matches no catalogue sequence"),
     ({"sequences": ["nowhere/x"]}, "sequences.0", "unknown sequence"),
     ({"pipeline": "loam"}, "pipeline", "unknown pipeline 'loam' (did you mean evalio/loam?); registered: lo_core, kiss_icp"),

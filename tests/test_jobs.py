@@ -127,6 +127,26 @@ def test_cancelling_a_finished_experiment_leaves_it_finished(db):
         assert {s.get(Run, rid).state for rid, _ in sub.to_enqueue} == {RunState.done}
 
 
+def test_a_window_another_experiment_stored_never_fails_a_shared_run(db):
+    """An older version let ``@1e400s`` through (stored as "infs"); a cancelled experiment asked for 3
+    scans. Neither reaches the shared run: it is computed with the live experiments' windows."""
+    first = submit(db, {**SPEC, "name": "live", "metrics": ["ate_trans_m", "rte_trans_m@4"]})
+    sessions = session_factory(db)
+    for name, metrics, cancelled in (("old", ["rte_trans_m@infs", "rte_trans_m@1e999"], False),
+                                     ("gone", ["rte_trans_m@3"], True)):
+        other = submit(db, {**SPEC, "name": name})
+        with sessions() as s:
+            experiment = s.get(Experiment, other.experiment.id)
+            experiment.spec = {**experiment.spec, "metrics": metrics}  # as an older version stored it
+            experiment.cancelled = cancelled
+            s.commit()
+    run_id = first.to_enqueue[0][0]
+    assert execute_run(run_id, sessions, settings(db)) == "done"
+    with sessions() as s:
+        names = set(s.scalars(select(Metric.name).where(Metric.run_id == run_id)))
+    assert "rte_trans_m@4" in names and "rte_trans_m@3" not in names and not any("inf" in n for n in names)
+
+
 def test_resubmission_shares_runs_and_requeues_failures(db):
     first = submit(db)
     sessions = session_factory(db)
