@@ -34,6 +34,7 @@ from lo_core.sequence import Sequence
 #: default seconds a pipeline running in its own process may take over one scan (and to start)
 SCAN_TIMEOUT_S = 60.0
 EVALIO_PREFIX = "evalio/"
+MAX_NAME_CHARS = 32  # service.models.Run.pipeline
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,8 @@ _ENTRIES: dict[str, PipelineEntry] = {}
 def register_pipeline(entry: PipelineEntry) -> PipelineEntry:
     if entry.name in _ENTRIES:
         raise ValueError(f"a pipeline named {entry.name!r} is registered already")
+    if len(entry.name) > MAX_NAME_CHARS:
+        raise ValueError(f"{entry.name!r}: a pipeline's name is stored with each run, at most {MAX_NAME_CHARS} characters")
     if "." in entry.name:
         raise ValueError(f"{entry.name!r}: a pipeline's name prefixes its fields with a dot, so it has none")
     # a version is asked for once per planned run: look it up once per process

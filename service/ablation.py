@@ -42,6 +42,10 @@ from lo_core.run import RunSpec
 
 MAX_AXES = 12
 MAX_VALUES_PER_AXIS = 1000
+#: deeper than any spec needs (grid.axis.label.field: [values] is five levels)
+MAX_DEPTH = 16
+#: a grid point's label is stored with each of its runs (``experiment_runs.variant``)
+MAX_VARIANT_CHARS = 500
 
 
 class SpecError(ValueError):
@@ -221,8 +225,16 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
             overrides.update(setting)
         definitions.append((point, _definition(spec, overrides, point)))
     planned = []
+    seen: dict[str, dict[str, str]] = {}
     for point, definition in definitions:
         variant = variant_label(point)
+        if len(variant) > MAX_VARIANT_CHARS:
+            raise SpecError("grid", f"the grid point {variant[:60]}... is labelled with {len(variant)} characters, "
+                            f"more than {MAX_VARIANT_CHARS}: shorten its axis names or labels")
+        if variant in seen:
+            raise SpecError("grid", f"two grid points are labelled {variant!r} ({seen[variant]} and {point}): "
+                            "labels with ',' or '=' can read as other axes")
+        seen[variant] = point
         for seq in identities:
             scans = seq.scan_count if spec.scans is None else min(spec.scans, seq.scan_count)
             planned.append(PlannedRun(variant, point, seq, definition, scans))
@@ -257,18 +269,21 @@ def _identity(name: str, file_stamps: tuple) -> SequenceIdentity:
 
 def _refuse_unstorable(spec: dict[str, Any]) -> None:
     """A SpecError at the first value JSON cannot carry (NaN, Infinity: Python's parser lets them through,
-    and turns 1e999 into one) or PostgreSQL cannot store (NUL in a string or key)."""
-    todo: list[tuple[Any, str]] = [(spec, "")]
+    and turns 1e999 into one), PostgreSQL cannot store (NUL in a string or key), or nested deeper than
+    any spec needs (the configuration code that reads it recurses)."""
+    todo: list[tuple[Any, str, int]] = [(spec, "", 0)]
     while todo:  # not recursive: the nesting is as deep as the client made it
-        value, path = todo.pop()
+        value, path, depth = todo.pop()
+        if depth > MAX_DEPTH and isinstance(value, (dict, list)):
+            raise SpecError(path, f"nested more than {MAX_DEPTH} levels deep")
         if isinstance(value, dict):
             for key, item in value.items():
                 where = f"{path}.{key}" if path else str(key)
                 if "\x00" in str(key):
                     raise SpecError(where.replace("\x00", "\\0"), "NUL characters are not accepted")
-                todo.append((item, where))
+                todo.append((item, where, depth + 1))
         elif isinstance(value, list):
-            todo.extend((item, f"{path}.{i}") for i, item in enumerate(value))
+            todo.extend((item, f"{path}.{i}", depth + 1) for i, item in enumerate(value))
         elif isinstance(value, float) and not math.isfinite(value):
             raise SpecError(path, f"must be a finite number, not {value}")
         elif isinstance(value, str) and "\x00" in value:

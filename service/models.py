@@ -96,7 +96,7 @@ class ExperimentRun(Base):
     __tablename__ = "experiment_runs"
 
     experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id", ondelete="CASCADE"), primary_key=True)
-    variant: Mapped[str] = mapped_column(String(500), primary_key=True)
+    variant: Mapped[str] = mapped_column(String(500), primary_key=True)  # ablation.MAX_VARIANT_CHARS
     sequence: Mapped[str] = mapped_column(String(200), primary_key=True)
     #: axis -> label of this grid point
     point: Mapped[dict] = mapped_column(JSON)

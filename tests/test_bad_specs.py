@@ -13,6 +13,7 @@ import pytest
 from sqlalchemy import func, select
 from starlette.testclient import TestClient
 
+from service.ablation import MAX_DEPTH
 from service.core.db import session_factory
 from service.models import Experiment, Run
 from tests.inprocess_api import api_app
@@ -61,8 +62,18 @@ CASES = [
     ("description-of-5001", spec_json(description="x" * 5001), 422, "description", "at most 5000"),
     ("past-the-configured-run-limit", spec_json(sequences=["synthetic_short/*"], grid={"dewarp.method": ["none", "imu", "constant_velocity"]}),
      422, "grid", f"more than the limit of {MAX_RUNS}"),
-    ("deeply-nested-inside-the-limit", spec_json(base={"x": "DEEP"}).replace('"DEEP"', nested(900)), 422, "base.x",
-     "Extra inputs"),
+    # nested past what any spec needs: the configuration code that reads it recurses
+    ("deeply-nested-lists", spec_json(base={"x": "DEEP"}).replace('"DEEP"', nested(900)), 422,
+     "base.x" + ".0" * (MAX_DEPTH - 1), f"nested more than {MAX_DEPTH} levels deep"),
+    ("deeply-nested-mappings", spec_json(base={"x": "DEEP"}).replace('"DEEP"', '{"d": ' * 500 + "1" + "}" * 500),
+     422, "base.x" + ".d" * (MAX_DEPTH - 1), f"nested more than {MAX_DEPTH} levels deep"),
+    # what the database cannot hold, or two grid points it would store under one label
+    ("variant-label-of-600", spec_json(grid={"features.curvature": {"x" * 600: "loam"}}), 422, "grid",
+     "more than 500"),
+    ("two-points-one-label", spec_json(grid={
+        "a": {"x,b=y": {"registration.epsilon": 0.1}, "x": {"registration.epsilon": 0.2}},
+        "b": {"z": {"registration.max_iterations": 3}, "y,b=z": {"registration.max_iterations": 4}}}), 422, "grid",
+     "two grid points are labelled 'a=x,b=y,b=z'"),
     # not a spec at all
     ("nested-past-the-parser", '{"name": "bad", "base": ' + nested(30_000) + "}", 400, None, "parsing the body"),
     ("not-json", "name: bad", 422, "body.0", "JSON decode error"),
