@@ -257,3 +257,27 @@ def test_no_token_or_database_password_in_the_log_or_any_error_body(postgres_url
     where_it_was = [password, "postgresql", f"{down_port}/lobench", f"port {down_port}", token]
     for where in [a.text for a in down] + [served]:
         assert not [part for part in where_it_was if part in where], where[-2000:]
+
+
+def test_a_failed_runs_traceback_and_worker_are_shown_only_with_a_token(api):
+    """Tracebacks name server paths, workers name hosts and processes: operators see them, others the message."""
+    from service import crud
+    from service.ablation import expand, parse_spec
+    from service.models import Run
+
+    spec = parse_spec({"name": "leak", "sequences": ["synthetic_short/forest_trail_atv_vlp16"], "scans": 3})
+    with session_factory(api["db"])() as session:
+        run_id = crud.submit_experiment(session, spec, expand(spec, 10)).to_enqueue[0][0]
+        assert crud.claim_run(session, run_id, "build-host-7:4242") is not None
+        crud.fail_run(session, run_id, "build-host-7:4242", "ValueError: no scans",
+                      'Traceback (most recent call last):\n  File "/srv/secret/lo_core/run.py", line 1')
+    client = api["client"]
+    anonymous = client.get(f"/api/v1/runs/{run_id}").json()
+    assert anonymous["error"] == "ValueError: no scans"
+    assert anonymous["traceback"] is None and anonymous["worker"] is None
+    operator = client.get(f"/api/v1/runs/{run_id}", headers=api["auth"]).json()
+    assert "/srv/secret" in operator["traceback"] and operator["worker"] == "build-host-7:4242"
+    assert "build-host-7" not in client.get(f"/runs/{run_id}").text  # the dashboard's page too
+    assert "build-host-7" in client.get(f"/runs/{run_id}", headers=api["auth"]).text
+    with session_factory(api["db"])() as session:
+        assert session.get(Run, run_id).traceback  # kept for operators

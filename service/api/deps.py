@@ -36,6 +36,17 @@ def bearer_token(authorization: str | None) -> str:
     return token.strip() if scheme.lower() == "bearer" else ""
 
 
+#: the dashboard keeps a token given once as ``?token=`` in this cookie
+TOKEN_COOKIE = "lobench_token"
+
+
+def holds_token(request: Request, session: Session) -> bool:
+    """Whether the request carries a valid token (header or the dashboard's cookie): an operator, who
+    may see what users do not (a failed run's traceback, the worker's host and process)."""
+    token = bearer_token(request.headers.get("authorization")) or request.cookies.get(TOKEN_COOKIE, "")
+    return bool(token) and verify_token(session, token) is not None
+
+
 def _valid_token(session: Session, token: str) -> ApiToken:
     row = verify_token(session, token)
     if row is None:

@@ -37,7 +37,8 @@ from lo_core.types import Trajectory
 from service import crud
 from service.ablation import parse_spec
 from service.analysis import ablation, describe_config, leaderboard, leaderboard_choices
-from service.api.deps import PageLimit, PageOffset, RowId, SessionDep, SettingsDep, bearer_token
+from service.api.deps import (TOKEN_COOKIE, PageLimit, PageOffset, RowId, SessionDep, SettingsDep, bearer_token,
+                              holds_token)
 from service.api.routes.runs import stored_trajectory
 from service.core.security import verify_token
 from service.jobs import unpack_arrays
@@ -54,7 +55,6 @@ from service.report import grouped, variant_order
 from service.web import figures
 
 HERE = Path(__file__).parent
-TOKEN_COOKIE = "lobench_token"
 DEFAULT_REFRESH_S = 5
 DEFAULT_METRIC = "rte_trans_m@10s"
 SWAGGER_UI = Path(str(files("fastapi_offline") / "static"))
@@ -293,7 +293,7 @@ def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_i
             charts.append(("scans", figures.figure_json(figures.scan_figure(columns))))
     return _page("run.html", run=run, label=describe_config(run.pipeline, run.params), metrics=metrics,
                  rte_windows=_windows_of(metrics), experiments=experiments, charts=charts, notes=notes,
-                 has_results=artifacts is not None,
+                 has_results=artifacts is not None, worker=run.worker if holds_token(request, session) else None,
                  refresh_s=refresh if run.state in (RunState.queued, RunState.running) else None,
                  page_title=f"Run {run.id}")
 

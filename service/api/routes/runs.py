@@ -6,12 +6,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 
 from lo_core.trajectory_files import write_trajectory
 from lo_core.types import Trajectory
-from service.api.deps import ReadAccess, RowId, SessionDep, get_or_404
+from service.api.deps import ReadAccess, RowId, SessionDep, get_or_404, holds_token
 from service.jobs import unpack_arrays
 from service.models import Run, RunArtifacts
 from service.schemas import ErrorBody, RunOut
@@ -33,10 +33,14 @@ def _artifacts_or_404(session, run_id: int) -> RunArtifacts:
 
 
 @router.get("/{run_id}", response_model=RunOut)
-def get_run(session: SessionDep, run_id: RowId):
+def get_run(request: Request, session: SessionDep, run_id: RowId):
+    """One run. A failed run's traceback and the worker's host and process are shown only to a
+    request with a token: they name server paths and machines; its error message is for everyone."""
     run = _run_or_404(session, run_id)
-    return {**{c.name: getattr(run, c.name) for c in Run.__table__.columns}, "state": run.state.value,
-            "metrics": {m.name: m.value for m in run.metrics}}
+    shown = {c.name: getattr(run, c.name) for c in Run.__table__.columns}
+    if not holds_token(request, session):
+        shown.update(traceback=None, worker=None)
+    return {**shown, "state": run.state.value, "metrics": {m.name: m.value for m in run.metrics}}
 
 
 def stored_trajectory(artifacts: RunArtifacts) -> Trajectory:
