@@ -13,12 +13,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from lo_core.cache_files import read_arrays, write_arrays
 from lo_core.types import NS_PER_S, ImuMeasurements, ImuNoise, Trajectory
 
 GRAVITY = 9.81
@@ -152,17 +152,9 @@ def imu_states_for(sequence, directory: Path | None = None) -> ImuStates:
     key = hashlib.sha256(json.dumps([GRAPH_VERSION, sequence.digest()]).encode()).hexdigest()[:32]
     directory = Path(directory) if directory is not None else cache_dir()
     path = directory / f"imu_graph-{key}.npz"
-    if path.is_file():
-        with np.load(path) as z:
-            return ImuStates(**{name: z[name] for name in z.files})
-    states = solve_imu_graph(sequence.ground_truth(), sequence.imu(), sequence.imu_noise)
-    directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **states.__dict__)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    stored = read_arrays(path, tuple(field.name for field in fields(ImuStates)))
+    if stored is not None:
+        return ImuStates(**stored)
+    states = solve_imu_graph(sequence.ground_truth(), sequence.imu(), sequence.imu_noise)  # absent or damaged
+    write_arrays(path, **states.__dict__)
     return states

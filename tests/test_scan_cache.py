@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from lo_core.catalogue import open_sequence
 from lo_core.sources.scan_cache import CachedScans
@@ -47,10 +48,31 @@ def test_variants_that_differ_only_in_their_imu_share_their_renders(tmp_path):
     np.testing.assert_array_equal(ideal.render(0).points, real.render(0).points)
 
 
-def test_a_corrupt_cache_entry_is_rendered_again(tmp_path):
+@pytest.mark.parametrize("damage", ["not an npz", "empty", "truncated", "a field missing"])
+def test_a_damaged_cache_entry_is_rendered_again_and_replaced(tmp_path, damage):
     plain = open_sequence(NAME)
     cache = CachedScans(plain, tmp_path)
     list(cache.scans(1))
-    (cache.directory / "000000.npz").write_bytes(b"not an npz")
+    path = cache.directory / "000000.npz"
+    whole = path.read_bytes()
+    if damage == "a field missing":
+        with np.load(path) as z:
+            np.savez(path, **{k: z[k] for k in z.files if k != "intensity"})
+    else:
+        path.write_bytes({"not an npz": b"not an npz", "empty": b"", "truncated": whole[: len(whole) // 2]}[damage])
     np.testing.assert_array_equal(cache.scan(0).points, next(plain.scans(1)).points)
+    assert path.read_bytes() == whole  # written again, whole
     assert not list(cache.directory.glob(".*"))  # no temporary files left behind
+
+
+@pytest.mark.parametrize("damage", [b"", b"PK\x03\x04 cut short"])
+def test_a_damaged_imu_graph_file_is_solved_again(tmp_path, damage):
+    from lo_core.imu_graph import imu_states_for
+
+    sequence = open_sequence(NAME)
+    first = imu_states_for(sequence, tmp_path)
+    (path,) = tmp_path.glob("imu_graph-*.npz")
+    path.write_bytes(damage)
+    again = imu_states_for(sequence, tmp_path)
+    np.testing.assert_array_equal(again.velocities, first.velocities)
+    assert path.stat().st_size > 1000

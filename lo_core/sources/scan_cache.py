@@ -2,22 +2,24 @@
 
 Rendering costs about as much as registering, and an ablation grid runs the
 same sequence dozens of times. Each scan is one ``.npz`` under
-``<cache>/scans/<digest>/``, written to a temporary name and renamed, so
-concurrent workers can share the cache with no lock: at worst two of them
-render the same scan once each, and a reader never sees half a file.
+``<cache>/scans/<digest>/``, written and read as :mod:`lo_core.cache_files` does
+(durably; a damaged file is rendered again), so concurrent workers share the
+cache with no lock.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
+from lo_core.cache_files import read_arrays, write_arrays
 from lo_core.sequence import Sequence
 from lo_core.types import ImuMeasurements, Scan, Trajectory
+
+
+SCAN_FIELDS = ("stamp_ns", "points", "t", "row", "col", "intensity")
 
 
 class CachedScans(Sequence):
@@ -42,22 +44,12 @@ class CachedScans(Sequence):
 
     def scan(self, k: int) -> Scan:
         path = self.directory / f"{k:06d}.npz"
-        try:
-            with np.load(path) as z:
-                return Scan(int(z["stamp_ns"]), z["points"], z["t"], z["row"], z["col"], z["intensity"])
-        except (FileNotFoundError, ValueError, OSError, KeyError):
-            pass  # absent, or left corrupt by a crash mid-write on a filesystem without atomic rename
-        scan = self.inner.render(k)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{k:06d}.", suffix=".npz", dir=self.directory)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, stamp_ns=np.int64(scan.stamp_ns), points=scan.points, t=scan.t,
-                         row=scan.row, col=scan.col, intensity=scan.intensity)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        z = read_arrays(path, SCAN_FIELDS)
+        if z is not None:
+            return Scan(int(z["stamp_ns"]), z["points"], z["t"], z["row"], z["col"], z["intensity"])
+        scan = self.inner.render(k)  # absent, or damaged: rendered again, and the file replaced
+        write_arrays(path, stamp_ns=np.int64(scan.stamp_ns), points=scan.points, t=scan.t, row=scan.row,
+                     col=scan.col, intensity=scan.intensity)
         return scan
 
     def scan_count(self) -> int:
