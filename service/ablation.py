@@ -44,6 +44,8 @@ MAX_AXES = 12
 MAX_VALUES_PER_AXIS = 1000
 #: deeper than any spec needs (grid.axis.label.field: [values] is five levels)
 MAX_DEPTH = 16
+#: more values than any spec needs (12 axes of 1000 values, 1000 sequences, a full base configuration)
+MAX_VALUES = 100_000
 #: a grid point's label is stored with each of its runs (``experiment_runs.variant``)
 MAX_VARIANT_CHARS = 500
 
@@ -270,10 +272,15 @@ def _identity(name: str, file_stamps: tuple) -> SequenceIdentity:
 def _refuse_unstorable(spec: dict[str, Any]) -> None:
     """A SpecError at the first value JSON cannot carry (NaN, Infinity: Python's parser lets them through,
     and turns 1e999 into one), PostgreSQL cannot store (NUL in a string or key), or nested deeper than
-    any spec needs (the configuration code that reads it recurses)."""
+    any spec needs (the configuration code that reads it recurses), or holding more values than any
+    spec needs (a YAML file's aliases can make a small file a billion values: "billion laughs")."""
     todo: list[tuple[Any, str, int]] = [(spec, "", 0)]
+    seen = 0
     while todo:  # not recursive: the nesting is as deep as the client made it
         value, path, depth = todo.pop()
+        seen += 1
+        if seen > MAX_VALUES:
+            raise SpecError("spec", f"holds more than {MAX_VALUES} values (YAML aliases expanded): not a spec")
         if depth > MAX_DEPTH and isinstance(value, (dict, list)):
             raise SpecError(path, f"nested more than {MAX_DEPTH} levels deep")
         if isinstance(value, dict):

@@ -248,3 +248,24 @@ def test_an_axis_named_after_a_section_takes_its_fields_dotted_or_relative():
     with pytest.raises(SpecError) as err:
         expand(spec(grid={"features": {"a": {"colour": "red"}}}), 10)
     assert err.value.field == "grid.features.a.colour"
+
+
+def test_a_yaml_alias_bomb_is_refused_at_once(tmp_path):
+    """Nine levels of nine aliases: a 1 KB file, 387 million values once expanded ("billion laughs")."""
+    import time
+
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    lines = ["name: bomb", f"sequences: [{SHORT}]", 'l0: &l0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    lines += [f"l{i}: &l{i} [{','.join([f'*l{i - 1}'] * 9)}]" for i in range(1, 9)]
+    lines.append("description: [*l8]")
+    path = tmp_path / "bomb.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    started = time.monotonic()
+    with pytest.raises(SpecError, match="more than 100000 values"):
+        parse_spec(yaml.safe_load(path.read_text()))
+    result = CliRunner().invoke(app, ["run", str(path), "--database", f"sqlite:///{tmp_path / 'db.sqlite'}"])
+    assert result.exit_code == 2 and "holds more than 100000 values" in result.output
+    assert time.monotonic() - started < 10 and not (tmp_path / "db.sqlite").exists()
