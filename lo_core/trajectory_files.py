@@ -298,6 +298,10 @@ def _parse_floats(path: PathLike, line_number: int, fields: list[str]) -> list[f
     return values
 
 
+#: seconds since the epoch an int64 of nanoseconds can hold (2262-04-11)
+MAX_STAMP_S = Decimal(2**63 - 1).scaleb(-9).to_integral_value(rounding="ROUND_FLOOR")
+
+
 def _parse_stamp_ns(path: PathLike, line_number: int, field: str) -> int:
     """Seconds text -> integer nanoseconds, exactly (no float rounding)."""
     try:
@@ -308,6 +312,10 @@ def _parse_stamp_ns(path: PathLike, line_number: int, field: str) -> int:
         ) from None
     if not seconds.is_finite():
         raise TrajectoryFileError(path, line_number, f"non-finite stamp {field!r}")
+    # checked before scaling: 1e999990 would take minutes to expand, and past int64 a stamp is no time
+    if not abs(seconds) <= MAX_STAMP_S:
+        raise TrajectoryFileError(path, line_number, f"stamp {field[:40]!r} is beyond the year 2262 "
+                                  f"({MAX_STAMP_S} s, the last nanosecond an int64 holds)")
     return int(seconds.scaleb(9).to_integral_value(ROUND_HALF_EVEN))
 
 

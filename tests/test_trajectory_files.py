@@ -326,6 +326,8 @@ GOOD_TUM_ROW = "0 0 0 0 0 0 1"
         ("inf.tum", f"1.0 {GOOD_TUM_ROW}\n2.0 {GOOD_TUM_ROW}\n3.0 inf 0 0 0 0 0 1\n", 3, "non-finite"),
         ("nanstamp.tum", f"1.0 {GOOD_TUM_ROW}\nnan {GOOD_TUM_ROW}\n", 2, "non-finite stamp"),
         ("badstamp.tum", f"1.0 {GOOD_TUM_ROW}\n1.0.0 {GOOD_TUM_ROW}\n", 2, "stamp"),
+        ("farstamp.tum", f"1.0 {GOOD_TUM_ROW}\n1e30 {GOOD_TUM_ROW}\n", 2, "beyond the year 2262"),
+        ("hugestamp.tum", f"1e999990 {GOOD_TUM_ROW}\n", 1, "beyond the year 2262"),  # at once, not in minutes
         ("quat.tum", f"1.0 {GOOD_TUM_ROW}\n2.0 0 0 0 0 0 0 2\n", 2, "quaternion norm is 2"),
         ("unsorted.tum", f"1.0 {GOOD_TUM_ROW}\n3.0 {GOOD_TUM_ROW}\n2.0 {GOOD_TUM_ROW}\n", 3,
          "earlier than the stamp on line 2"),
