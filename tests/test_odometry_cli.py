@@ -27,6 +27,7 @@ def test_cli_writes_the_same_trajectory_as_the_library(tmp_path):
     result = runner.invoke(app, ["odometry", SHORT, "--out", str(out), "--scans", "6", "--set", "dewarp.method=imu",
                                  "--set", "features.types=[planar]"])
     assert result.exit_code == 0, result.output
+    assert "no RTE: the run is shorter than a 10 s window" in result.output and "nan" not in result.output
     traj = read_trajectory(out)
     seq = rendered(SHORT, 110)
     cfg = PipelineConfig.from_overrides(overrides={"dewarp.method": "imu", "features.types": ["planar"]})

@@ -114,7 +114,12 @@ def odometry(
     if as_json:
         echo_json(summary)
         return
-    accuracy = ("no ground truth: metrics skipped" if metrics is None
-                else f"RTE@10s {metrics['rte_trans_m']:.3f} m / {metrics['rte_rot_deg']:.2f} deg")
+    if metrics is None:
+        accuracy = "no ground truth: metrics skipped"
+    elif metrics["rte_windows"] == 0:  # shorter than one window: say so, and give what there is
+        accuracy = (f"ATE {metrics['ate_trans_m']:.3f} m / {metrics['ate_rot_deg']:.2f} deg "
+                    "(no RTE: the run is shorter than a 10 s window; lobench evaluate --window 1s takes a shorter one)")
+    else:
+        accuracy = f"RTE@10s {metrics['rte_trans_m']:.3f} m / {metrics['rte_rot_deg']:.2f} deg"
     typer.echo(f"wrote {out}: {len(run.reports)} scans, {run.failed_scans} failed, "
                f"median {summary['scan_median_ms']:.1f} ms/scan, {accuracy}")
