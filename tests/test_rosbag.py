@@ -395,6 +395,19 @@ def test_truncated_bag_names_the_file(tmp_path, storage):
         RosbagSequence(out)
 
 
+def test_a_damaged_chunk_is_an_error_not_a_shorter_recording(tmp_path):
+    """200 KB of noise in the middle of a 12-scan MCAP: the reader skips a message, and said nothing
+    (11 scans, exit 0); the scans now fail naming what the index promised and what could be read."""
+    out = write_bag(rendered("synthetic_short/forest_trail_atv_vlp16", 12), tmp_path / "out", limit=12, storage="mcap")
+    data = out / "out.mcap"
+    with open(data, "r+b") as f:
+        f.seek(data.stat().st_size // 2)
+        f.write(np.random.default_rng(0).bytes(200_000))
+    seq = RosbagSequence(out)
+    with pytest.raises(BagFormatError, match=r"its index lists 12 messages, 11 could be read \(truncated or corrupt\?\)"):
+        list(seq.scans())
+
+
 def test_garbage_file_and_missing_path(tmp_path):
     bogus = tmp_path / "x.bag"
     bogus.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 10)

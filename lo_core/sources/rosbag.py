@@ -152,9 +152,14 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 
+    try:  # rosbags reads ROS 2 sqlite3 bags with apsw when it is installed
+        from apsw import Error as ApswError
+    except ImportError:
+        ApswError = sqlite3.Error
     # what a truncated or corrupt file raises from inside the readers
-    return (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.Error,
-            struct.error, EOFError, UnicodeDecodeError, KeyError, IndexError, ValueError, OSError, AssertionError)
+    return (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, sqlite3.Error, ApswError,
+            struct.error, EOFError, UnicodeDecodeError, KeyError, IndexError, ValueError, OSError, AssertionError,
+            OverflowError)
 
 
 @contextmanager
@@ -660,11 +665,16 @@ class RosbagSequence(Sequence):
         count = self._scan_count if limit is None else min(limit, self._scan_count)
         if count <= 0:
             return
+        read = 0
         with open_reader(self.paths) as reader:
             for k, msg in self._messages(reader, self.lidar_topic):
                 yield self._assemble(decode_cloud(msg, self._where(k)), k)
-                if k + 1 >= count:
+                read = k + 1
+                if read >= count:
                     break
+        if read < count:  # a damaged chunk the reader skipped: a scan lost, not a shorter recording
+            raise BagFormatError(f"{self.label}: topic {self.lidar_topic}: its index lists {self._scan_count} "
+                                 f"messages, {read} could be read (truncated or corrupt?)")
 
     def scan_count(self) -> int:
         return self._scan_count
