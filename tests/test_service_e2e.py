@@ -19,6 +19,7 @@ from lo_core.trajectory_files import read_trajectory
 from service.ablation import expand, parse_spec
 from service.core.db import session_factory
 from service.models import Run
+from test_pipelines import evalio_names, needs_evalio
 from tests.service_processes import api_server, lobench, process, service_env, wait_for
 
 SEQ = "synthetic_short/forest_trail_atv_vlp16"
@@ -89,14 +90,11 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     assert len(scans["iterations"]) == 12 and scans["ok"][0] is True
 
 
+@needs_evalio
 def test_every_evalio_pipeline_through_a_celery_worker(service):
     """One spec whose pipeline axis names every compiled pipeline: each computed by a worker (in a process
     of its own), each on the leaderboard under its name, one of them checked against a direct run."""
-    from test_pipelines import evalio_names
-
     names = evalio_names()
-    if not names:
-        pytest.skip("evalio's pipelines need the evalio extra (pip install 'lo-bench[evalio]'), a test dependency")
     base, auth = service["base"], service["auth"]
     listed = httpx.get(f"{base}/pipelines", timeout=30).json()
     assert {p["name"] for p in listed["pipelines"]} >= {"lo_core", "kiss_icp", *names}
