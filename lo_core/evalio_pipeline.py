@@ -29,12 +29,21 @@ from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan
 PREFIX = "evalio/"
 
 
-def _evalio():
+def evalio_missing() -> str | None:
+    """Why evalio's pipelines cannot be used here, or None when they can."""
     try:
-        import evalio.pipelines as pipelines
-        import evalio.types as types
-    except ImportError:
-        raise ImportError("evalio's pipelines need the evalio extra: pip install 'lo-bench[evalio]'") from None
+        import evalio.pipelines  # noqa: F401
+    except ImportError as e:
+        return f"evalio's pipelines need the evalio extra: pip install 'lo-bench[evalio]' ({e})"
+    return None
+
+
+def _evalio():
+    if evalio_missing():
+        raise ImportError(evalio_missing())
+    import evalio.pipelines as pipelines
+    import evalio.types as types
+
     return pipelines, types
 
 

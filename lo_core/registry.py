@@ -28,12 +28,13 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, create_model
 
 from lo_core.config import PipelineConfig, config_from_overrides
+from lo_core.evalio_pipeline import PREFIX as EVALIO_PREFIX
+from lo_core.evalio_pipeline import evalio_kit, evalio_missing
 from lo_core.odometry import Pipeline
 from lo_core.sequence import Sequence
 
 #: default seconds a pipeline running in its own process may take over one scan (and to start)
 SCAN_TIMEOUT_S = 60.0
-EVALIO_PREFIX = "evalio/"
 MAX_NAME_CHARS = 32  # service.models.Run.pipeline
 
 
@@ -119,10 +120,6 @@ def pipeline_names() -> list[str]:
     return list(_ENTRIES)
 
 
-def default_params(name: str) -> dict[str, Any]:
-    return get_pipeline(name).default_params()
-
-
 def split_pipeline_prefix(key: str) -> tuple[str | None, str]:
     """``("evalio/genz", "voxel_size")`` for ``evalio/genz.voxel_size``; ``(None, key)`` where no
     registered pipeline's name prefixes the key."""
@@ -179,15 +176,6 @@ def _register_builtin() -> None:
     ))
 
 
-def evalio_missing() -> str | None:
-    """Why evalio's pipelines are not registered, or None when they are."""
-    try:
-        import evalio.pipelines  # noqa: F401
-    except ImportError as e:
-        return f"evalio's pipelines need the evalio extra: pip install 'lo-bench[evalio]' ({e})"
-    return None
-
-
 _EVALIO_LOCK = threading.Lock()
 _evalio_registered = False
 
@@ -226,7 +214,6 @@ def _evalio_model(name: str, defaults: dict[str, Any]) -> type[BaseModel]:
 
 def _evalio_builder(name: str):
     def build(config: BaseModel, sequence: Sequence, threads: int, scan_timeout_s: float) -> Pipeline:
-        from lo_core.evalio_pipeline import evalio_kit
         from lo_core.isolated import IsolatedPipeline
 
         return IsolatedPipeline(EVALIO_PREFIX + name, "lo_core.evalio_pipeline:EvalioPipeline",
