@@ -149,6 +149,10 @@ def _beat_schedule_file() -> Path:
     return cache_dir() / "celerybeat-schedule"
 
 
+#: seconds ``submit --wait`` waits for a first run to start before it says no worker seems to be there
+WORKER_HINT_S = 10.0
+
+
 @app.command()
 def submit(
     spec_file: Path = typer.Argument(..., help="Ablation spec (YAML or JSON)."),
@@ -177,16 +181,28 @@ def submit(
         return
     from rich.progress import Progress
 
+    experiment = f"{base}/experiments/{created['id']}"
+    started, hinted = time.monotonic(), False
     with Progress() as progress:
         task = progress.add_task(f"experiment {created['id']}", total=created["runs"])
         while True:
-            state = httpx.get(f"{base}/experiments/{created['id']}", headers=headers, timeout=30).json()["progress"]
+            state = httpx.get(experiment, headers=headers, timeout=30).json()["progress"]
             finished = state["done"] + state["failed"] + state["cancelled"]
             progress.update(task, completed=finished)
             if finished >= state["total"]:
                 break
+            if not hinted and state["running"] == 0 and finished == 0 and time.monotonic() - started > WORKER_HINT_S:
+                progress.console.print(f"no worker has started a run in {WORKER_HINT_S:g} s: is one running on the "
+                                       "service's broker? Start one with 'lobench worker' (it reads "
+                                       "LOBENCH_BROKER_URL and LOBENCH_DATABASE_URL)")
+                hinted = True
             time.sleep(2)
-    typer.echo(json.dumps(state))
+    console = Console()
+    console.print(f"experiment {created['id']}: {state['done']} done, {state['failed']} failed, "
+                  f"{state['cancelled']} cancelled of {state['total']}")
+    if state["done"]:
+        print_ablation(console, httpx.get(f"{experiment}/ablation", headers=headers, timeout=60).json())
+    console.print(f"dashboard: {url.rstrip('/')}/experiments/{created['id']}")
     if state["failed"]:
         raise typer.Exit(1)
 

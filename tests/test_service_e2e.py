@@ -125,6 +125,34 @@ def test_every_evalio_pipeline_through_a_celery_worker(service):
     assert {"evalio/loam (defaults)", "evalio/genz voxel_size=0.5"} <= labels
 
 
+def test_submit_wait_says_when_no_worker_comes_and_ends_with_the_table_and_the_dashboard(service, tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(f"name: waited\nsequences: [{SEQ}]\nscans: 6\nmetrics: [ate_trans_m]\n")
+    token = service["auth"]["Authorization"].split()[1]
+    url = service["base"].removesuffix("/api/v1")
+    log = tmp_path / "submit.log"
+    with log.open("w") as out:
+        submitting = subprocess.Popen([sys.executable, "-m", "service.cli", "submit", str(spec), "--url", url,
+                                       "--token", token, "--wait"], env=service["env"], stdout=out,
+                                      stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: "no worker has started a run in 10 s" in log.read_text(), 60, "the no-worker hint")
+        with process(["worker", "--concurrency", "1"], service["env"], tmp_path / "worker.log"):
+            submitting.wait(timeout=300)
+    finally:
+        if submitting.poll() is None:
+            submitting.kill()
+    text = log.read_text()
+    assert submitting.returncode == 0, text
+    assert "1 done, 0 failed, 0 cancelled of 1" in text and "ate_trans_m per sequence" in text
+    assert f"dashboard: {url}/experiments/" in text
+    assert "{" not in text.splitlines()[-1]  # no raw JSON at the end
+
+
 def test_concurrent_identical_submissions_make_one_set_of_runs(service):
     base, auth = service["base"], service["auth"]
     spec = {**SPEC, "grid": {"registration.max_iterations": list(range(1, 31))}, "baseline": {}}
