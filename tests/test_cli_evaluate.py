@@ -86,7 +86,7 @@ def test_table_output(files):
     estimate, gt = files
     result = runner.invoke(app, ["evaluate", str(estimate), "--gt", str(gt), "--window", "100"])
     assert result.exit_code == 0, result.output
-    assert "ATE" in result.stdout and "RTE (100, 201 windows)" in result.stdout
+    assert "ATE" in result.stdout and "RTE (100 scans, 201 windows)" in result.stdout
     assert "1.0000" in result.stdout  # 100 scans of 1 % scale drift
 
 
@@ -109,6 +109,20 @@ def test_bad_options_fail_cleanly(files, args, message):
     result = runner.invoke(app, ["evaluate", str(estimate), "--gt", str(gt), *args])
     assert result.exit_code == 2
     assert message in result.stderr
+
+
+def test_gt_may_name_a_catalogue_sequence(tmp_path):
+    from lo_core.catalogue import open_sequence
+
+    name = "synthetic_short/forest_trail_atv_vlp16"
+    truth = open_sequence(name).ground_truth()
+    estimate = tmp_path / "est.csv"
+    write_trajectory(Trajectory(truth.stamps_ns[:50], truth.poses[:50]), estimate, format="evalio")
+    result = runner.invoke(app, ["evaluate", str(estimate), "--gt", name, "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["ate_trans_m"] < 1e-9 and json.loads(result.stdout)["matched_poses"] == 50
+    unknown = runner.invoke(app, ["evaluate", str(estimate), "--gt", "nowhere/x"])
+    assert unknown.exit_code == 2 and "no such file, and no catalogue sequence of that name" in unknown.stderr
 
 
 def test_missing_file(files, tmp_path):

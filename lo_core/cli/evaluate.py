@@ -39,7 +39,8 @@ class FileFormat(str, Enum):
 @app.command()
 def evaluate(
     trajectory: Path = typer.Argument(..., help="Estimated trajectory (evalio CSV, TUM or KITTI)."),
-    gt: Path = typer.Option(..., "--gt", help="Ground-truth trajectory."),
+    gt: str = typer.Option(..., "--gt", help="Ground-truth trajectory file, or a catalogue name "
+                           "(e.g. synthetic/campus_atv_os1_128) whose ground truth to use."),
     window: str = typer.Option(
         "10s", help="RTE window: 10s (seconds), 30m (metres of ground-truth path), 100 (scans)."
     ),
@@ -56,7 +57,7 @@ def evaluate(
     except ValueError as error:
         fail(str(error))
     estimate = _read(trajectory, format)
-    ground_truth = _read(gt, gt_format)
+    ground_truth = _ground_truth(gt, gt_format)
     try:
         result = evaluate_trajectories(
             estimate, ground_truth, parsed_window, tolerance, align.value, summary.value
@@ -66,7 +67,27 @@ def evaluate(
     if as_json:
         echo_json(result)
     else:
-        _print_table(result, trajectory, gt)
+        _print_table(result, trajectory, Path(gt).name if Path(gt).exists() else gt)
+
+
+def _ground_truth(gt: str, file_format: FileFormat) -> Trajectory:
+    """The file ``gt``; where there is none, the ground truth of the catalogue sequence of that name."""
+    if Path(gt).exists():
+        return _read(Path(gt), file_format)
+    from lo_core.catalogue import UnknownSequenceError, open_sequence
+
+    try:
+        sequence = open_sequence(gt)
+    except UnknownSequenceError:
+        fail(f"--gt {gt}: no such file, and no catalogue sequence of that name (lobench datasets list)")
+    if not sequence.has_ground_truth:
+        fail(f"--gt {gt}: the sequence has no ground truth")
+    return sequence.ground_truth()
+
+
+def _window_text(label: str) -> str:
+    """``10s`` and ``30m`` read as they are; a bare number of scans says so."""
+    return f"{label} scans" if parse_window(label).kind == "scans" else label
 
 
 def _read(path: Path, file_format: FileFormat) -> Trajectory:
@@ -78,8 +99,8 @@ def _read(path: Path, file_format: FileFormat) -> Trajectory:
         fail(f"{path}: {error.strerror or error}")
 
 
-def _print_table(result: dict, trajectory: Path, gt: Path) -> None:
-    table = Table(title=f"{trajectory.name} vs {gt.name} ({result['summary']})")
+def _print_table(result: dict, trajectory: Path, gt_name: str) -> None:
+    table = Table(title=f"{trajectory.name} vs {gt_name} ({result['summary']})")
     table.add_column("metric")
     table.add_column("translation (m)", justify="right")
     table.add_column("rotation (deg)", justify="right")
@@ -89,7 +110,7 @@ def _print_table(result: dict, trajectory: Path, gt: Path) -> None:
         _number(result["ate_rot_deg"]),
     )
     table.add_row(
-        f"RTE ({result['window']}, {result['rte_windows']} windows)",
+        f"RTE ({_window_text(result['window'])}, {result['rte_windows']} windows)",
         _number(result["rte_trans_m"]),
         _number(result["rte_rot_deg"]),
     )
