@@ -39,8 +39,9 @@ def evalio_missing() -> str | None:
 
 
 def _evalio():
-    if evalio_missing():
-        raise ImportError(evalio_missing())
+    missing = evalio_missing()
+    if missing:
+        raise ImportError(missing)
     import evalio.pipelines as pipelines
     import evalio.types as types
 

@@ -66,8 +66,7 @@ class IsolatedPipeline:
     def process(self, scan: Scan) -> tuple[np.ndarray, ScanReport]:
         self._scans += 1
         self._send(scan)
-        pose, report = self._receive(f"on scan {self._scans} (stamp {scan.stamp_ns / 1e9:.3f} s)")
-        return pose, report
+        return self._receive(f"on scan {self._scans} (stamp {scan.stamp_ns / 1e9:.3f} s)")
 
     def close(self) -> None:
         if self._child.poll() is None:

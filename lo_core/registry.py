@@ -105,9 +105,8 @@ def get_pipeline(name: str) -> PipelineEntry:
     try:
         return _ENTRIES[name]
     except KeyError:
-        hint = ""
-        if name.startswith(EVALIO_PREFIX) and evalio_missing():
-            hint = f" ({evalio_missing()})"
+        missing = evalio_missing() if name.startswith(EVALIO_PREFIX) else None
+        hint = f" ({missing})" if missing else ""
         near = [n for n in _ENTRIES if n.endswith("/" + name) or n.startswith(name + "_")]
         near += [n for n in difflib.get_close_matches(name, list(_ENTRIES), 2) if n not in near]
         if near:
