@@ -18,7 +18,7 @@ COPY . /app
 # developer's machine cannot drift apart. The pip cache mount spares a rebuild after a code change
 # from downloading every wheel again. Bytecode is compiled now because the code is read-only at run time.
 RUN --mount=type=cache,target=/root/.cache/pip \
-    scripts/install.sh \
+    LOBENCH_VENV=none scripts/install.sh \
  && rm -rf /var/lib/apt/lists/* \
  && python -m compileall -q lo_core service worker migrations
 

@@ -5,4 +5,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install.sh
+source scripts/python_env.sh
+lobench_activate
 lobench run "${1:-examples/quickstart.yaml}" --workers "${LOBENCH_WORKERS:-2}"

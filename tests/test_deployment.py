@@ -322,6 +322,8 @@ def test_dockerfile_installs_with_the_install_script(dockerfile):
     order = [i["instruction"] for i in dockerfile.structure]
     installs = [i for i in dockerfile.structure if i["instruction"] == "RUN" and "scripts/install.sh" in i["value"]]
     assert len(installs) == 1
+    # the image's Python is the image's own: no virtual environment inside it
+    assert "LOBENCH_VENV=none scripts/install.sh" in installs[0]["value"]
     install_script = REPO / "scripts" / "install.sh"
     assert install_script.is_file() and os.access(install_script, os.X_OK)
     assert "APT_PACKAGES=" in install_script.read_text()  # the one list of Debian packages
@@ -359,14 +361,16 @@ def test_build_context_holds_what_the_image_needs_and_no_secrets(tmp_path):
     patterns = [line.strip() for line in (REPO / ".dockerignore").read_text().splitlines()
                 if line.strip() and not line.startswith("#")]
     context = set(exclude_paths(str(REPO), patterns))
-    needed = {"pyproject.toml", "README.md", "scripts/install.sh", "alembic.ini", "migrations/env.py",
-              "lo_core/__init__.py", "service/cli.py", "worker/celery_app.py", "examples/quickstart.yaml"}
+    needed = {"pyproject.toml", "README.md", "scripts/install.sh", "scripts/python_env.sh", "alembic.ini",
+              "migrations/env.py", "lo_core/__init__.py", "service/cli.py", "worker/celery_app.py", "examples/quickstart.yaml"}
     needed |= {str(p.relative_to(REPO)) for p in (REPO / "migrations" / "versions").glob("*.py")}
     assert needed <= context, sorted(needed - context)
     assert not any(p == ".git" or p.startswith(".git/") for p in context)
     assert not any(Path(p).name == "__pycache__" for p in context)
     # .env holds POSTGRES_PASSWORD: exercise the rule on a scratch tree, since the repository has none
     (tmp_path / ".env").write_text("POSTGRES_PASSWORD=secret\n")
+    (tmp_path / ".venv" / "bin").mkdir(parents=True)  # and a developer's environment (scripts/install.sh)
+    (tmp_path / ".venv" / "bin" / "python").write_text("")
     (tmp_path / "pyproject.toml").write_text("")
     assert set(exclude_paths(str(tmp_path), patterns)) == {"pyproject.toml"}
 
