@@ -11,6 +11,7 @@ import io
 import logging
 import os
 import socket
+import threading
 import time
 import traceback as tb
 from collections.abc import Callable
@@ -57,27 +58,25 @@ def execute_run(
         return "skipped"  # done, cancelled, or claimed by another worker: a duplicate delivery
     store = partial(_store_with_patience, sessions, run_id, worker, settings.heartbeat_s)
     try:  # from the claim on, whatever goes wrong is the run's failure, recorded; never the task's
-        with sessions() as session:
-            windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id))
-        sequence = prepared_sequence(run.sequence)
-        if sequence.digest() != run.sequence_digest:
-            raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
-        spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
-                                                                scan_timeout_s=settings.scan_timeout_s)
-        beat = _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress)
-        try:
+        # beats from the claim to the result, setup and every scan however slow included
+        with _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress) as beat:
+            with sessions() as session:
+                windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id))
+            sequence = prepared_sequence(run.sequence)
+            if sequence.digest() != run.sequence_digest:
+                raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
+            spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
+                                                                    scan_timeout_s=settings.scan_timeout_s)
             odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)
-        finally:
-            beat.close()
-        if beat.stop:
-            store(crud.finish_cancelled, len(odometry.reports))
-            return "cancelled"
-        result = result_record(odometry, sequence, windows)
+            result = None if beat.stop else result_record(odometry, sequence, windows)
     except OperationalError:
         raise
     except Exception as e:  # the run failed, not the service: record it and let the neighbours go on
         store(crud.fail_run, f"{type(e).__name__}: {e}", tb.format_exc())
         return "failed"
+    if result is None:
+        store(crud.finish_cancelled, len(odometry.reports))
+        return "cancelled"
     store(crud.complete_run, result)
     return "done"
 
@@ -149,8 +148,10 @@ def _opened(name: str, file_stamps: tuple) -> Sequence:
 
 
 class _Heartbeat:
-    """The progress callback: records progress every ``period`` seconds, and before each scan learns
-    whether to stop, so a cancelled run stops at its next scan rather than its next beat.
+    """Beats from a thread of its own every ``period`` seconds while the job computes, recording the
+    scans done: a slow setup (hashing a large bag) or one slow scan never makes a live run look lost.
+    As the progress callback it only notes the count; before each scan :meth:`stopped` says whether
+    to stop, so a cancelled run stops at its next scan rather than its next beat.
 
     The check before each scan reads on one autocommit session kept for the run (~0.2 ms; a fresh
     session costs ~1 ms in pool checkout and ping). While the database is unreachable only the beats
@@ -160,25 +161,40 @@ class _Heartbeat:
     def __init__(self, sessions, run_id: int, worker: str, period: float, on_progress=None):
         self.sessions, self.run_id, self.worker, self.period = sessions, run_id, worker, period
         self.on_progress = on_progress
-        self.last = time.monotonic()
+        self.done = 0
         self.stop = False
         self.reachable = True
         self._still_mine = select(Run.id).where(Run.id == run_id, Run.state == RunState.running, Run.worker == worker)
         self._watch: Session | None = None
+        self._finished = threading.Event()
+        self._beats = threading.Thread(target=self._beat_every_period, name=f"heartbeat-run-{run_id}", daemon=True)
+
+    def __enter__(self) -> _Heartbeat:
+        self._beats.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._finished.set()
+        # a beat stuck on an unreachable database must not hold the result back: it is a daemon
+        self._beats.join(timeout=self.period + 5.0)
+        self._close_watch()
 
     def __call__(self, done: int, total: int) -> None:
+        self.done = done
         if self.on_progress:
             self.on_progress(done, total)
-        now = time.monotonic()
-        if now - self.last < self.period and done < total:
-            return
-        self.last = now
-        try:
-            with self.sessions() as session:
-                self.stop = not crud.heartbeat(session, self.run_id, self.worker, done)
-            self.reachable = True
-        except OperationalError:
-            self.reachable = False  # a missed beat is not a failure; the run goes on and the next beat may land
+
+    def _beat_every_period(self) -> None:
+        while not self._finished.wait(self.period):
+            try:
+                with self.sessions() as session:
+                    if not crud.heartbeat(session, self.run_id, self.worker, self.done):
+                        self.stop = True  # cancelled, or taken over after a presumed loss
+                self.reachable = True
+            except OperationalError:
+                self.reachable = False  # a missed beat is not a failure; the run goes on and the next beat may land
+            except Exception:  # never end the beats silently: a run without them looks lost
+                log.exception("run %d: a heartbeat failed", self.run_id)
 
     def stopped(self) -> bool:
         if self.stop or not self.reachable:
@@ -190,10 +206,10 @@ class _Heartbeat:
             self.stop = self._watch.scalar(self._still_mine) is None
         except OperationalError:
             self.reachable = False
-            self.close()
+            self._close_watch()
         return self.stop
 
-    def close(self) -> None:
+    def _close_watch(self) -> None:
         if self._watch is not None:
             self._watch.close()
             self._watch = None

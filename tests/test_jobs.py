@@ -4,6 +4,7 @@ stops on cancel; submission deduplicates, also under concurrent submissions."""
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -38,7 +39,7 @@ def submit(url, data=SPEC):
 
 
 def settings(url, **kw):
-    return Settings(database_url=url, heartbeat_s=0.001, **kw)
+    return Settings(**{"database_url": url, "heartbeat_s": 0.05, **kw})
 
 
 def test_run_is_computed_stored_and_equal_to_a_direct_run(db):
@@ -113,6 +114,33 @@ def test_cancel_stops_queued_and_running_runs(db):
     with sessions() as s:
         assert s.get(Run, first).state == RunState.cancelled and s.get(Run, first).scans_done < 6
         assert s.get(Run, second).state == RunState.cancelled and s.get(Run, second).attempts == 0
+
+
+def test_a_scan_longer_than_the_heartbeat_timeout_never_makes_a_live_run_look_lost(db):
+    """Heartbeats come from a thread of their own. When they came between scans, a slow scan (or a
+    setup hashing a large bag) outlasted the timeout: the reconciler queued the live run again and
+    its result was discarded."""
+    from service.reconcile import reconcile
+
+    run_id = submit(db).to_enqueue[0][0]
+    sessions = session_factory(db)
+    config = settings(db, heartbeat_s=0.1, heartbeat_timeout_s=1.0)
+    passes, beats = [], []
+
+    def slow_scan(done, total):
+        if done == 2:
+            with sessions() as s:
+                before = s.get(Run, run_id).heartbeat_at
+            time.sleep(2.5)  # this scan takes 2.5 heartbeat timeouts
+            with sessions() as s:
+                beats.append(s.get(Run, run_id).heartbeat_at > before)
+            passes.append(reconcile(sessions, config))
+
+    assert execute_run(run_id, sessions, config, on_progress=slow_scan) == "done"
+    assert beats == [True] and passes[0]["requeued_lost"] == 0
+    with sessions() as s:
+        run = s.get(Run, run_id)
+        assert run.state == RunState.done and run.attempts == 1 and run.scans_done == 6
 
 
 def test_cancelling_a_finished_experiment_leaves_it_finished(db):

@@ -8,6 +8,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from lo_core.registry import SCAN_TIMEOUT_S
+
 DEFAULT_HOME = Path("lobench-results")
 
 
@@ -23,6 +25,10 @@ class Settings(BaseSettings):
     heartbeat_s: float = Field(5.0, gt=0)
     #: a running run whose heartbeat is older than this is presumed lost
     heartbeat_timeout_s: float = Field(120.0, gt=0)
+    #: a pipeline in a process of its own (evalio's compiled ones) that spends longer on one scan is
+    #: stopped and its run failed. Heartbeats come from a thread of their own, so a hung scan would
+    #: otherwise beat forever; the slowest honest scans seen are ~10 s (kiss-icp on the handheld twins)
+    scan_timeout_s: float = Field(SCAN_TIMEOUT_S, gt=0)
     #: attempts before a repeatedly lost run is marked failed
     max_attempts: int = Field(3, ge=1)
     #: Redis redelivers an unacknowledged task after this; must exceed the longest run
@@ -38,13 +44,6 @@ class Settings(BaseSettings):
     cors_origins: list[str] = []
     #: request bodies above this are refused with 413 before they are parsed
     max_request_bytes: int = Field(1_000_000, ge=1024)
-
-    @property
-    def scan_timeout_s(self) -> float:
-        """A pipeline in a process of its own (evalio's compiled ones) that spends longer on one scan is
-        stopped and its run failed: half the heartbeat timeout, since a scan that never ends also stops
-        the beats, and the run would otherwise look lost and be queued again, to hang again."""
-        return self.heartbeat_timeout_s / 2
 
 
 @lru_cache
