@@ -37,6 +37,9 @@ class Submission:
     already_known: int
     #: run ids (and their enqueue counter) the caller must put on the queue
     to_enqueue: list[tuple[int, int]]
+    #: finished runs stored without a window this spec asks for: their metrics are added from the
+    #: stored trajectories (``service.jobs.add_missing_metrics``)
+    missing_metrics: list[int]
 
 
 def _insert(session: Session, model):
@@ -56,8 +59,9 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
     store = _store_by_copy if _is_postgresql(session) else _store_by_executemany
     ids, known, to_enqueue = store(session, unique)
     _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
+    missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
     session.commit()
-    return Submission(experiment, len(unique), known, to_enqueue)
+    return Submission(experiment, len(unique), known, to_enqueue, missing)
 
 
 _RUN_COLUMNS = ("key", "pipeline", "params", "config_key", "sequence", "dataset", "sequence_digest", "scans")
@@ -164,20 +168,52 @@ def requested_windows(session: Session, run_id: int) -> list[str]:
 
     A window this version cannot compute (stored by an older one that let it through) is left out:
     one experiment's metric never fails a run other experiments share."""
-    from lo_core.metrics import STANDARD_WINDOWS, parse_metric
-
     specs = session.scalars(
         select(Experiment.spec).join(ExperimentRun)
         .where(ExperimentRun.run_id == run_id, Experiment.cancelled.is_(False))
     ).all()
+    return sorted(set().union(*(spec_windows(spec) for spec in specs)))
+
+
+def spec_windows(spec: dict) -> set[str]:
+    """The RTE windows a stored spec's metrics ask for beyond the standard ones, each as its label."""
+    from lo_core.metrics import STANDARD_WINDOWS, parse_metric
+
     windows = set()
-    for spec in specs:
-        for metric in spec.get("metrics", []):
-            try:
-                windows.add(parse_metric(metric)[1])
-            except ValueError:
-                continue
-    return sorted(w for w in windows if w is not None and w not in STANDARD_WINDOWS)
+    for metric in spec.get("metrics", []):
+        try:
+            windows.add(parse_metric(metric)[1])
+        except ValueError:
+            continue
+    return {w for w in windows if w is not None and w not in STANDARD_WINDOWS}
+
+
+def runs_missing_windows(session: Session, experiment_id: int, windows: set[str]) -> list[int]:
+    """The experiment's finished runs stored without the RTE metric of one of ``windows``."""
+    from lo_core.metrics import RTE_METRICS, metric_name
+
+    if not windows:
+        return []
+    names = [metric_name(RTE_METRICS[0], w) for w in sorted(windows)]
+    members = select(ExperimentRun.run_id).where(ExperimentRun.experiment_id == experiment_id)
+    complete = (select(Metric.run_id).where(Metric.run_id.in_(members), Metric.name.in_(names))
+                .group_by(Metric.run_id).having(func.count() == len(names)))
+    return list(session.scalars(select(Run.id).where(Run.id.in_(members), Run.state == RunState.done,
+                                                     Run.id.not_in(complete)).order_by(Run.id)))
+
+
+def add_metrics(session: Session, run_id: int, metrics: dict[str, float]) -> int:
+    """Metrics computed after a run finished: each stored and counted on the leaderboard once, however
+    many computed it. Returns how many were new."""
+    if not metrics:
+        return 0
+    insert = _insert(session, Metric).on_conflict_do_nothing(index_elements=["run_id", "name"]).returning(Metric.name)
+    added = set(session.scalars(insert, [{"run_id": run_id, "name": k, "value": _finite(v)} for k, v in metrics.items()]))
+    if added:
+        _add_to_leaderboard(session, session.get(Run, run_id), {k: metrics[k] for k in added})
+        session.execute(update(ResultsVersion).values(version=ResultsVersion.version + 1))
+    session.commit()
+    return len(added)
 
 
 def heartbeat(session: Session, run_id: int, worker: str, scans_done: int) -> bool:

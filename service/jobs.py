@@ -22,15 +22,16 @@ from sqlalchemy import select
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
-from lo_core.metrics import STANDARD_WINDOWS, evaluate_metrics
+from lo_core.metrics import RTE_METRICS, STANDARD_WINDOWS, evaluate_metrics, metric_name
 from lo_core.odometry import OdometryRun
 from lo_core.run import run_and_write
 from lo_core.sequence import Sequence
+from lo_core.types import Trajectory
 from service import crud
 from service.ablation import RunDefinition
 from service.core.config import Settings, get_settings
 from service.core.db import session_factory as default_session_factory
-from service.models import Run, RunState
+from service.models import Metric, Run, RunArtifacts, RunState
 
 #: how long a finished run keeps retrying its final write (result, failure, cancellation) while the database is away
 RESULT_WRITE_PATIENCE_S = 300.0
@@ -78,6 +79,10 @@ def execute_run(
         store(crud.finish_cancelled, len(odometry.reports))
         return "cancelled"
     store(crud.complete_run, result)
+    try:  # a spec submitted while this run computed may ask for a window it was not computed with
+        add_missing_metrics(run_id, sessions)
+    except Exception:
+        log.exception("run %d: its late metrics were not added", run_id)
     return "done"
 
 
@@ -122,6 +127,38 @@ def pack_arrays(**arrays: np.ndarray) -> bytes:
 def unpack_arrays(data: bytes) -> dict[str, np.ndarray]:
     with np.load(io.BytesIO(data)) as z:
         return {k: z[k] for k in z.files}
+
+
+def stored_trajectory(artifacts: RunArtifacts) -> Trajectory:
+    """The trajectory :func:`result_record` packed, with its header."""
+    arrays = unpack_arrays(artifacts.trajectory)
+    poses = np.tile(np.eye(4), (len(arrays["stamps_ns"]), 1, 1))
+    poses[:, :3, :] = arrays["poses"].reshape(-1, 3, 4)
+    return Trajectory(arrays["stamps_ns"], poses, dict(artifacts.header))
+
+
+def add_missing_metrics(run_id: int, sessions: sessionmaker[Session] | None = None) -> str:
+    """The RTE windows live experiments ask of a finished run that it was computed without (a spec
+    submitted later, or while it ran), from its stored trajectory: no scan is processed again.
+    Returns ``"done"``, or ``"skipped"`` when nothing is missing."""
+    sessions = sessions or default_session_factory()
+    with sessions() as session:
+        run = session.get(Run, run_id)
+        if run is None or run.state != RunState.done:
+            return "skipped"
+        have = set(session.scalars(select(Metric.name).where(Metric.run_id == run_id)))
+        windows = [w for w in crud.requested_windows(session, run_id) if metric_name(RTE_METRICS[0], w) not in have]
+        artifacts = session.get(RunArtifacts, run_id) if windows else None
+        if artifacts is None:
+            return "skipped"
+        trajectory = stored_trajectory(artifacts)
+    sequence = prepared_sequence(run.sequence)
+    if not sequence.has_ground_truth:
+        return "skipped"
+    metrics = evaluate_metrics(trajectory, sequence.ground_truth(), tuple(windows))
+    with sessions() as session:
+        crud.add_metrics(session, run_id, {k: v for k, v in metrics.items() if k not in have})
+    return "done"
 
 
 def prepared_sequence(name: str) -> Sequence:

@@ -19,6 +19,7 @@ from service import crud
 from service.ablation import AblationSpec, expand
 from service.core.config import Settings
 from service.core.db import session_factory, upgrade
+from service.jobs import add_missing_metrics
 from service.models import ExperimentRun, Run, RunState
 
 POLL_S = 0.5
@@ -46,6 +47,8 @@ def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_p
     if pending:
         with nullcontext(pool) if pool is not None else local_workers(settings, workers) as runners:
             _execute(pending, runners, sessions, show_progress)
+    for run_id in submission.missing_metrics:  # from stored trajectories: milliseconds each
+        add_missing_metrics(run_id, sessions)
     with sessions() as session:
         states = crud.progress_counts(session, experiment_id)
     return LocalResult(experiment_id, submission.runs, submission.already_known, states)

@@ -10,6 +10,8 @@ import json
 import re
 
 RUN_TASK = "lobench.run"
+#: adds the metrics a later spec asks of a finished run (cheap: it reads the stored trajectory)
+METRICS_TASK = "lobench.metrics"
 TASK_ID = re.compile(r"^run-(\d+)-(\d+)$")
 
 
@@ -26,6 +28,17 @@ def enqueue(runs: list[tuple[int, int]]) -> None:
     with celery_app.producer_or_acquire() as producer:
         for run_id, enqueues in runs:
             celery_app.send_task(RUN_TASK, args=[run_id], task_id=task_id(run_id, enqueues), producer=producer)
+
+
+def enqueue_metrics(run_ids: list[int]) -> None:
+    """Send one metrics task per finished run that lacks a window a spec asks for."""
+    if not run_ids:
+        return
+    from worker.celery_app import celery_app
+
+    with celery_app.producer_or_acquire() as producer:
+        for run_id in run_ids:
+            celery_app.send_task(METRICS_TASK, args=[run_id], producer=producer)
 
 
 def broker_run_ids() -> set[int]:

@@ -18,7 +18,7 @@ from service.ablation import expand, parse_spec
 from service.core.config import Settings
 from service.core.db import session_factory, upgrade
 from service.jobs import execute_run, unpack_arrays
-from service.models import Experiment, Metric, Run, RunArtifacts, RunState
+from service.models import Experiment, LeaderboardCell, Metric, Run, RunArtifacts, RunState
 
 SEQ = "synthetic_short/forest_trail_atv_vlp16"
 SPEC = {"name": "jobs", "sequences": [SEQ], "scans": 6, "metrics": ["ate_trans_m"],
@@ -173,6 +173,37 @@ def test_a_window_another_experiment_stored_never_fails_a_shared_run(db):
     with sessions() as s:
         names = set(s.scalars(select(Metric.name).where(Metric.run_id == run_id)))
     assert "rte_trans_m@4" in names and "rte_trans_m@3" not in names and not any("inf" in n for n in names)
+
+
+def test_a_window_asked_of_finished_runs_is_added_from_their_trajectories(db):
+    """A later spec's new window is computed from the stored trajectories (it was reported done with
+    null forever): once, counted once on the leaderboard, and never by recomputing the runs."""
+    from service.jobs import add_missing_metrics
+
+    first = submit(db)
+    sessions = session_factory(db)
+    for run_id, _ in first.to_enqueue:
+        assert execute_run(run_id, sessions, settings(db)) == "done"
+    later = submit(db, {**SPEC, "name": "later", "metrics": ["ate_trans_m", "rte_trans_m@4"]})
+    runs = sorted(rid for rid, _ in first.to_enqueue)
+    assert later.to_enqueue == [] and later.missing_metrics == runs
+    assert submit(db, {**SPEC, "name": "same"}).missing_metrics == []  # nothing new asked: nothing to add
+    assert [add_missing_metrics(rid, sessions) for rid in runs] == ["done", "done"]
+    assert [add_missing_metrics(rid, sessions) for rid in runs] == ["skipped", "skipped"]
+    assert submit(db, {**SPEC, "name": "again", "metrics": ["rte_trans_m@4"]}).missing_metrics == []
+
+    sequence = open_sequence(SEQ)
+    planned = {p.key: p for p in expand(parse_spec(SPEC), 10)}
+    with sessions() as s:
+        for run_id in runs:
+            run = s.get(Run, run_id)
+            assert run.attempts == 1
+            direct, _ = run_and_write(sequence, planned[run.key].definition.run_spec(6))
+            expected = evaluate_metrics(direct.trajectory, sequence.ground_truth(), ["4"])["rte_trans_m@4"]
+            stored = s.get(Metric, (run_id, "rte_trans_m@4")).value
+            assert stored == pytest.approx(expected, rel=1e-12)
+        cells = s.scalars(select(LeaderboardCell).where(LeaderboardCell.metric == "rte_trans_m@4")).all()
+        assert sorted(c.count for c in cells) == [1, 1]
 
 
 def test_resubmission_shares_runs_and_requeues_failures(db):

@@ -54,6 +54,16 @@ def test_run_spec_locally_then_resume(tmp_path):
     with session_factory(url)() as s:
         assert [r.finished_at for r in s.scalars(select(Run).order_by(Run.id))] == finished  # nothing recomputed
 
+    # a window the finished runs lack is added from their trajectories, again without recomputing
+    spec_file.write_text(yaml.safe_dump({**SPEC, "metrics": ["rte_trans_m@3"]}))
+    windowed = lobench("run", str(spec_file), "--database", url, "--quiet")
+    assert windowed.returncode == 0, windowed.stderr
+    assert "percent change in rte_trans_m@3" in windowed.stdout
+    with session_factory(url)() as s:
+        assert [r.finished_at for r in s.scalars(select(Run).order_by(Run.id))] == finished
+        values = s.scalars(select(Metric.value).where(Metric.name == "rte_trans_m@3")).all()
+    assert len(values) == 2 and all(v is not None and v > 0 for v in values)
+
 
 def test_bad_spec_fails_clearly_and_creates_nothing(tmp_path):
     spec_file = tmp_path / "bad.yaml"

@@ -59,7 +59,7 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     direct = {}
     for planned in expand(parse_spec(SPEC), 10):
         run, _ = run_and_write(sequence, planned.definition.run_spec(scans=12))
-        direct[planned.point["method"]] = evaluate_metrics(run.trajectory, sequence.ground_truth(), windows=["5"])
+        direct[planned.point["method"]] = evaluate_metrics(run.trajectory, sequence.ground_truth(), windows=["5", "7"])
 
     ablation = httpx.get(f"{base}/experiments/{experiment['id']}/ablation", timeout=10).json()
     assert ablation["metric"] == "ate_trans_m"
@@ -88,6 +88,24 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     assert len(tum.strip().splitlines()) == 12
     scans = httpx.get(f"{base}/runs/{run_id}/scans", timeout=10).json()
     assert len(scans["iterations"]) == 12 and scans["ok"][0] is True
+
+    # a later spec asks for a window these finished runs were computed without: the scheduler's queue
+    # adds it from their stored trajectories, and nothing is computed again
+    later = httpx.post(f"{base}/experiments", json={**SPEC, "name": "later", "metrics": ["rte_trans_m@7"]},
+                       headers=auth, timeout=60).json()
+    assert later["already_known"] == 3
+
+    def added():
+        found = httpx.get(f"{base}/experiments/{later['id']}/ablation", params={"metric": "rte_trans_m@7"},
+                          timeout=10).json()["entries"]
+        return found if found and all(e["value"] is not None for e in found) else None
+
+    with process(["worker", "--queues", "lobench.control", "--concurrency", "1"], service["env"],
+                 service["tmp"] / "control.log"):
+        late = wait_for(added, 120, "the metrics task to add the window")
+    for entry in late:
+        assert entry["value"] == pytest.approx(direct[entry["point"]["method"]]["rte_trans_m@7"], rel=1e-9)
+    assert httpx.get(f"{base}/runs/{run_id}", timeout=10).json()["attempts"] == 1
 
 
 @needs_evalio

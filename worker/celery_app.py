@@ -5,16 +5,18 @@ from __future__ import annotations
 from celery import Celery
 
 from service.core.config import get_settings
+from service.queue import METRICS_TASK
 
 QUEUE = "lobench"
 #: the reconciler's own queue, served by the scheduler process: never stuck behind thousands of runs
+#: (nor are the cheap metrics tasks)
 CONTROL_QUEUE = "lobench.control"
 
 settings = get_settings()
 celery_app = Celery("lobench", broker=settings.broker_url, include=["worker.tasks"])
 celery_app.conf.update(
     task_default_queue=QUEUE,
-    task_routes={"lobench.reconcile": {"queue": CONTROL_QUEUE}},
+    task_routes={"lobench.reconcile": {"queue": CONTROL_QUEUE}, METRICS_TASK: {"queue": CONTROL_QUEUE}},
     # a task is acknowledged when it finishes, and given back if its worker dies: runs survive crashes
     task_acks_late=True,
     task_reject_on_worker_lost=True,

@@ -8,8 +8,8 @@ from sqlalchemy.exc import OperationalError
 
 from service.core.config import get_settings
 from service.core.db import session_factory
-from service.jobs import execute_run
-from service.queue import RUN_TASK
+from service.jobs import add_missing_metrics, execute_run
+from service.queue import METRICS_TASK, RUN_TASK
 from service.reconcile import reconcile
 from worker.celery_app import celery_app
 
@@ -42,6 +42,11 @@ def _warm_numba_cache() -> None:
 def run_task(run_id: int) -> str:
     _warm_numba_cache()
     return execute_run(run_id)
+
+
+@celery_app.task(name=METRICS_TASK, autoretry_for=TRANSIENT, retry_backoff=True, max_retries=10)
+def metrics_task(run_id: int) -> str:
+    return add_missing_metrics(run_id)
 
 
 @celery_app.task(name="lobench.reconcile", autoretry_for=TRANSIENT, max_retries=0)

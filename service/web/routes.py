@@ -39,9 +39,8 @@ from service.ablation import parse_spec
 from service.analysis import ablation, describe_config, leaderboard, leaderboard_choices
 from service.api.deps import (TOKEN_COOKIE, PageLimit, PageOffset, RowId, SessionDep, SettingsDep, bearer_token,
                               holds_token)
-from service.api.routes.runs import stored_trajectory
 from service.core.security import verify_token
-from service.jobs import unpack_arrays
+from service.jobs import stored_trajectory, unpack_arrays
 from service.models import (
     Experiment,
     ExperimentRun,

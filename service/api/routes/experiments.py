@@ -60,6 +60,7 @@ def submit(session: SessionDep, settings: SettingsDep, _token: WriteToken, backg
     submission = crud.submit_experiment(session, parsed, planned)
     # a 10,000-run spec answers at once; the reconciler resends anything this misses
     background.add_task(queue.enqueue, submission.to_enqueue)
+    background.add_task(queue.enqueue_metrics, submission.missing_metrics)
     return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known)
 
 

@@ -10,9 +10,8 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 
 from lo_core.trajectory_files import write_trajectory
-from lo_core.types import Trajectory
 from service.api.deps import ReadAccess, RowId, SessionDep, get_or_404, holds_token
-from service.jobs import unpack_arrays
+from service.jobs import stored_trajectory, unpack_arrays
 from service.models import Run, RunArtifacts
 from service.schemas import ErrorBody, RunOut
 
@@ -41,13 +40,6 @@ def get_run(request: Request, session: SessionDep, run_id: RowId):
     if not holds_token(request, session):
         shown.update(traceback=None, worker=None)
     return {**shown, "state": run.state.value, "metrics": {m.name: m.value for m in run.metrics}}
-
-
-def stored_trajectory(artifacts: RunArtifacts) -> Trajectory:
-    arrays = unpack_arrays(artifacts.trajectory)
-    poses = np.tile(np.eye(4), (len(arrays["stamps_ns"]), 1, 1))
-    poses[:, :3, :] = arrays["poses"].reshape(-1, 3, 4)
-    return Trajectory(arrays["stamps_ns"], poses, dict(artifacts.header))
 
 
 #: a Response class without a media type keeps the error answers (declared application/json) apart from this
