@@ -12,7 +12,7 @@ from collections.abc import Sequence as Seq
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
-from sqlalchemy import func, select, update
+from sqlalchemy import func, select, text, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -47,10 +47,18 @@ def _insert(session: Session, model):
 
 
 def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
-    """Record the experiment and its runs; identical runs already stored are shared, not repeated.
+    """Record the experiment and its runs, and commit; identical runs already stored are shared, not repeated.
 
     Runs that failed or were cancelled before are queued again: submitting is how a user retries.
     """
+    submission = record_experiment(session, spec, planned)
+    session.commit()
+    return submission
+
+
+def record_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
+    """:func:`submit_experiment`'s work in the session's transaction, for the caller to commit."""
+    _hold_cancels_off(session)
     experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
     session.add(experiment)
     session.flush()
@@ -60,7 +68,6 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
     ids, known, to_enqueue = store(session, unique)
     _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
-    session.commit()
     return Submission(experiment, len(unique), known, to_enqueue, missing)
 
 
@@ -145,6 +152,23 @@ def _insert_members(session: Session, members: list[tuple]) -> None:
                 copy.write_row((experiment_id, variant, sequence, json.dumps(point), run_id))
     else:
         session.execute(_insert(session, ExperimentRun), [dict(zip(_MEMBER_COLUMNS, m)) for m in members])
+
+
+#: a PostgreSQL advisory lock: submissions hold it shared (side by side), a cancel exclusively, so a
+#: cancel waits for the submissions in flight and sees every experiment that still needs a run; one
+#: committed first is seen by the submission, which queues its cancelled runs again. (SQLite
+#: transactions write one at a time anyway.)
+_SUBMIT_OR_CANCEL = 0x6C6F62656E6368  # "lobench"
+
+
+def _hold_cancels_off(session: Session) -> None:
+    if _is_postgresql(session):
+        session.execute(text("SELECT pg_advisory_xact_lock_shared(:key)"), {"key": _SUBMIT_OR_CANCEL})
+
+
+def _hold_submissions_off(session: Session) -> None:
+    if _is_postgresql(session):
+        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _SUBMIT_OR_CANCEL})
 
 
 def _is_postgresql(session: Session) -> bool:
@@ -281,6 +305,7 @@ def finish_cancelled(session: Session, run_id: int, worker: str, scans_done: int
 def cancel_experiment(session: Session, experiment: Experiment) -> int:
     """Cancel the experiment's unfinished runs that no other live experiment still needs. A finished
     experiment has nothing to cancel and stays as it is (not marked cancelled)."""
+    _hold_submissions_off(session)
     mine = select(ExperimentRun.run_id).where(ExperimentRun.experiment_id == experiment.id)
     unfinished = session.scalar(select(func.count()).select_from(Run).where(
         Run.id.in_(mine), Run.state.in_([RunState.queued, RunState.running])))
@@ -299,6 +324,19 @@ def cancel_experiment(session: Session, experiment: Experiment) -> int:
     ).rowcount
     session.commit()
     return count
+
+
+def requeue_cancelled_but_needed(session: Session) -> list[tuple[int, int]]:
+    """Cancelled runs that a live experiment includes (a cancel that raced a submission, before the
+    two took turns): queued again. Returns (id, enqueues) to send."""
+    live = select(ExperimentRun.run_id).join(Experiment).where(Experiment.cancelled.is_(False))
+    rows = session.execute(
+        update(Run).where(Run.state == RunState.cancelled, Run.id.in_(live))
+        .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
+                scans_done=0, heartbeat_at=None).returning(Run.id, Run.enqueues)
+    ).all()
+    session.commit()
+    return [tuple(r) for r in rows]
 
 
 def expired_runs(session: Session, timeout_s: float, now: datetime | None = None) -> list[Run]:

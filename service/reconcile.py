@@ -3,7 +3,8 @@
 - a running run whose heartbeat expired lost its worker: queue it again, or fail it
   after ``max_attempts``;
 - a queued run the broker no longer holds (Redis restarted, a message was dropped)
-  is sent again.
+  is sent again;
+- a cancelled run that a live experiment includes is queued again.
 
 Duplicate messages are harmless: only one claim of a queued run succeeds.
 """
@@ -20,21 +21,22 @@ from service.models import Run, RunState, utcnow
 
 
 def reconcile(sessions, settings: Settings) -> dict[str, int]:
-    to_send: list[tuple[int, int]] = []
+    lost: list[tuple[int, int]] = []
     failed = 0
-    resent: list[tuple[int, int]] = []
     with sessions() as session:
         for run in crud.expired_runs(session, settings.heartbeat_timeout_s):
             sent = crud.requeue_lost(session, run, settings.max_attempts)
             if sent:
-                to_send.append(sent)
+                lost.append(sent)
             else:
                 failed += 1
+        repaired = crud.requeue_cancelled_but_needed(session)
         in_broker = queue.broker_run_ids()
         cutoff = utcnow() - timedelta(seconds=settings.enqueue_grace_s)
         queued = session.scalars(select(Run.id).where(Run.state == RunState.queued, Run.created_at < cutoff)).all()
-        just_requeued = {rid for rid, _ in to_send}
+        just_requeued = {rid for rid, _ in lost + repaired}
         forgotten = [rid for rid in queued if rid not in in_broker and rid not in just_requeued]
         resent = crud.bump_enqueues(session, forgotten)
-    queue.enqueue(to_send + resent)
-    return {"requeued_lost": len(to_send), "failed_lost": failed, "resent_forgotten": len(resent)}
+    queue.enqueue(lost + repaired + resent)
+    return {"requeued_lost": len(lost), "failed_lost": failed, "resent_forgotten": len(resent),
+            "requeued_cancelled": len(repaired)}

@@ -221,6 +221,35 @@ def test_resubmission_shares_runs_and_requeues_failures(db):
         assert s.get(Run, first.to_enqueue[0][0]).state == RunState.queued
 
 
+def test_a_cancel_racing_a_submission_of_the_same_runs_waits_and_leaves_them_queued(postgres_url):
+    """The cancel's "needed elsewhere" check could not see a submission not yet committed, and
+    cancelled the newcomer's runs for good. Now a cancel waits for the submissions in flight."""
+    upgrade(postgres_url)
+    sessions = session_factory(postgres_url)
+    first = submit(postgres_url)
+    spec = parse_spec({**SPEC, "name": "newcomer"})
+    newcomer = sessions()
+    later = crud.record_experiment(newcomer, spec, expand(spec, 100))  # in flight: not committed yet
+    cancelled = []
+
+    def cancel_first():
+        with sessions() as s:
+            cancelled.append(crud.cancel_experiment(s, s.get(Experiment, first.experiment.id)))
+
+    cancel = threading.Thread(target=cancel_first)
+    cancel.start()
+    cancel.join(timeout=1.0)
+    assert cancel.is_alive() and cancelled == []  # it waits for the submission
+    newcomer.commit()
+    newcomer.close()
+    cancel.join(timeout=30)
+    assert cancelled == [0]
+    with sessions() as s:
+        assert s.get(Experiment, first.experiment.id).cancelled is True
+        assert s.get(Experiment, later.experiment.id).cancelled is False
+        assert {s.get(Run, rid).state for rid, _ in first.to_enqueue} == {RunState.queued}
+
+
 def test_concurrent_submissions_make_one_set_of_runs(postgres_url):
     upgrade(postgres_url)
     barrier = threading.Barrier(4)

@@ -66,3 +66,25 @@ def test_runs_of_lost_workers_are_requeued_then_failed(setup):
     with sessions() as s:
         assert crud.claim_run(s, ids[0], "new:1") is not None
         assert crud.claim_run(s, ids[0], "old:1") is None
+
+
+def test_cancelled_runs_a_live_experiment_includes_are_queued_again(setup):
+    """What a cancel that raced a submission left behind before the two took turns (issue 18)."""
+    from service.models import Experiment
+
+    sessions, settings, ids = setup
+    with sessions() as s:
+        gone = crud.submit_experiment(s, parse_spec({**SPEC, "name": "gone", "grid": {"features.sectors": [5]}}),
+                                      expand(parse_spec({**SPEC, "grid": {"features.sectors": [5]}}), 10))
+    for rid in ids + [gone.to_enqueue[0][0]]:
+        age(sessions, rid, state=RunState.cancelled)
+    with sessions() as s:
+        s.get(Experiment, gone.experiment.id).cancelled = True
+        s.commit()
+    result = reconcile(sessions, settings)
+    assert result["requeued_cancelled"] == 3 and result["resent_forgotten"] == 0
+    assert queue.broker_run_ids() == set(ids)
+    with sessions() as s:
+        assert {s.get(Run, rid).state for rid in ids} == {RunState.queued}
+        assert s.get(Run, gone.to_enqueue[0][0]).state == RunState.cancelled  # nobody live needs it
+    assert reconcile(sessions, settings)["requeued_cancelled"] == 0
