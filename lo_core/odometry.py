@@ -82,6 +82,14 @@ class OdometryRun:
         }
 
 
+def _seconds(stamp_ns: int) -> str:
+    return f"{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000:09d}"
+
+
+class ScanOrderError(ValueError):
+    """A sequence whose scans are not in strictly increasing time order."""
+
+
 def run_odometry(
     sequence: Sequence,
     pipeline: Pipeline,
@@ -95,9 +103,15 @@ def run_odometry(
     stamps, poses, reports = [], [], []
     world_T_first = None
     started = time.perf_counter()
+    previous_ns = None
     for k, scan in enumerate(sequence.scans(total)):
         if should_stop is not None and should_stop():
             break
+        if previous_ns is not None and scan.stamp_ns <= previous_ns:  # before any work is spent on it
+            raise ScanOrderError(
+                f"{sequence.name}: scan {k + 1} is stamped {_seconds(scan.stamp_ns)} s, not after scan {k} "
+                f"({_seconds(previous_ns)} s); a trajectory needs its scans in time order")
+        previous_ns = scan.stamp_ns
         t0 = time.perf_counter()
         pose, report = pipeline.process(scan)
         # a pipeline in a process of its own times itself, without the cost of the messages

@@ -254,3 +254,25 @@ def test_odometry_on_folders(tmp_path, kind):
     if kind == "folder of scans":
         result = runner.invoke(app, ["odometry", str(folder), "--out", str(out), "--lidar-topic", "/x"])
         assert result.exit_code == 2 and "--lidar-topic do(es) not apply to a folder of scans" in result.output
+
+
+def test_scans_out_of_time_order_fail_before_the_scan_is_computed(tmp_path):
+    """They were noticed only when the trajectory was written, after every scan, as a traceback."""
+    from lo_core.odometry import ScanOrderError
+    from lo_core.sources.lobench_folder import FolderSequence, write_folder
+
+    folder = write_folder(rendered(BAG_SOURCE, 20), tmp_path / "f", limit=5)
+    scan_file = sorted((folder / "scans").glob("*.npz"))[3]
+    arrays = dict(np.load(scan_file))
+    arrays["stamp_ns"] = np.int64(arrays["stamp_ns"] - 250_000_000)  # 50 ms before scan 3
+    np.savez(scan_file, **arrays)
+    out = tmp_path / "traj.csv"
+    result = runner.invoke(app, ["odometry", str(folder), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    assert "scan 4 is stamped" in result.output and "not after scan 3" in result.output
+    assert "Traceback" not in result.output and not out.exists()
+    sequence = FolderSequence(folder)
+    computed = []
+    with pytest.raises(ScanOrderError):
+        run_odometry(sequence, LidarOdometry(PipelineConfig(), sequence), progress=lambda k, n: computed.append(k))
+    assert computed == [1, 2, 3]

@@ -27,6 +27,7 @@ def source_errors() -> tuple[type[BaseException], ...]:
     from lo_core.catalogue import UnknownSequenceError
     from lo_core.datasets import DatasetFilesMissing, DatasetFormatError
     from lo_core.datasets.evalio_adapter import EvalioNotInstalled, EvalioSequenceNotFound
+    from lo_core.odometry import ScanOrderError
     from lo_core.sources.lobench_folder import FolderFormatError
     from lo_core.sources.rosbag import BagFormatError
     from lo_core.sources.scan_folder import ScanFolderError
@@ -34,7 +35,8 @@ def source_errors() -> tuple[type[BaseException], ...]:
     from lo_core.trajectory_files import TrajectoryFileError
 
     return (SourceError, BagFormatError, FolderFormatError, ScanFolderError, ScanLayoutError, TrajectoryFileError,
-            UnknownSequenceError, DatasetFilesMissing, DatasetFormatError, EvalioNotInstalled, EvalioSequenceNotFound)
+            UnknownSequenceError, DatasetFilesMissing, DatasetFormatError, EvalioNotInstalled, EvalioSequenceNotFound,
+            ScanOrderError)
 
 
 def parse_transform(text: str) -> np.ndarray:
