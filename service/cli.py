@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 
 import typer
-import yaml
 from rich.console import Console
 from rich.table import Table
 
@@ -16,18 +15,15 @@ from lo_core.cli import app, fail
 
 def load_spec_file(path: Path):
     from service.ablation import SpecError, parse_spec
+    from service.spec_text import SpecTextError, load_yaml
 
     try:
         text = path.read_text()
     except OSError as e:
         fail(f"{path}: {e.strerror}")
     try:
-        data = yaml.safe_load(text)  # JSON is YAML too
-    except yaml.YAMLError as e:
-        fail(f"{path}: not valid YAML/JSON: {e}")
-    try:
-        return parse_spec(data)
-    except SpecError as e:
+        return parse_spec(load_yaml(text))  # JSON is YAML too
+    except (SpecError, SpecTextError) as e:
         fail(f"{path}: {e}")
 
 

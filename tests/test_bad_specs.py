@@ -75,12 +75,15 @@ CASES = [
         "b": {"z": {"registration.max_iterations": 3}, "y,b=z": {"registration.max_iterations": 4}}}), 422, "grid",
      "two grid points are labelled 'a=x,b=y,b=z'"),
     # not a spec at all
-    ("nested-past-the-parser", '{"name": "bad", "base": ' + nested(30_000) + "}", 400, None, "parsing the body"),
-    ("not-json", "name: bad", 422, "body.0", "JSON decode error"),
-    ("invalid-utf8", b'{"name": "\xff\xfe"}', 400, None, "parsing the body"),
-    ("empty", b"", 422, "body", "required"),
-    ("a-list", "[1, 2]", 422, "body", "valid dictionary"),
-    ("null", "null", 422, "body", "valid dictionary"),
+    ("nested-past-the-parser", '{"name": "bad", "base": ' + nested(30_000) + "}", 422, "body", "nested too deeply"),
+    ("not-json", "name: bad", 422, "body", "not valid JSON: Expecting value (line 1, column 1)"),
+    ("invalid-utf8", b'{"name": "\xff\xfe"}', 422, "body", "not UTF-8"),
+    ("empty", b"", 422, "body", "a spec is required"),
+    ("a-list", "[1, 2]", 422, "body", "a spec is a mapping of its fields"),
+    ("null", "null", 422, "body", "not NoneType"),
+    # JSON's parser keeps the last of two equal keys: half of what was written would run
+    ("a-key-twice", '{"name": "bad", "sequences": ["%s"], "grid": {"dewarp.method": ["imu"]}, '
+                    '"grid": {"features.curvature": ["loam"]}}' % SHORT, 422, "body", "the key 'grid' appears twice"),
 ]
 
 
@@ -113,6 +116,19 @@ def test_a_valid_spec_still_goes_through(api):
     # the cases above are refused for their faults, not because the endpoint refuses everything
     response = api["client"].post("/api/v1/experiments", content=spec_json(grid={"registration.epsilon": [0.0, 0.5]}),
                                   headers=api["auth"])
+    assert response.status_code == 201, response.text
+    assert count(api["db"], Run) == 2
+
+
+def test_a_yaml_body_is_read_as_lobench_run_reads_a_spec_file(api):
+    """It gave an opaque JSON decode error; a repeated key is refused in YAML as in JSON."""
+    headers = {**api["auth"], "Content-Type": "application/yaml"}
+    text = f"name: yaml\nsequences: [{SHORT}]\nscans: 5\ngrid:\n  registration.epsilon: [0.0, 0.5]\n"
+    twice = api["client"].post("/api/v1/experiments", content=text + "scans: 6\n", headers=headers)
+    assert twice.status_code == 422, twice.text
+    assert twice.json() == {"field": "body", "message": "line 6: the key 'scans' appears twice in one mapping"}
+    assert count(api["db"], Run) == 0
+    response = api["client"].post("/api/v1/experiments", content=text, headers=headers)
     assert response.status_code == 201, response.text
     assert count(api["db"], Run) == 2
 

@@ -73,3 +73,14 @@ def test_bad_spec_fails_clearly_and_creates_nothing(tmp_path):
     assert result.returncode != 0
     assert "bad.yaml" in result.stderr and "registration.epsilon" in result.stderr
     assert not db.exists()
+
+
+def test_a_spec_file_with_a_key_twice_is_refused_naming_its_line(tmp_path):
+    """YAML keeps the last of two equal keys: the first grid would silently not run."""
+    spec_file = tmp_path / "spec.yaml"
+    spec_file.write_text(yaml.safe_dump(SPEC) + "grid: {features.curvature: [loam]}\n")
+    done = lobench("run", str(spec_file), "--database", f"sqlite:///{tmp_path / 'db.sqlite'}", "--quiet")
+    lines = len(yaml.safe_dump(SPEC).splitlines()) + 1
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"spec.yaml: line {lines}: the key 'grid' appears twice in one mapping" in done.stderr
+    assert not (tmp_path / "db.sqlite").exists()

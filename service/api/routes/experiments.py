@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-from fastapi import APIRouter, BackgroundTasks, Body, Query
+from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request
 from sqlalchemy import func, select
 
 from service import crud, queue
-from service.ablation import AblationSpec, expand, parse_spec
+from service.ablation import AblationSpec, SpecError, expand, parse_spec
 from service.analysis import ablation
 from service.api.deps import (
     PageLimit,
@@ -22,6 +20,7 @@ from service.api.deps import (
     metric_parameter,
 )
 from service.models import Experiment, ExperimentRun, Run
+from service.spec_text import YAML_MEDIA_TYPES, SpecTextError, load_json, load_yaml
 from service.schemas import (
     CancelOut,
     ErrorBody,
@@ -34,11 +33,18 @@ from service.schemas import (
 router = APIRouter(prefix="/experiments", tags=["experiments"])
 NOT_FOUND = {404: {"model": ErrorBody, "description": "no such experiment"}}
 #: the body's schema is the spec's own, so /docs and clients see its fields; parse_spec still does the
-#: validating, for its errors name the field
-SPEC_BODY = {"requestBody": {"required": True, "content": {"application/json": {
-    "schema": AblationSpec.model_json_schema(),
-    "example": {"name": "dewarping", "sequences": ["synthetic_short/campus_handheld_os1_64"], "scans": 10,
-                "grid": {"dewarp.method": ["none", "imu"]}, "baseline": {"dewarp.method": "none"}}}}}}
+#: validating, for its errors name the field. YAML is read as `lobench run` reads a spec file.
+_SPEC_SCHEMA = AblationSpec.model_json_schema()
+SPEC_BODY = {"requestBody": {"required": True, "content": {
+    "application/json": {
+        "schema": _SPEC_SCHEMA,
+        "example": {"name": "dewarping", "sequences": ["synthetic_short/campus_handheld_os1_64"], "scans": 10,
+                    "grid": {"dewarp.method": ["none", "imu"]}, "baseline": {"dewarp.method": "none"}}},
+    "application/yaml": {"schema": _SPEC_SCHEMA}}}}
+
+
+async def _raw_body(request: Request) -> bytes:
+    return await request.body()
 
 
 def _experiment_or_404(session, experiment_id: RowId) -> Experiment:
@@ -52,10 +58,16 @@ def _summary(session, experiment: Experiment) -> dict:
 
 @router.post("", response_model=SubmissionOut, status_code=201, openapi_extra=SPEC_BODY,
              responses={413: {"model": ErrorBody, "description": "body above LOBENCH_MAX_REQUEST_BYTES"}})
-def submit(session: SessionDep, settings: SettingsDep, _token: WriteToken, background: BackgroundTasks,
-           spec: dict[str, Any] = Body(..., description="an ablation spec; see examples/ and GET /config-schema")):
-    """Validate, expand and deduplicate the spec; its new runs are queued after the answer is sent."""
-    parsed = parse_spec(spec)
+def submit(request: Request, session: SessionDep, settings: SettingsDep, _token: WriteToken,
+           background: BackgroundTasks, body: bytes = Depends(_raw_body)):
+    """Validate, expand and deduplicate the spec (JSON, or YAML with a YAML content type); its new runs
+    are queued after the answer is sent."""
+    media_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+    try:
+        data = load_yaml(body) if media_type in YAML_MEDIA_TYPES else load_json(body)
+    except SpecTextError as e:
+        raise SpecError("body", str(e)) from None
+    parsed = parse_spec(data)
     planned = expand(parsed, settings.max_runs)
     submission = crud.submit_experiment(session, parsed, planned)
     # a 10,000-run spec answers at once; the reconciler resends anything this misses
