@@ -104,14 +104,14 @@ def _store_by_copy(session: Session, unique: dict[str, PlannedRun]):
     with cursor.copy(f"COPY incoming_runs ({columns}) FROM STDIN") as copy:
         for row in _run_rows(unique):
             copy.write_row(row)
-    cursor.execute("SELECT count(*) FROM incoming_runs JOIN runs USING (key)")
-    known = cursor.fetchone()[0]
     cursor.execute(
         f"INSERT INTO runs ({columns}, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
         f"SELECT {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming_runs ORDER BY key "
         "ON CONFLICT (key) DO NOTHING RETURNING id, enqueues",
         (_version(), utcnow()))
     to_enqueue = [tuple(r) for r in cursor.fetchall()]
+    # known: whatever this submission did not create, also when a concurrent one created it meanwhile
+    known = len(unique) - len(to_enqueue)
     cursor.execute(
         "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
         "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming_runs "
@@ -141,7 +141,8 @@ def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):
         .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
                 scans_done=0, heartbeat_at=None).returning(Run.id, Run.enqueues)
     ).all() if existing else []
-    return _ids_by_key(session, list(unique)), len(existing), [(i, 1) for i in new_ids] + [tuple(r) for r in retry]
+    known = len(unique) - len(new_ids)  # as for PostgreSQL: a concurrent submission's runs are known too
+    return _ids_by_key(session, list(unique)), known, [(i, 1) for i in new_ids] + [tuple(r) for r in retry]
 
 
 def _insert_members(session: Session, members: list[tuple]) -> None:

@@ -269,6 +269,9 @@ def test_concurrent_submissions_make_one_set_of_runs(postgres_url):
         assert s.scalar(select(func.count()).select_from(Experiment)) == 4
     assert sorted(len(r.to_enqueue) for r in results)[-1] <= 40
     assert sum(len(r.to_enqueue) for r in results) == 40  # every run is enqueued by exactly one submitter
+    # and counted new by that one only: the others call it known (they all said 0 known, racing)
+    assert sorted(r.runs - r.already_known for r in results) == sorted(len(r.to_enqueue) for r in results)
+    assert all(r.runs == 40 for r in results)
 
 
 def test_a_run_on_data_without_ground_truth_is_recorded_with_no_metrics(tmp_path):
