@@ -212,8 +212,9 @@ class _Heartbeat:
 
     def __exit__(self, *exc) -> None:
         self._finished.set()
-        # a beat stuck on an unreachable database must not hold the result back: it is a daemon
-        self._beats.join(timeout=self.period + 5.0)
+        # a beat stuck on an unreachable database must not hold the result back (the result's own write
+        # retries until it lands): it is a daemon, and only ever beats a run still running as this worker's
+        self._beats.join(timeout=1.0)
         self._close_watch()
 
     def __call__(self, done: int, total: int) -> None:
