@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from lo_core.catalogue import expand, open_sequence
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.sources.scan_cache import CachedScans
 
     names = [n for pattern in args.sequences for n in expand(pattern)]

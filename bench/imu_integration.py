@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     from lo_core.catalogue import expand, open_sequence
     from lo_core.config import PipelineConfig
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.metrics import evaluate
     from lo_core.odometry import run_odometry
     from lo_core.pipeline import LidarOdometry

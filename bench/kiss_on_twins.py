@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scans", type=int, default=150, help="scans per sequence (default 150)")
     args = parser.parse_args(argv)
     from lo_core.catalogue import expand, open_sequence
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.sources.scan_cache import CachedScans
 
     print("| sequence | deskew | RTE 10 s (m / deg) | ms/scan: median (first / last 25) | sigma m (first / last) "

@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from lo_core.catalogue import open_sequence
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.registry import get_pipeline, pipeline_names
     from lo_core.run import RunSpec, run_and_write
     from lo_core.sources.scan_cache import CachedScans

@@ -134,7 +134,7 @@ def run_one(task):
     name, label, scans, settings = task
     from lo_core.catalogue import open_sequence
     from lo_core.evalio_pipeline import EvalioPipeline, evalio_kit
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.metrics import evaluate
     from lo_core.odometry import run_odometry
     from lo_core.pipeline import LidarOdometry

@@ -22,7 +22,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 def sequence_row(name: str, scans: int) -> dict:
     from lo_core.catalogue import open_sequence
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.sources.scan_cache import CachedScans
     from lo_core.structure import sequence_structure
 

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from lo_core.cache_files import read_arrays, write_arrays
+from lo_core.paths import cache_dir
 from lo_core.types import NS_PER_S, ImuMeasurements, ImuNoise, Trajectory
 
 GRAVITY = 9.81
@@ -141,10 +141,6 @@ def solve_imu_graph(
         accel_bias=np.array([b.accelerometer() for b in biases]),
         gravity=g_world,
     )
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("LOBENCH_CACHE_DIR", Path.home() / ".cache" / "lobench"))
 
 
 def imu_states_for(sequence, directory: Path | None = None) -> ImuStates:

@@ -1,12 +1,16 @@
 """Compile (or load from cache) every Numba kernel in this process.
 
-Call it once before forking workers: two processes compiling the same kernel at
-the same moment can leave each other a corrupt cache entry.
+Two processes compiling the same kernel at the same moment can leave each other a
+corrupt cache entry: :func:`warm_up_once` takes turns with every other process on
+the machine (a file lock in the cache folder) and runs once per process.
 """
 
 from __future__ import annotations
 
+import fcntl
+
 from lo_core.config import PipelineConfig
+from lo_core.paths import cache_dir
 
 SEQUENCE = "synthetic_short/forest_trail_atv_vlp16"
 SCANS = 3
@@ -31,3 +35,19 @@ def warm_up() -> None:
         spec = RunSpec(config=PipelineConfig.from_overrides({}, overrides), scans=SCANS)
         run, _ = run_and_write(sequence, spec)
         evaluate_metrics(run.trajectory, sequence.ground_truth())
+
+
+_warm = False
+
+
+def warm_up_once() -> None:
+    """:func:`warm_up`, once in this process, one process at a time on this machine."""
+    global _warm
+    if _warm:
+        return
+    lock = cache_dir() / "numba-warmup.lock"
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        warm_up()
+    _warm = True

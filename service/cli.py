@@ -139,7 +139,7 @@ def worker(
 
 
 def _beat_schedule_file() -> Path:
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
 
     cache_dir().mkdir(parents=True, exist_ok=True)
     return cache_dir() / "celerybeat-schedule"

@@ -166,7 +166,7 @@ def prepared_sequence(name: str) -> Sequence:
 
     The IMU factor graph is cached by lo_core itself (``lo_core.imu_graph``), in the same directory.
     """
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.sources.scan_cache import CachedScans
 
     from lo_core.datasets import file_stamps

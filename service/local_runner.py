@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from sqlalchemy import select
 
+from lo_core.warmup import warm_up_once
 from service import crud
 from service.ablation import AblationSpec, expand
 from service.core.config import Settings
@@ -57,7 +58,7 @@ def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_p
 @contextmanager
 def local_workers(settings: Settings, workers: int) -> Iterator[Executor]:
     """``workers`` processes ready to compute runs, kernels compiled first."""
-    _warm_numba_cache()
+    warm_up_once()  # kernels compiled here, before the pool's processes load them
     # spawn, not fork: the parent has started Numba's and TBB's thread pools, which do not survive a fork
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                              initializer=_child_init, initargs=(settings.model_dump(),)) as pool:
@@ -122,11 +123,3 @@ def _child_run(run_id: int) -> str:
     from service.jobs import execute_run
 
     return execute_run(run_id, sessions=session_factory(_child_settings.database_url), settings=_child_settings)
-
-
-def _warm_numba_cache() -> None:
-    """Compile (or load) the kernels once in this process before the pool starts: processes compiling
-    the same kernels at the same moment can corrupt each other's cache files."""
-    from lo_core.warmup import warm_up
-
-    warm_up()

@@ -195,7 +195,7 @@ def measured_structure(records: list[ExperimentRecord]) -> dict[str, float]:
     """sequence -> along-track planar information (lo_core.structure) over the part of it that ran, for
     the sequences of the edges experiment (a few seconds each, from the scan cache)."""
     from lo_core.catalogue import open_sequence
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
     from lo_core.sources.scan_cache import CachedScans
     from lo_core.structure import sequence_structure
 

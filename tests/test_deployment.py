@@ -264,7 +264,7 @@ def test_exactly_one_scheduler_and_it_schedules_the_reconciler(compose):
 
 def test_lobench_variables_are_settings_or_read_by_lo_core(compose, monkeypatch, tmp_path):
     from lo_core.datasets.base import data_roots
-    from lo_core.imu_graph import cache_dir
+    from lo_core.paths import cache_dir
 
     prefix = Settings.model_config["env_prefix"]
     fields = {prefix + name.upper() for name in Settings.model_fields}

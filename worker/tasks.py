@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import fcntl
 from redis.exceptions import ConnectionError as RedisConnectionError
 from sqlalchemy.exc import OperationalError
 
+from lo_core.warmup import warm_up_once
 from service.core.config import get_settings
 from service.core.db import session_factory
 from service.jobs import add_missing_metrics, execute_run
@@ -17,30 +17,10 @@ from worker.celery_app import celery_app
 TRANSIENT = (OperationalError, RedisConnectionError)
 
 
-_warm = False
-
-
-def _warm_numba_cache() -> None:
-    """Each pool process loads the kernels before its first run, one process at a time:
-    concurrent compilation of the same kernel can corrupt the shared cache."""
-    global _warm
-    if _warm:
-        return
-    from lo_core.imu_graph import cache_dir
-    from lo_core.warmup import warm_up
-
-    lock = cache_dir() / "numba-warmup.lock"
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock, "w") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        warm_up()
-    _warm = True
-
-
 @celery_app.task(name=RUN_TASK, autoretry_for=TRANSIENT, retry_backoff=True, retry_backoff_max=300,
                  retry_jitter=True, max_retries=10)
 def run_task(run_id: int) -> str:
-    _warm_numba_cache()
+    warm_up_once()  # each pool process, before its first run
     return execute_run(run_id)
 
 
