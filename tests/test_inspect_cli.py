@@ -34,6 +34,25 @@ def test_inspect_a_bag_prints_topics_counts_fields_time_and_rings(tmp_path):
     assert "  rings: 64 (ring, 0..63)" in lines
 
 
+def test_inspect_names_a_damaged_bag_and_exits_1(tmp_path):
+    """200 KB of noise in the middle of a 12-scan MCAP: inspect called the file fine."""
+    import numpy as np
+
+    out = write_bag(rendered("synthetic_short/forest_trail_atv_vlp16", 12), tmp_path / "out", limit=12, storage="mcap")
+    assert json.loads(runner.invoke(app, ["inspect", str(out), "--json"]).output)["damaged"] == []
+    data = out / "out.mcap"
+    with open(data, "r+b") as f:
+        f.seek(data.stat().st_size // 2)
+        f.write(np.random.default_rng(0).bytes(200_000))
+    result = runner.invoke(app, ["inspect", str(out)])
+    assert result.exit_code == 1
+    assert ("damaged: topic /os_cloud_node/points: its index lists 12 messages, 11 could be read "
+            "(truncated or corrupt?)") in result.output
+    summary = json.loads(runner.invoke(app, ["inspect", str(out), "--json"]).stdout)
+    points = next(t for t in summary["topics"] if t["topic"] == "/os_cloud_node/points")
+    assert (points["messages"], points["readable"]) == (12, 11)
+
+
 def test_inspect_json_parses(tmp_path):
     out = write_bag(rendered(OS1, 3), tmp_path / "bag", storage="ros1", limit=2)
     done = subprocess.run(["lobench", "inspect", str(out), "--json"], capture_output=True, text=True, timeout=300)

@@ -18,7 +18,8 @@ def inspect(
 ) -> None:
     """Summarise a recording: topics, message counts, rates, point fields, per-point time range, rings.
 
-    Only the first messages of each topic are decoded, so it stays quick on long recordings.
+    Only the first messages of each topic are decoded, so it stays quick on long recordings. A bag's
+    every message is read once against its index: a damaged bag is named as such, with exit code 1.
     """
     from lo_core.sources import source_errors, summarise_source
 
@@ -28,11 +29,14 @@ def inspect(
         fail(str(e))
     if as_json:
         typer.echo(json.dumps(summary, default=str))
-        return
-    if summary.get("kind", "").endswith("bag"):
+    elif summary.get("kind", "").endswith("bag"):
         _print_bag(summary)
     else:
         _print_mapping(summary)
+    if summary.get("damaged"):
+        for problem in summary["damaged"]:
+            typer.echo(f"damaged: {problem}", err=True)
+        raise typer.Exit(1)
 
 
 def _print_bag(summary: dict) -> None:

@@ -739,7 +739,9 @@ def summarise_bag(paths, rate_messages: int = 100, clouds: int = 3) -> dict:
 
     Rates come from the record stamps of each topic's first ``rate_messages``
     messages; cloud details from its first ``clouds`` messages, so a summary
-    stays quick on long recordings.
+    stays quick on long recordings. Every message is read once (not decoded), to
+    check it against the index: ``damaged`` lists each topic with fewer readable
+    messages than its index lists, and where reading broke off.
     """
     paths = bag_paths(paths)
     label = _label(paths)
@@ -762,8 +764,31 @@ def summarise_bag(paths, rate_messages: int = 100, clouds: int = 3) -> dict:
             if info.msgtype == POINTCLOUD2 and info.msgcount:
                 entry["cloud"] = _summarise_cloud(reader, label, name, clouds, rate)
             topics.append(entry)
+        readable, broke_off = _readable_counts(reader, label)
+        out["damaged"] = [] if broke_off is None else [broke_off]
+        for entry in topics:
+            entry["readable"] = readable.get(entry["topic"], 0)
+            if entry["readable"] != entry["messages"]:
+                out["damaged"].append(f"topic {entry['topic']}: its index lists {entry['messages']} messages, "
+                                      f"{entry['readable']} could be read (truncated or corrupt?)")
         out["topics"] = topics
     return out
+
+
+def _readable_counts(reader, label: str) -> tuple[dict[str, int], str | None]:
+    """Messages per topic that can be read (raw, not decoded), and where reading broke off, if it did."""
+    counts: dict[str, int] = {}
+    messages = reader.messages()
+    k = 0
+    while True:
+        try:
+            connection, _, _ = next(messages)
+        except StopIteration:
+            return counts, None
+        except _reader_errors() as e:
+            return counts, f"{label}: reading stopped after {k} messages: {_reason(e)}"
+        counts[connection.topic] = counts.get(connection.topic, 0) + 1
+        k += 1
 
 
 def _storage_of(reader) -> str:
