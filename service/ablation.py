@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, f
 from lo_core import __version__ as ALGORITHM_VERSION
 from lo_core.catalogue import expand as expand_sequences
 from lo_core.catalogue import open_sequence
+from lo_core.datasets import DatasetFilesMissing
 from lo_core.metrics import metric_name, parse_metric
 from lo_core.presets import merged
 from lo_core.registry import (SCAN_TIMEOUT_S, UnknownPipelineError, get_pipeline, pipeline_names,
@@ -216,6 +217,8 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
     for name in names:
         try:
             identities.append(sequence_identity(name))
+        except DatasetFilesMissing as e:  # the spec's author may be a service's user: no server paths
+            raise SpecError("sequences", f"{name}: {e.without_paths()}") from None
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
     axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]

@@ -173,6 +173,21 @@ def test_no_client_path_reaches_the_filesystem(api, tmp_path, monkeypatch):
     assert not leaked, leaked
 
 
+def test_a_public_sequence_missing_its_files_is_named_without_the_servers_folders(api, tmp_path, monkeypatch):
+    """The 422 echoed the data folders the server looked in."""
+    data = tmp_path / "server-data-root"
+    data.mkdir()
+    monkeypatch.setenv("LOBENCH_DATA", str(data))
+    answer = api["client"].post("/api/v1/experiments", json={**SPEC, "sequences": ["newer_college_2021/quad_medium"]},
+                                headers=api["auth"])
+    assert answer.status_code == 422, answer.text
+    body = answer.json()
+    assert body["field"] == "sequences"
+    assert body["message"].startswith("newer_college_2021/quad_medium: sequence newer_college_2021/quad_medium is "
+                                      "missing ") and "on this server" in body["message"]
+    assert str(tmp_path) not in answer.text and "server-data-root" not in answer.text and "/root" not in answer.text
+
+
 # --------------------------------------------------------------------------- CORS
 
 

@@ -118,12 +118,9 @@ def lookup(name: str) -> tuple[DatasetDefinition, str]:
     return definition, sequence
 
 
-def _obtain_hint(definition: DatasetDefinition, sequence: str, location: Location) -> str:
-    return (
-        definition.how_to_obtain.replace("<sequence>", sequence)
-        + f" Put the files in {location.looked_at[0]} (${DATA_ENV}, default {DEFAULT_DATA_ROOT}),"
-        f" or set ${EVALIO_ENV} to an evalio data directory that holds them."
-    )
+def _where_to_put(location: Location) -> str:
+    return (f"Put the files in {location.looked_at[0]} (${DATA_ENV}, default {DEFAULT_DATA_ROOT}),"
+            f" or set ${EVALIO_ENV} to an evalio data directory that holds them.")
 
 
 def availability(name: str) -> dict[str, Any]:
@@ -184,7 +181,7 @@ def _present_location(name: str) -> tuple[DatasetDefinition, str, Location]:
     location = locate(definition, sequence)
     if not location.present:
         raise DatasetFilesMissing(name, location.folder, location.missing, location.looked_at,
-                                  _obtain_hint(definition, sequence, location))
+                                  definition.how_to_obtain.replace("<sequence>", sequence), _where_to_put(location))
     return definition, sequence, location
 
 

@@ -43,16 +43,23 @@ STAMP_CONVENTIONS = ("start", "end")
 class DatasetFilesMissing(FileNotFoundError):
     """A public-dataset sequence whose files are not on this machine."""
 
-    def __init__(self, name: str, folder: Path, missing: list[str], looked_at: list[Path], how_to_obtain: str):
+    def __init__(self, name: str, folder: Path, missing: list[str], looked_at: list[Path], how_to_obtain: str,
+                 where_to_put: str = ""):
         self.name = name
         self.folder = folder
         self.missing = missing
         self.looked_at = looked_at
         elsewhere = [str(p) for p in looked_at if p != folder]
         also = f" (also looked in {', '.join(elsewhere)})" if elsewhere else ""
+        self.how_to_obtain = how_to_obtain
         super().__init__(
-            f"{folder}: sequence {name} is missing {', '.join(missing)}{also}. {how_to_obtain}"
+            f"{folder}: sequence {name} is missing {', '.join(missing)}{also}. {how_to_obtain} {where_to_put}".rstrip()
         )
+
+    def without_paths(self) -> str:
+        """The message for someone who may not see this machine's folders (a service's users)."""
+        return (f"sequence {self.name} is missing {', '.join(Path(m).name for m in self.missing)} on this server "
+                f"(lobench datasets list there shows where it looks). {self.how_to_obtain}")
 
 
 class DatasetFormatError(ValueError):
