@@ -439,6 +439,11 @@ def test_bad_bin_and_ply_name_the_file(folders, tmp_path):
     broken.write_bytes(ply.read_bytes()[:-50])
     with pytest.raises(ScanFolderError, match=r"broken.ply: not a readable PLY file"):
         read_cloud(broken)
+    for suffix in (".bin", ".pcd", ".ply"):  # an empty file was "no valid points to infer the sensor from"
+        empty = tmp_path / f"empty{suffix}"
+        empty.write_bytes(b"")
+        with pytest.raises(ScanFolderError, match=rf"empty\{suffix}: the file is empty \(0 bytes\)"):
+            read_cloud(empty)
 
 
 def test_cli_odometry_on_a_bad_folder_exits_non_zero(folders, tmp_path):

@@ -186,6 +186,8 @@ def read_cloud(path: Path | str) -> RawCloud:
     if reader is None:
         raise ScanFolderError(f"{path}: not a scan file (expected one of {', '.join(SCAN_SUFFIXES)})")
     try:
+        if path.stat().st_size == 0:  # an interrupted copy or recording, most often
+            raise ScanFolderError(f"{path}: the file is empty (0 bytes)")
         cloud = reader(path)
     except ScanFolderError:
         raise
