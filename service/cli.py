@@ -52,7 +52,8 @@ def run(
     except SpecError as e:
         fail(f"{spec_file}: {e}")
     console = Console()
-    console.print(f"experiment {result.experiment_id}: {result.runs} runs "
+    again = ", the same spec as before" if result.repeat else ""
+    console.print(f"experiment {result.experiment_id}{again}: {result.runs} runs "
                   f"({result.already_known} already known) -> {json.dumps(result.states)}")
     from service.analysis import ablation, leaderboard
     from service.core.db import session_factory
@@ -172,7 +173,8 @@ def submit(
         body = response.json() if response.headers.get("content-type", "").startswith("application/json") else {}
         fail(f"{url} refused the spec ({response.status_code}): {body.get('field') or ''} {body.get('message', response.text)}")
     created = response.json()
-    typer.echo(f"experiment {created['id']}: {created['runs']} runs ({created['already_known']} already known)")
+    again = ", the same spec as before" if created.get("repeat") else ""
+    typer.echo(f"experiment {created['id']}{again}: {created['runs']} runs ({created['already_known']} already known)")
     if not wait:
         return
     from rich.progress import Progress

@@ -7,6 +7,7 @@ a run is claimed once, and completed once.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass
@@ -40,6 +41,8 @@ class Submission:
     #: finished runs stored without a window this spec asks for: their metrics are added from the
     #: stored trajectories (``service.jobs.add_missing_metrics``)
     missing_metrics: list[int]
+    #: the spec was submitted before: ``experiment`` is that earlier, live experiment
+    repeat: bool = False
 
 
 def _insert(session: Session, model):
@@ -57,18 +60,36 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
 
 
 def record_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
-    """:func:`submit_experiment`'s work in the session's transaction, for the caller to commit."""
+    """:func:`submit_experiment`'s work in the session's transaction, for the caller to commit.
+
+    A spec equal to a live experiment's is that experiment again (its failed or cancelled runs queued
+    again, as for any submission), not a second experiment with the same runs."""
     _hold_cancels_off(session)
-    experiment = Experiment(name=spec.name, spec=spec.model_dump(mode="json"))
-    session.add(experiment)
-    session.flush()
+    stored = spec.model_dump(mode="json")
+    digest = spec_digest(stored)
     keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
     unique = dict(keyed)
+    earlier = session.scalar(select(Experiment).where(Experiment.spec_digest == digest, Experiment.cancelled.is_(False))
+                             .order_by(Experiment.id).limit(1))
+    if earlier is not None and set(session.scalars(
+            select(Run.key).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+            .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys():
+        earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
+    experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
+    if earlier is None:
+        session.add(experiment)
+        session.flush()
     store = _store_by_copy if _is_postgresql(session) else _store_by_executemany
     ids, known, to_enqueue = store(session, unique)
-    _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
+    if earlier is None:
+        _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
-    return Submission(experiment, len(unique), known, to_enqueue, missing)
+    return Submission(experiment, len(unique), known, to_enqueue, missing, repeat=earlier is not None)
+
+
+def spec_digest(stored_spec: dict) -> str:
+    """sha256 of a spec as stored (its canonical JSON): equal specs, equal digests."""
+    return hashlib.sha256(json.dumps(stored_spec, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 _RUN_COLUMNS = ("key", "pipeline", "params", "config_key", "sequence", "dataset", "sequence_digest", "scans")

@@ -32,6 +32,8 @@ class LocalResult:
     runs: int
     already_known: int
     states: dict[str, int]
+    #: the same spec was run before into this database: ``experiment_id`` is that experiment
+    repeat: bool = False
 
 
 def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_progress: bool = True,
@@ -52,7 +54,7 @@ def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_p
         add_missing_metrics(run_id, sessions)
     with sessions() as session:
         states = crud.progress_counts(session, experiment_id)
-    return LocalResult(experiment_id, submission.runs, submission.already_known, states)
+    return LocalResult(experiment_id, submission.runs, submission.already_known, states, submission.repeat)
 
 
 @contextmanager

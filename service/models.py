@@ -49,6 +49,8 @@ class Experiment(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
     spec: Mapped[dict] = mapped_column(JSON)
+    #: sha256 of the stored spec (service.crud.spec_digest): submitting it again finds this experiment
+    spec_digest: Mapped[str | None] = mapped_column(String(64), index=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     cancelled: Mapped[bool] = mapped_column(default=False)
 

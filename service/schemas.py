@@ -16,6 +16,8 @@ class SubmissionOut(BaseModel):
     id: int
     runs: int
     already_known: int
+    #: the same spec was submitted before: ``id`` is that experiment (its failed runs queued again)
+    repeat: bool = False
 
 
 class Progress(BaseModel):

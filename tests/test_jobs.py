@@ -18,7 +18,7 @@ from service.ablation import expand, parse_spec
 from service.core.config import Settings
 from service.core.db import session_factory, upgrade
 from service.jobs import execute_run, unpack_arrays
-from service.models import Experiment, LeaderboardCell, Metric, Run, RunArtifacts, RunState
+from service.models import Experiment, ExperimentRun, LeaderboardCell, Metric, Run, RunArtifacts, RunState
 
 SEQ = "synthetic_short/forest_trail_atv_vlp16"
 SPEC = {"name": "jobs", "sequences": [SEQ], "scans": 6, "metrics": ["ate_trans_m"],
@@ -216,9 +216,19 @@ def test_resubmission_shares_runs_and_requeues_failures(db):
     again = submit(db)
     assert (again.runs, again.already_known) == (2, 2)
     assert [rid for rid, _ in again.to_enqueue] == [first.to_enqueue[0][0]]  # only the failed one goes back
+    # the same spec is the same experiment, said so, not a second one listing the same runs
+    assert again.repeat and again.experiment.id == first.experiment.id and not first.repeat
     with sessions() as s:
         assert s.scalar(select(func.count()).select_from(Run)) == 2
         assert s.get(Run, first.to_enqueue[0][0]).state == RunState.queued
+        assert s.scalar(select(func.count()).select_from(Experiment)) == 1
+        assert s.scalar(select(func.count()).select_from(ExperimentRun)) == 2
+    renamed = submit(db, {**SPEC, "name": "renamed"})
+    assert not renamed.repeat and renamed.experiment.id != first.experiment.id
+    with sessions() as s:
+        crud.cancel_experiment(s, s.get(Experiment, first.experiment.id))
+    after_cancel = submit(db)  # a cancelled experiment stays cancelled: the spec starts a new one
+    assert not after_cancel.repeat and after_cancel.experiment.id not in (first.experiment.id, renamed.experiment.id)
 
 
 def test_a_cancel_racing_a_submission_of_the_same_runs_waits_and_leaves_them_queued(postgres_url):

@@ -55,3 +55,26 @@ def test_leaderboard_cells_are_backfilled_from_existing_results(sqlite_url):
     with engine_for(sqlite_url).connect() as c:
         assert c.execute(text("SELECT metric, config_key, dataset, total, count FROM leaderboard_cells")).all() == [
             ("m", "c", "d", 4.0, 2)]
+
+
+def test_experiments_stored_before_the_digest_get_it_and_are_found_again(sqlite_url):
+    """Migration 0004: an experiment from before is found by the same spec submitted now."""
+    import json
+
+    from sqlalchemy import text
+
+    from service import crud
+    from service.ablation import expand, parse_spec
+    from service.core.db import session_factory
+
+    spec = parse_spec({"name": "old", "sequences": ["synthetic_short/forest_trail_atv_vlp16"], "scans": 4})
+    stored = spec.model_dump(mode="json")
+    upgrade(sqlite_url, "0003")
+    with engine_for(sqlite_url).begin() as c:
+        c.execute(text("INSERT INTO experiments (id, name, spec, created_at, cancelled) VALUES (7, 'old', :spec, "
+                       "'2026-01-01', 0)"), {"spec": json.dumps(stored)})
+    upgrade(sqlite_url)
+    with engine_for(sqlite_url).connect() as c:
+        assert c.execute(text("SELECT spec_digest FROM experiments WHERE id = 7")).scalar_one() == crud.spec_digest(stored)
+    with session_factory(sqlite_url)() as s:  # it has no runs yet, so the same spec now names other runs
+        assert crud.submit_experiment(s, spec, expand(spec, 10)).experiment.id != 7

@@ -73,7 +73,8 @@ def submit(request: Request, session: SessionDep, settings: SettingsDep, _token:
     # a 10,000-run spec answers at once; the reconciler resends anything this misses
     background.add_task(queue.enqueue, submission.to_enqueue)
     background.add_task(queue.enqueue_metrics, submission.missing_metrics)
-    return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known)
+    return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known,
+                         repeat=submission.repeat)
 
 
 @router.get("", response_model=ExperimentPage, dependencies=[ReadAccess])
