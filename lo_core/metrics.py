@@ -304,6 +304,17 @@ def percent_change(a: float, b: float) -> float:
     return 100.0 * (a - b) / b
 
 
+def matched_pairs(estimate: Trajectory, ground_truth: Trajectory, tolerance_s: float):
+    """The stamp matches, and the estimate and ground truth cut to the matched poses, pair by pair."""
+    matches = match_by_stamp(estimate, ground_truth, tolerance_s)
+    if len(matches) == 0:
+        raise ValueError(f"no estimate pose lies within {tolerance_s} s of a ground-truth pose")
+    return (matches,
+            Trajectory(estimate.stamps_ns[matches.estimate_index], estimate.poses[matches.estimate_index]),
+            Trajectory(ground_truth.stamps_ns[matches.ground_truth_index],
+                       ground_truth.poses[matches.ground_truth_index]))
+
+
 def evaluate(
     estimate: Trajectory,
     ground_truth: Trajectory,
@@ -320,18 +331,7 @@ def evaluate(
         window = parse_window(window)
     if summary not in SUMMARIES:
         raise ValueError(f"summary must be one of {SUMMARIES}, got {summary!r}")
-    matches = match_by_stamp(estimate, ground_truth, tolerance_s)
-    if len(matches) == 0:
-        raise ValueError(
-            f"no estimate pose lies within {tolerance_s} s of a ground-truth pose"
-        )
-    matched_estimate = Trajectory(
-        estimate.stamps_ns[matches.estimate_index], estimate.poses[matches.estimate_index]
-    )
-    matched_ground_truth = Trajectory(
-        ground_truth.stamps_ns[matches.ground_truth_index],
-        ground_truth.poses[matches.ground_truth_index],
-    )
+    matches, matched_estimate, matched_ground_truth = matched_pairs(estimate, ground_truth, tolerance_s)
     ate_trans, ate_rot = ate(matched_estimate, matched_ground_truth, align).summary(summary)
     rte_errors = rte(matched_estimate, matched_ground_truth, window)
     rte_trans, rte_rot = rte_errors.summary(summary)
@@ -382,11 +382,7 @@ def evaluate_metrics(
     tolerance_s: float = 0.05,
 ) -> dict[str, float]:
     """ATE and RTE at every window, named as :func:`parse_metric` reads them (RMSE; NaN when too short)."""
-    matches = match_by_stamp(estimate, ground_truth, tolerance_s)
-    if len(matches) == 0:
-        raise ValueError(f"no estimate pose lies within {tolerance_s} s of a ground-truth pose")
-    est = Trajectory(estimate.stamps_ns[matches.estimate_index], estimate.poses[matches.estimate_index])
-    ref = Trajectory(ground_truth.stamps_ns[matches.ground_truth_index], ground_truth.poses[matches.ground_truth_index])
+    _, est, ref = matched_pairs(estimate, ground_truth, tolerance_s)
     out = dict(zip(ATE_METRICS, ate(est, ref).summary("rmse")))
     for text in windows:
         window = parse_window(text)

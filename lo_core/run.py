@@ -101,9 +101,11 @@ def run_and_write(
     out: Path | None = None,
     progress: Callable[[int, int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
-) -> tuple[OdometryRun, dict]:
-    """Run the pipeline, write the trajectory file (if ``out``), and return the run and its metrics
-    (None for a sequence without ground truth)."""
+    summary: bool = True,
+) -> tuple[OdometryRun, dict | None]:
+    """Run the pipeline, write the trajectory file (if ``out``), and return the run and, with ``summary``,
+    its ATE and RTE over 10 s (:func:`~lo_core.metrics.evaluate`; None without ground truth). The service
+    stores its own set of windows and asks for no summary."""
     check_oracles(spec, sequence)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)  # fail before hours of work, not after
@@ -115,5 +117,6 @@ def run_and_write(
         pipeline.close()
     if out is not None:
         write_trajectory(run.trajectory, Path(out), format="evalio")
-    metrics = evaluate(run.trajectory, sequence.ground_truth(), window="10s") if sequence.has_ground_truth else None
-    return run, metrics
+    if not summary or not sequence.has_ground_truth:
+        return run, None
+    return run, evaluate(run.trajectory, sequence.ground_truth(), window="10s")

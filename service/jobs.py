@@ -68,7 +68,7 @@ def execute_run(
                 raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
             spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
                                                                     scan_timeout_s=settings.scan_timeout_s)
-            odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped)
+            odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped, summary=False)
             result = None if beat.stop else result_record(odometry, sequence, windows)
     except OperationalError:
         raise
