@@ -165,56 +165,16 @@ def symmetric_eigen_3x3(a):
     """
     m = a.copy()
     v = np.empty((3, 3))
-    _jacobi_3x3(m, v)
+    _jacobi_symmetric_3x3(m, v)
     values = np.array([m[0, 0], m[1, 1], m[2, 2]])
     order = np.argsort(values)
     return values[order], v[:, order]
 
 
-@njit(cache=True)
-def _jacobi_3x3(m, v):
-    """In place: diagonalise the symmetric ``m`` by Jacobi rotations and store
-    the rotations' product (the eigenvectors, columns in the order of
-    ``m``'s diagonal) in ``v``. Allocation-free, for per-point kernels."""
-    for r in range(3):
-        for c in range(3):
-            v[r, c] = 1.0 if r == c else 0.0
-    for _ in range(32):
-        off = m[0, 1] ** 2 + m[0, 2] ** 2 + m[1, 2] ** 2
-        diag = m[0, 0] ** 2 + m[1, 1] ** 2 + m[2, 2] ** 2
-        if off <= 1e-36 * diag or off == 0.0:
-            break
-        for p, q in ((0, 1), (0, 2), (1, 2)):
-            apq = m[p, q]
-            if apq == 0.0:
-                continue
-            theta = (m[q, q] - m[p, p]) / (2.0 * apq)
-            if abs(theta) > 1e150:
-                t = 0.5 / theta
-            else:
-                t = np.sign(theta) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                if theta == 0.0:
-                    t = 1.0
-            c = 1.0 / np.sqrt(t * t + 1.0)
-            s = t * c
-            m[p, p] -= t * apq
-            m[q, q] += t * apq
-            m[p, q] = 0.0
-            m[q, p] = 0.0
-            r = 3 - p - q
-            mrp, mrq = m[r, p], m[r, q]
-            m[r, p] = m[p, r] = c * mrp - s * mrq
-            m[r, q] = m[q, r] = s * mrp + c * mrq
-            for k in range(3):
-                vkp, vkq = v[k, p], v[k, q]
-                v[k, p] = c * vkp - s * vkq
-                v[k, q] = s * vkp + c * vkq
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _jacobi_rotation(app, aqq, apq, arp, arq):
-    """One rotation of :func:`_jacobi_3x3` zeroing ``m[p, q]`` (``r`` is the
-    third index): the new ``m[p,p], m[q,q], m[r,p], m[r,q]`` and (c, s)."""
+    """The rotation zeroing ``m[p, q]`` (``r`` is the third index): the new
+    ``m[p,p], m[q,q], m[r,p], m[r,q]`` and (c, s)."""
     theta = (aqq - app) / (2.0 * apq)
     if abs(theta) > 1e150:
         t = 0.5 / theta
@@ -227,38 +187,52 @@ def _jacobi_rotation(app, aqq, apq, arp, arq):
     return app - t * apq, aqq + t * apq, c * arp - s * arq, s * arp + c * arq, c, s
 
 
+@njit(cache=True, inline="always")
+def _jacobi_converged(a00, a01, a02, a11, a12, a22):
+    off = a01**2 + a02**2 + a12**2
+    diag = a00**2 + a11**2 + a22**2
+    return off <= 1e-36 * diag or off == 0.0
+
+
+@njit(cache=True, inline="always")
+def _jacobi_sweep(a00, a01, a02, a11, a12, a22, v00, v01, v02, v10, v11, v12, v20, v21, v22):
+    """One cyclic sweep, pairs (0, 1), (0, 2), (1, 2), on the upper triangle ``a`` and the rotations'
+    product ``v`` (row-major), all held as scalars (registers): returns the 15 updated values."""
+    if a01 != 0.0:  # (p, q, r) = (0, 1, 2)
+        a00, a11, a02, a12, c, s = _jacobi_rotation(a00, a11, a01, a02, a12)
+        a01 = 0.0
+        v00, v01 = c * v00 - s * v01, s * v00 + c * v01
+        v10, v11 = c * v10 - s * v11, s * v10 + c * v11
+        v20, v21 = c * v20 - s * v21, s * v20 + c * v21
+    if a02 != 0.0:  # (0, 2, 1)
+        a00, a22, a01, a12, c, s = _jacobi_rotation(a00, a22, a02, a01, a12)
+        a02 = 0.0
+        v00, v02 = c * v00 - s * v02, s * v00 + c * v02
+        v10, v12 = c * v10 - s * v12, s * v10 + c * v12
+        v20, v22 = c * v20 - s * v22, s * v20 + c * v22
+    if a12 != 0.0:  # (1, 2, 0)
+        a11, a22, a01, a02, c, s = _jacobi_rotation(a11, a22, a12, a01, a02)
+        a12 = 0.0
+        v01, v02 = c * v01 - s * v02, s * v01 + c * v02
+        v11, v12 = c * v11 - s * v12, s * v11 + c * v12
+        v21, v22 = c * v21 - s * v22, s * v21 + c * v22
+    return a00, a01, a02, a11, a12, a22, v00, v01, v02, v10, v11, v12, v20, v21, v22
+
+
 @njit(cache=True)
 def _jacobi_symmetric_3x3(m, v):
-    """:func:`_jacobi_3x3` for a symmetric ``m``, operation for operation (so
-    bit for bit) but on scalars held in registers, about twice as fast; reads
-    the upper triangle only."""
+    """In place: diagonalise the symmetric ``m`` (its upper triangle is read) by Jacobi sweeps, and store
+    the rotations' product (the eigenvectors, columns in the order of ``m``'s diagonal) in ``v``.
+    Allocation-free, for per-point kernels."""
     a00, a01, a02, a11, a12, a22 = m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]
     v00, v01, v02 = 1.0, 0.0, 0.0
     v10, v11, v12 = 0.0, 1.0, 0.0
     v20, v21, v22 = 0.0, 0.0, 1.0
     for _ in range(32):
-        off = a01**2 + a02**2 + a12**2
-        diag = a00**2 + a11**2 + a22**2
-        if off <= 1e-36 * diag or off == 0.0:
+        if _jacobi_converged(a00, a01, a02, a11, a12, a22):
             break
-        if a01 != 0.0:  # (p, q, r) = (0, 1, 2)
-            a00, a11, a02, a12, c, s = _jacobi_rotation(a00, a11, a01, a02, a12)
-            a01 = 0.0
-            v00, v01 = c * v00 - s * v01, s * v00 + c * v01
-            v10, v11 = c * v10 - s * v11, s * v10 + c * v11
-            v20, v21 = c * v20 - s * v21, s * v20 + c * v21
-        if a02 != 0.0:  # (0, 2, 1)
-            a00, a22, a01, a12, c, s = _jacobi_rotation(a00, a22, a02, a01, a12)
-            a02 = 0.0
-            v00, v02 = c * v00 - s * v02, s * v00 + c * v02
-            v10, v12 = c * v10 - s * v12, s * v10 + c * v12
-            v20, v22 = c * v20 - s * v22, s * v20 + c * v22
-        if a12 != 0.0:  # (1, 2, 0)
-            a11, a22, a01, a02, c, s = _jacobi_rotation(a11, a22, a12, a01, a02)
-            a12 = 0.0
-            v01, v02 = c * v01 - s * v02, s * v01 + c * v02
-            v11, v12 = c * v11 - s * v12, s * v11 + c * v12
-            v21, v22 = c * v21 - s * v22, s * v21 + c * v22
+        a00, a01, a02, a11, a12, a22, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _jacobi_sweep(
+            a00, a01, a02, a11, a12, a22, v00, v01, v02, v10, v11, v12, v20, v21, v22)
     m[0, 0], m[1, 1], m[2, 2] = a00, a11, a22
     m[0, 1] = m[1, 0] = a01
     m[0, 2] = m[2, 0] = a02
@@ -287,31 +261,11 @@ def _jacobi_symmetric_batch(upper, vectors, count):
             b = active[t]
             a00, a01, a02 = upper[b, 0], upper[b, 1], upper[b, 2]
             a11, a12, a22 = upper[b, 3], upper[b, 4], upper[b, 5]
-            off = a01**2 + a02**2 + a12**2
-            diag = a00**2 + a11**2 + a22**2
-            if off <= 1e-36 * diag or off == 0.0:
+            if _jacobi_converged(a00, a01, a02, a11, a12, a22):
                 continue
-            v00, v01, v02 = vectors[b, 0], vectors[b, 1], vectors[b, 2]
-            v10, v11, v12 = vectors[b, 3], vectors[b, 4], vectors[b, 5]
-            v20, v21, v22 = vectors[b, 6], vectors[b, 7], vectors[b, 8]
-            if a01 != 0.0:  # (p, q, r) = (0, 1, 2)
-                a00, a11, a02, a12, c, s = _jacobi_rotation(a00, a11, a01, a02, a12)
-                a01 = 0.0
-                v00, v01 = c * v00 - s * v01, s * v00 + c * v01
-                v10, v11 = c * v10 - s * v11, s * v10 + c * v11
-                v20, v21 = c * v20 - s * v21, s * v20 + c * v21
-            if a02 != 0.0:  # (0, 2, 1)
-                a00, a22, a01, a12, c, s = _jacobi_rotation(a00, a22, a02, a01, a12)
-                a02 = 0.0
-                v00, v02 = c * v00 - s * v02, s * v00 + c * v02
-                v10, v12 = c * v10 - s * v12, s * v10 + c * v12
-                v20, v22 = c * v20 - s * v22, s * v20 + c * v22
-            if a12 != 0.0:  # (1, 2, 0)
-                a11, a22, a01, a02, c, s = _jacobi_rotation(a11, a22, a12, a01, a02)
-                a12 = 0.0
-                v01, v02 = c * v01 - s * v02, s * v01 + c * v02
-                v11, v12 = c * v11 - s * v12, s * v11 + c * v12
-                v21, v22 = c * v21 - s * v22, s * v21 + c * v22
+            a00, a01, a02, a11, a12, a22, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _jacobi_sweep(
+                a00, a01, a02, a11, a12, a22, vectors[b, 0], vectors[b, 1], vectors[b, 2],
+                vectors[b, 3], vectors[b, 4], vectors[b, 5], vectors[b, 6], vectors[b, 7], vectors[b, 8])
             upper[b, 0], upper[b, 1], upper[b, 2] = a00, a01, a02
             upper[b, 3], upper[b, 4], upper[b, 5] = a11, a12, a22
             vectors[b, 0], vectors[b, 1], vectors[b, 2] = v00, v01, v02

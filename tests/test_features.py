@@ -269,8 +269,9 @@ def test_closed_form_3x3_eigen_matches_lapack():
                 assert abs(got_vectors[:, k] @ vectors[:, k]) > 1 - 1e-9
 
 
-def test_jacobi_variants_are_bit_identical():
-    """The scalar and batched sweeps the fits use repeat the array version's arithmetic exactly."""
+def test_batched_jacobi_is_the_single_one_bit_for_bit_and_both_are_eigh():
+    """The plane fits diagonalise in batches; one matrix at a time must give the same bits, and both
+    agree with LAPACK's eigh (the slow, obvious version)."""
     rng = np.random.default_rng(15)
     mats = []
     for trial in range(400):
@@ -287,14 +288,13 @@ def test_jacobi_variants_are_bit_identical():
     vectors = np.empty((len(mats), 9))
     F._jacobi_symmetric_batch(upper, vectors, len(mats))
     for a, u, v in zip(mats, upper, vectors):
-        m1, v1 = a.copy(), np.empty((3, 3))
-        F._jacobi_3x3(m1, v1)
-        m2, v2 = a.copy(), np.empty((3, 3))
-        F._jacobi_symmetric_3x3(m2, v2)
-        np.testing.assert_array_equal(m2, m1)
-        np.testing.assert_array_equal(v2, v1)
-        np.testing.assert_array_equal(u, m1[np.triu_indices(3)])
-        np.testing.assert_array_equal(v.reshape(3, 3), v1)
+        m, single = a.copy(), np.empty((3, 3))
+        F._jacobi_symmetric_3x3(m, single)
+        np.testing.assert_array_equal(u, m[np.triu_indices(3)])
+        np.testing.assert_array_equal(v.reshape(3, 3), single)
+        scale = max(np.abs(a).max(), 1e-300)
+        np.testing.assert_allclose(np.sort(np.diag(m)), np.linalg.eigvalsh(a), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(single @ np.diag(np.diag(m)) @ single.T, a, rtol=0, atol=1e-12 * scale)
 
 
 @pytest.mark.parametrize("gap", [1, 2, F.NO_GAP_LIMIT])
