@@ -9,12 +9,12 @@ worst two compute the same file once each.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from lo_core.atomic import replaced_file
 
 #: what reading a damaged npz raises: an empty file (EOFError), a cut zip (BadZipFile), bytes that are
 #: no npz (ValueError, OSError), a field missing (KeyError)
@@ -33,13 +33,5 @@ def read_arrays(path: Path, names: tuple[str, ...] | None = None) -> dict[str, n
 def write_arrays(path: Path, **arrays: np.ndarray) -> None:
     """``arrays`` as the npz ``path``, durably and atomically (see the module's docstring)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with replaced_file(path, durable=True) as f:
+        np.savez(f, **arrays)

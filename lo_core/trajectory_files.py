@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import os
-import secrets
 from collections.abc import Callable, Iterable
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
@@ -30,6 +29,7 @@ import numpy as np
 import yaml
 
 import lo_core
+from lo_core.atomic import replaced_file
 from lo_core.se3 import poses_from_tq, poses_to_tq
 from lo_core.types import NS_PER_S, Trajectory
 
@@ -446,15 +446,6 @@ def format_stamp(stamp_ns: int) -> str:
 
 def write_lines_atomically(path: PathLike, head: list[str], lines: Iterable[str]) -> None:
     """Write to a temporary file beside ``path``, then rename it into place."""
-    target = Path(path)
-    temporary = target.with_name(f".{target.name}.{secrets.token_hex(6)}.tmp")
-    # os.open rather than mkstemp: mode 0o666 lets the umask decide, as for open().
-    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(descriptor, "w") as file:
-            file.writelines(head)
-            file.writelines(lines)
-        os.replace(temporary, target)
-    except BaseException:
-        os.unlink(temporary)
-        raise
+    with replaced_file(path, binary=False) as file:
+        file.writelines(head)
+        file.writelines(lines)

@@ -445,7 +445,7 @@ def check_out(out: Path, replace: bool) -> None:
 
 def write_report(data: ReportData, out: Path, replace: bool = False) -> list[Path]:
     """All report files in ``out``, atomically; returns their paths."""
-    from lo_core.sources.atomic import staged_directory
+    from lo_core.atomic import staged_directory
 
     out = Path(out)
     check_out(out, replace)

@@ -154,7 +154,7 @@ def write_figures(reports: dict[str, Any], directory: Path) -> dict[str, str]:
     """The paper-style figure of each experiment as ``directory/<stem>.png`` (all at once, replacing what
     was there): percent change per sequence, or RTE against window length for the window experiment.
     Returns each figure's path relative to the findings file, by experiment."""
-    from lo_core.sources.atomic import staged_directory
+    from lo_core.atomic import staged_directory
     from service.report import ReportError, ablation_figure, save_png, window_figure
 
     figures = {}

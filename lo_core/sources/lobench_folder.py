@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from lo_core.sequence import Sequence
-from lo_core.sources.atomic import staged_directory
+from lo_core.atomic import staged_directory
 from lo_core.trajectory_files import read_trajectory, write_trajectory
 from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory
 

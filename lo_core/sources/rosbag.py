@@ -39,7 +39,7 @@ import numpy as np
 
 from lo_core.se3 import pose_from_tq, quat_from_rotation
 from lo_core.sequence import Sequence
-from lo_core.sources.atomic import staged_directory
+from lo_core.atomic import staged_directory
 from lo_core.sources.scan_layout import (
     INTENSITY_FIELDS,
     RING_FIELDS,

@@ -1,13 +1,38 @@
-"""Writing a directory so that a failure leaves nothing behind."""
+"""Writing files and directories so that a failure leaves nothing half-written behind: everything
+is written beside its target under a temporary name, then renamed into place in one step."""
 
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import IO
+
+
+@contextmanager
+def replaced_file(path: Path | str, binary: bool = True, durable: bool = False) -> Iterator[IO]:
+    """Yield a file beside ``path`` to write; on success it replaces ``path``, on failure it is removed.
+
+    ``durable`` flushes it to disk (fsync) before the rename, so a crash right after leaves the old
+    file or the whole new one, never an empty name (what a cache needs)."""
+    target = Path(path)
+    temporary = target.with_name(f".{target.name}.{secrets.token_hex(6)}.tmp")
+    # os.open rather than mkstemp: mode 0o666 lets the umask decide, as for open()
+    descriptor = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(descriptor, "wb" if binary else "w") as file:
+            yield file
+            if durable:
+                file.flush()
+                os.fsync(file.fileno())
+        os.replace(temporary, target)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 @contextmanager
