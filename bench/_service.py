@@ -143,7 +143,7 @@ def queue_length(broker_url: str) -> int:
     """Messages waiting in the lobench queue of that Redis db."""
     import redis
 
-    from worker.celery_app import QUEUE
+    from service.core.task_names import QUEUE
 
     client = redis.Redis.from_url(broker_url)
     try:

@@ -130,7 +130,7 @@ def worker(
     The scheduler is one `lobench worker --beat --queues lobench.control`: it schedules the
     reconciler and runs it, never waiting behind queued runs.
     """
-    from worker.celery_app import celery_app
+    from service.core.celery_app import celery_app
 
     argv = ["worker", f"--concurrency={concurrency}", f"--loglevel={loglevel}", "-Q", queues, "--without-gossip",
             "--without-mingle", "--schedule", str(_beat_schedule_file())]

@@ -9,9 +9,8 @@ from __future__ import annotations
 import json
 import re
 
-RUN_TASK = "lobench.run"
-#: adds the metrics a later spec asks of a finished run (cheap: it reads the stored trajectory)
-METRICS_TASK = "lobench.metrics"
+from service.core.task_names import METRICS_TASK, QUEUE, RUN_TASK
+
 TASK_ID = re.compile(r"^run-(\d+)-(\d+)$")
 
 
@@ -23,7 +22,7 @@ def enqueue(runs: list[tuple[int, int]]) -> None:
     """Send one task per (run id, enqueue number), over one broker connection."""
     if not runs:
         return
-    from worker.celery_app import celery_app
+    from service.core.celery_app import celery_app
 
     with celery_app.producer_or_acquire() as producer:
         for run_id, enqueues in runs:
@@ -34,7 +33,7 @@ def enqueue_metrics(run_ids: list[int]) -> None:
     """Send one metrics task per finished run that lacks a window a spec asks for."""
     if not run_ids:
         return
-    from worker.celery_app import celery_app
+    from service.core.celery_app import celery_app
 
     with celery_app.producer_or_acquire() as producer:
         for run_id in run_ids:
@@ -43,7 +42,7 @@ def enqueue_metrics(run_ids: list[int]) -> None:
 
 def broker_run_ids() -> set[int]:
     """Run ids with a message waiting in, or reserved from, the Redis queue."""
-    from worker.celery_app import QUEUE, celery_app
+    from service.core.celery_app import celery_app
 
     with celery_app.connection_for_write() as connection:
         client = connection.default_channel.client
@@ -63,7 +62,7 @@ def broker_run_ids() -> set[int]:
 
 
 def broker_reachable() -> bool:
-    from worker.celery_app import celery_app
+    from service.core.celery_app import celery_app
 
     try:
         with celery_app.connection_for_write() as connection:

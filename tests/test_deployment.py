@@ -241,7 +241,7 @@ def test_exactly_one_scheduler_and_it_schedules_the_reconciler(compose):
     from celery.app.utils import find_app
     from celery.bin.base import CLIContext
 
-    from worker.celery_app import celery_app
+    from service.core.celery_app import celery_app
 
     services = compose["services"]
     schedulers = []
@@ -362,7 +362,7 @@ def test_build_context_holds_what_the_image_needs_and_no_secrets(tmp_path):
                 if line.strip() and not line.startswith("#")]
     context = set(exclude_paths(str(REPO), patterns))
     needed = {"pyproject.toml", "README.md", "scripts/install.sh", "scripts/python_env.sh", "alembic.ini",
-              "migrations/env.py", "lo_core/__init__.py", "service/cli.py", "worker/celery_app.py", "examples/quickstart.yaml"}
+              "migrations/env.py", "lo_core/__init__.py", "service/cli.py", "worker/tasks.py", "examples/quickstart.yaml"}
     needed |= {str(p.relative_to(REPO)) for p in (REPO / "migrations" / "versions").glob("*.py")}
     assert needed <= context, sorted(needed - context)
     assert not any(p == ".git" or p.startswith(".git/") for p in context)

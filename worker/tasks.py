@@ -6,12 +6,12 @@ from redis.exceptions import ConnectionError as RedisConnectionError
 from sqlalchemy.exc import OperationalError
 
 from lo_core.warmup import warm_up_once
+from service.core.celery_app import celery_app
 from service.core.config import get_settings
 from service.core.db import session_factory
 from service.jobs import add_missing_metrics, execute_run
-from service.queue import METRICS_TASK, RUN_TASK
+from service.core.task_names import METRICS_TASK, RECONCILE_TASK, RUN_TASK
 from service.reconcile import reconcile
-from worker.celery_app import celery_app
 
 #: only trouble reaching the database or broker is worth retrying; a run's own failure is stored
 TRANSIENT = (OperationalError, RedisConnectionError)
@@ -29,6 +29,6 @@ def metrics_task(run_id: int) -> str:
     return add_missing_metrics(run_id)
 
 
-@celery_app.task(name="lobench.reconcile", autoretry_for=TRANSIENT, max_retries=0)
+@celery_app.task(name=RECONCILE_TASK, autoretry_for=TRANSIENT, max_retries=0)
 def reconcile_task() -> dict:
     return reconcile(session_factory(), get_settings())

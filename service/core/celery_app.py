@@ -1,22 +1,17 @@
-"""The Celery application: Redis broker, results in SQL (no result backend)."""
+"""The Celery application: Redis broker, results in SQL (no result backend). Its tasks are in worker/."""
 
 from __future__ import annotations
 
 from celery import Celery
 
 from service.core.config import get_settings
-from service.queue import METRICS_TASK
-
-QUEUE = "lobench"
-#: the reconciler's own queue, served by the scheduler process: never stuck behind thousands of runs
-#: (nor are the cheap metrics tasks)
-CONTROL_QUEUE = "lobench.control"
+from service.core.task_names import CONTROL_QUEUE, METRICS_TASK, QUEUE, RECONCILE_TASK
 
 settings = get_settings()
 celery_app = Celery("lobench", broker=settings.broker_url, include=["worker.tasks"])
 celery_app.conf.update(
     task_default_queue=QUEUE,
-    task_routes={"lobench.reconcile": {"queue": CONTROL_QUEUE}, METRICS_TASK: {"queue": CONTROL_QUEUE}},
+    task_routes={RECONCILE_TASK: {"queue": CONTROL_QUEUE}, METRICS_TASK: {"queue": CONTROL_QUEUE}},
     # a task is acknowledged when it finishes, and given back if its worker dies: runs survive crashes
     task_acks_late=True,
     task_reject_on_worker_lost=True,
@@ -30,5 +25,5 @@ celery_app.conf.update(
     accept_content=["json"],
     broker_connection_retry_on_startup=True,
     worker_hijack_root_logger=False,
-    beat_schedule={"reconcile": {"task": "lobench.reconcile", "schedule": settings.reconcile_every_s}},
+    beat_schedule={"reconcile": {"task": RECONCILE_TASK, "schedule": settings.reconcile_every_s}},
 )

@@ -1,0 +1,12 @@
+"""The Celery task names and queues, defined once for the app, the tasks and the senders."""
+
+#: the runs' queue, served by the workers
+QUEUE = "lobench"
+#: the reconciler's own queue, served by the scheduler process: never stuck behind thousands of runs
+#: (nor are the cheap metrics tasks)
+CONTROL_QUEUE = "lobench.control"
+
+RUN_TASK = "lobench.run"
+#: adds the metrics a later spec asks of a finished run (cheap: it reads the stored trajectory)
+METRICS_TASK = "lobench.metrics"
+RECONCILE_TASK = "lobench.reconcile"
