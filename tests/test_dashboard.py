@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from datetime import timezone
 
 import numpy as np
 import pytest
@@ -288,6 +289,9 @@ def test_run_page_shows_trajectory_errors_windows_and_scans(stored, watched):
     scans = {t["name"]: t for t in chart_data(page, "scans")}
     assert {"iterations", "planar", "edge", "ms", "failed scan"} <= set(scans)
     assert len(scans["failed scan"]["x"]) == 1
+
+    started = run.started_at.astimezone(timezone.utc) if run.started_at.tzinfo else run.started_at
+    assert f"{started:%Y-%m-%d %H:%M} UTC" in page.locator("main").inner_text()  # times say their zone
 
     failed = runs[("constant_velocity", SEQS[2])]
     watched.open(f"/runs/{failed.id}")

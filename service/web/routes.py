@@ -14,7 +14,7 @@ bookmarks and history).
 from __future__ import annotations
 
 import math
-from datetime import datetime
+from datetime import datetime, timezone
 from functools import lru_cache
 from importlib.resources import files
 from pathlib import Path
@@ -95,7 +95,11 @@ def _percent(value) -> str:
 
 
 def _when(value: datetime | None) -> str:
-    return "–" if value is None else value.strftime("%Y-%m-%d %H:%M")
+    """In UTC, said so: the reader's zone is not the server's (SQLite hands back naive UTC times)."""
+    if value is None:
+        return "–"
+    utc = value.replace(tzinfo=timezone.utc) if value.tzinfo is None else value.astimezone(timezone.utc)
+    return utc.strftime("%Y-%m-%d %H:%M UTC")
 
 
 templates.filters.update(number=_number, percent=_percent, when=_when)
