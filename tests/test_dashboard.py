@@ -362,3 +362,22 @@ def test_the_api_page_renders_offline_from_its_own_assets(watched):
     assert "/api/v1/experiments" in [p.replace("\u200b", "") for p in paths]
     assert "/api/v1/pipelines" in [p.replace("\u200b", "") for p in paths]
     watched.assert_clean()
+
+
+def test_the_scan_figure_leaves_out_what_a_pipeline_does_not_report():
+    """kiss-icp's run pages showed a flat 0 iterations plot and an empty correspondences panel."""
+    from service.web.figures import scan_figure
+
+    n = 5
+    base = {"stamp_ns": np.arange(n) * 100_000_000, "ok": np.array([True, True, False, True, True]),
+            "ms": np.full(n, 20.0), "iterations": np.zeros(n, dtype=np.int32)}
+    kiss = scan_figure(base)
+    assert [t.name for t in kiss.data] == ["ms", "failed scan"]
+    assert kiss.layout.yaxis.title.text == "ms per scan" and "yaxis2" not in kiss.layout.to_plotly_json()
+    assert list(kiss.layout.yaxis.domain) == [0.0, 1.0]
+    lo_core = scan_figure({**base, "iterations": np.array([3, 4, 0, 5, 2]),
+                           "correspondences_planar": np.full(n, 500), "correspondences_edge": np.zeros(n)})
+    assert [t.name for t in lo_core.data] == ["ms", "iterations", "planar", "failed scan"]
+    assert [lo_core.layout[k].title.text for k in ("yaxis", "yaxis2", "yaxis3")] == [
+        "ms per scan", "correspondences", "iterations"]
+    assert lo_core.data[-1].yaxis == "y3" and lo_core.data[-1].y == (0,)  # the failure marked on iterations

@@ -295,30 +295,42 @@ def window_figure(metrics: dict[str, float | None], colour: str = PAPER_COLOURS[
 
 def scan_figure(columns: dict[str, np.ndarray]) -> go.Figure:
     """Per scan, stacked over one time axis: solver iterations (failed scans marked), correspondences of
-    each kind, processing time."""
+    each kind, processing time. A panel a pipeline reports nothing for is left out (kiss-icp and the
+    compiled pipelines report no iterations or correspondences): an empty panel or a flat 0 reads as
+    a measurement."""
     stamps = np.asarray(columns["stamp_ns"], dtype=np.int64)
     seconds = (stamps - stamps[0]) / NS_PER_S if len(stamps) else np.zeros(0)
     iterations = np.asarray(columns["iterations"])
-    traces = [go.Scatter(x=seconds.tolist(), y=iterations.tolist(), mode="lines", name="iterations",
-                         line={"color": PAPER_COLOURS[0], "shape": "hv"}, yaxis="y3")]
-    failed = ~np.asarray(columns["ok"], dtype=bool)
-    if failed.any():
-        traces.append(go.Scatter(x=seconds[failed].tolist(), y=iterations[failed].tolist(), mode="markers",
-                                 name="failed scan", marker={"color": PAPER_COLOURS[3], "symbol": "x", "size": 9},
-                                 yaxis="y3"))
-    kinds = sorted(k for k in columns if k.startswith("correspondences_"))
+    ms = np.asarray(columns["ms"])
+    kinds = sorted(k for k in columns if k.startswith("correspondences_") and np.asarray(columns[k]).any())
+    panels = ["ms"] + (["correspondences"] if kinds else []) + (["iterations"] if iterations.any() else [])
+    axis = {name: "y" if k == 0 else f"y{k + 1}" for k, name in enumerate(panels)}  # from the bottom up
+    traces = [go.Scatter(x=seconds.tolist(), y=ms.tolist(), mode="lines", name="ms", line={"color": PAPER_COLOURS[7]})]
+    if "iterations" in axis:
+        traces.append(go.Scatter(x=seconds.tolist(), y=iterations.tolist(), mode="lines", name="iterations",
+                                 line={"color": PAPER_COLOURS[0], "shape": "hv"}, yaxis=axis["iterations"]))
     for k, kind in enumerate(kinds):
         traces.append(go.Scatter(x=seconds.tolist(), y=np.asarray(columns[kind]).tolist(), mode="lines",
-                                 name=kind.removeprefix("correspondences_"), yaxis="y2",
+                                 name=kind.removeprefix("correspondences_"), yaxis=axis["correspondences"],
                                  line={"color": PAPER_COLOURS[(k + 1) % len(PAPER_COLOURS)]}))
-    traces.append(go.Scatter(x=seconds.tolist(), y=np.asarray(columns["ms"]).tolist(), mode="lines", name="ms",
-                             line={"color": PAPER_COLOURS[7]}))
-    # three panels sharing the one x axis at the bottom: time, correspondences, iterations from below
+    failed = ~np.asarray(columns["ok"], dtype=bool)
+    if failed.any():  # on the top panel: iterations where there are some, else time
+        on = "iterations" if "iterations" in axis else "ms"
+        traces.append(go.Scatter(x=seconds[failed].tolist(), y=(iterations if on == "iterations" else ms)[failed].tolist(),
+                                 mode="markers", name="failed scan", yaxis=axis[on],
+                                 marker={"color": PAPER_COLOURS[3], "symbol": "x", "size": 9}))
+    titles = {"ms": "ms per scan", "correspondences": "correspondences", "iterations": "iterations"}
+    gap, height = 0.065, (1.0 - 0.065 * (len(panels) - 1)) / len(panels)
+    axes = {}
+    for k, name in enumerate(panels):
+        key = "yaxis" if k == 0 else f"yaxis{k + 1}"
+        low = k * (height + gap)
+        axes[key] = {"title": titles[name], "domain": [round(low, 3), round(min(1.0, low + height), 3)],
+                     "rangemode": "tozero"}
+    # the panels share the one x axis at the bottom
     return go.Figure(data=traces, layout=_layout(
-        "Per scan", 620, legend={"orientation": "h", "y": -0.12}, xaxis={"title": "time (s)", "anchor": "y"},
-        yaxis={"title": "ms per scan", "domain": [0.0, 0.29], "rangemode": "tozero"},
-        yaxis2={"title": "correspondences", "domain": [0.355, 0.645], "rangemode": "tozero"},
-        yaxis3={"title": "iterations", "domain": [0.71, 1.0], "rangemode": "tozero"}))
+        "Per scan", 220 + 200 * len(panels), legend={"orientation": "h", "y": -0.12},
+        xaxis={"title": "time (s)", "anchor": "y"}, **axes))
 
 
 def figure_json(figure: go.Figure) -> str:
