@@ -292,7 +292,12 @@ def complete_run(session: Session, run_id: int, worker: str, result: dict) -> bo
 
 
 def _add_to_leaderboard(session: Session, run: Run, metrics: dict[str, float]) -> None:
-    cells = [{"metric": name, "config_key": run.config_key, "dataset": run.dataset, "pipeline": run.pipeline,
+    """The run's metrics into its configuration's cells, under its dataset group (a twin under the
+    dataset it stands for, as the ablation tables group it: never every twin pooled as one)."""
+    from service.palette import dataset_group
+
+    group = dataset_group(run.sequence, run.dataset)
+    cells = [{"metric": name, "config_key": run.config_key, "dataset": group, "pipeline": run.pipeline,
               "total": value, "count": 1} for name, value in metrics.items() if _finite(value) is not None]
     if not cells:
         return

@@ -120,7 +120,8 @@ class Metric(Base):
 
 
 class LeaderboardCell(Base):
-    """Sum and count of one metric over the done runs of one configuration on one dataset.
+    """Sum and count of one metric over the done runs of one configuration on one dataset group
+    (``service.palette.dataset_group``: a real dataset, or ``<dataset> twin`` for its twin).
 
     Kept up to date by the run's completion, in the same transaction, so the leaderboard reads
     one row per (configuration, dataset) instead of aggregating every run's metrics on each request.

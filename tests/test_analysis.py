@@ -22,6 +22,8 @@ SEQS = ["synthetic_short/campus_handheld_os1_64", "synthetic_short/campus_atv_os
 SPEC = {"name": "a", "sequences": SEQS, "scans": 5, "metrics": ["rte_trans_m@10s"],
         "grid": {"dewarp.method": ["none", "constant_velocity", "imu"], "pipeline": ["lo_core", "kiss_icp"]},
         "baseline": {"dewarp.method": "none"}}
+#: the leaderboard's dataset groups of SEQS, sorted by name (the twins of NC 2020, MCD and Botanic Garden)
+GROUPS = {SEQS[2]: "botanic_garden twin", SEQS[1]: "multi_campus twin", SEQS[0]: "newer_college_2020 twin"}
 #: invented results: (variant dewarp, pipeline) -> value per sequence
 VALUES = {("none", "lo_core"): [1.0, 2.0, 4.0], ("constant_velocity", "lo_core"): [0.5, 2.2, 3.0],
           ("imu", "lo_core"): [0.25, 1.0, 2.0], ("none", "kiss_icp"): [1.5, 1.5, 1.5]}
@@ -93,12 +95,14 @@ def test_leaderboard_ranks_configurations_and_kiss_icp(stored):
         board = leaderboard(s, "rte_trans_m@10s")
         page = leaderboard(s, "rte_trans_m@10s", limit=2, offset=1)
         other = leaderboard(s, "rte_trans_m@10s", dataset="synthetic")
-    assert board["datasets"] == ["synthetic_short"] and board["total"] == 4
+    # each twin under the dataset it stands for, never all of synthetic_short pooled as one
+    assert board["datasets"] == list(GROUPS.values()) and board["total"] == 4
     labels = [e["label"] for e in board["entries"]]
-    means = [e["datasets"]["synthetic_short"]["mean"] for e in board["entries"]]
-    assert means == sorted(means)
-    assert means[0] == pytest.approx(np.mean(VALUES[("imu", "lo_core")]))
-    assert labels[0] == "lo_core dewarp.method=imu"
+    ranks = [e["mean_rank"] for e in board["entries"]]
+    assert ranks == sorted(ranks)
+    assert labels[0] == "lo_core dewarp.method=imu" and ranks[0] == pytest.approx(4 / 3)  # kiss-icp wins the forest
+    assert {group: cell["mean"] for group, cell in board["entries"][0]["datasets"].items()} == pytest.approx(
+        {GROUPS[seq]: value for seq, value in zip(SEQS, VALUES[("imu", "lo_core")])})
     assert "kiss_icp (defaults)" in labels and "lo_core (paper base case)" in labels
     assert [e["position"] for e in page["entries"]] == [2, 3]
     assert [e["label"] for e in page["entries"]] == labels[1:3]
@@ -114,7 +118,7 @@ def test_cached_leaderboard_is_recomputed_when_a_run_completes(stored):
         assert leaderboard(s, "rte_trans_m@10s") is before  # nothing completed: the cached board
         assert before == ranked_leaderboard(s, "rte_trans_m@10s")
         # NaN ATE everywhere: only the RTE has cells to offer
-        assert leaderboard_choices(s) == {"metrics": ["rte_trans_m@10s"], "datasets": ["synthetic_short"]}
+        assert leaderboard_choices(s) == {"metrics": ["rte_trans_m@10s"], "datasets": list(GROUPS.values())}
         spec = parse_spec({**SPEC, "name": "b", "grid": {"dewarp.method": ["imu"]}, "baseline": {},
                            "base": {"registration": {"max_iterations": 7}}})
         sub = crud.submit_experiment(s, spec, expand(spec, 100))
@@ -127,4 +131,4 @@ def test_cached_leaderboard_is_recomputed_when_a_run_completes(stored):
     assert after["total"] == before["total"] + 1
     assert sorted(choices["metrics"]) == ["rte_trans_m@10s", "rte_trans_m@2s"]
     assert after["entries"][0]["label"] == "lo_core dewarp.method=imu, registration.max_iterations=7"
-    assert after["entries"][0]["datasets"]["synthetic_short"]["mean"] == pytest.approx(0.01)
+    assert [c["mean"] for c in after["entries"][0]["datasets"].values()] == pytest.approx([0.01] * 3)

@@ -245,10 +245,11 @@ def test_leaderboard_sorts_by_a_clicked_column_and_filters_by_dataset(watched):
     page.click("th:has-text('configuration')")
     assert labels() == sorted(ranked, key=str.lower, reverse=True)
 
-    page.click("th[data-dataset='synthetic']")  # the dataset the failed constant-velocity runs lack
+    # the forest trail's twin (of Botanic Garden): the dataset the failed constant-velocity runs lack
+    page.click("th[data-dataset='botanic_garden twin']")
     means = page.evaluate("""() => {
         const column = [...document.querySelectorAll('table.leaderboard thead th')]
-            .findIndex(h => h.dataset.dataset === 'synthetic');
+            .findIndex(h => h.dataset.dataset === 'botanic_garden twin');
         return [...document.querySelectorAll('table.leaderboard tbody tr')].map(row => {
             const value = row.children[column].dataset.value;
             return value === '' ? null : Number(value);
@@ -258,9 +259,9 @@ def test_leaderboard_sorts_by_a_clicked_column_and_filters_by_dataset(watched):
     assert len(present) < len(means) and present == sorted(present)
     assert means[: len(present)] == present  # configurations without a value come last
 
-    page.select_option("select[name=dataset]", "synthetic")
-    page.wait_for_url("**dataset=synthetic**")
-    assert page.locator("th[data-dataset]").evaluate_all("hs => hs.map(h => h.dataset.dataset)") == ["synthetic"]
+    page.select_option("select[name=dataset]", "botanic_garden twin")
+    page.wait_for_url("**dataset=botanic_garden*twin**")
+    assert page.locator("th[data-dataset]").evaluate_all("hs => hs.map(h => h.dataset.dataset)") == ["botanic_garden twin"]
     assert len(labels()) == 3  # none, imu and kiss-icp finished on the full forest trail
     watched.assert_clean()
 

@@ -78,3 +78,32 @@ def test_experiments_stored_before_the_digest_get_it_and_are_found_again(sqlite_
         assert c.execute(text("SELECT spec_digest FROM experiments WHERE id = 7")).scalar_one() == crud.spec_digest(stored)
     with session_factory(sqlite_url)() as s:  # it has no runs yet, so the same spec now names other runs
         assert crud.submit_experiment(s, spec, expand(spec, 10)).experiment.id != 7
+
+
+def test_leaderboard_cells_are_regrouped_by_the_dataset_each_twin_stands_for(sqlite_url):
+    """Migration 0005: cells that pooled every twin as synthetic_short are rebuilt per twin."""
+    from sqlalchemy import text
+
+    upgrade(sqlite_url, "0004")
+    with engine_for(sqlite_url).begin() as c:
+        c.execute(text(
+            "INSERT INTO runs (id, key, pipeline, params, config_key, sequence, dataset, sequence_digest, scans, "
+            "algorithm_version, state, attempts, enqueues, created_at, scans_done) VALUES "
+            "(1, 'k1', 'lo_core', '{}', 'c', 'synthetic_short/campus_handheld_os1_64', 'synthetic_short', 'x', 5, "
+            "'v', 'done', 1, 1, '2026-01-01', 5), "
+            "(2, 'k2', 'lo_core', '{}', 'c', 'synthetic/campus_handheld_os1_64/2', 'synthetic', 'x', 5, "
+            "'v', 'done', 1, 1, '2026-01-01', 5), "
+            "(3, 'k3', 'lo_core', '{}', 'c', 'synthetic_short/forest_trail_atv_vlp16', 'synthetic_short', 'x', 5, "
+            "'v', 'done', 1, 1, '2026-01-01', 5)"))
+        c.execute(text("INSERT INTO metrics (run_id, name, value) VALUES (1, 'm', 1.0), (2, 'm', 3.0), (3, 'm', 9.0)"))
+        c.execute(text("INSERT INTO leaderboard_cells VALUES ('m', 'c', 'synthetic_short', 'lo_core', 10.0, 2), "
+                       "('m', 'c', 'synthetic', 'lo_core', 3.0, 1)"))
+    upgrade(sqlite_url)
+    with engine_for(sqlite_url).connect() as c:
+        assert c.execute(text("SELECT metric, config_key, dataset, total, count FROM leaderboard_cells "
+                              "ORDER BY dataset")).all() == [
+            ("m", "c", "botanic_garden twin", 9.0, 1), ("m", "c", "newer_college_2020 twin", 4.0, 2)]
+    downgrade(sqlite_url, "0004")
+    with engine_for(sqlite_url).connect() as c:
+        assert c.execute(text("SELECT dataset, total, count FROM leaderboard_cells ORDER BY dataset")).all() == [
+            ("synthetic", 3.0, 1), ("synthetic_short", 10.0, 2)]
