@@ -156,10 +156,11 @@ def fill(database_url: str, n_sequences: int, seed: int = 0) -> dict:
             metrics_inserted += len(lines)
         # what run completion maintains as results arrive (service.crud._add_to_leaderboard), built at once
         connection.exec_driver_sql(
-            "INSERT INTO leaderboard_cells (metric, config_key, dataset, pipeline, total, count) "
-            "SELECT m.name, r.config_key, r.dataset, MIN(r.pipeline), SUM(m.value), COUNT(*) "
+            # (the bench's sequences belong to no twin: each run's dataset is its own group)
+            "INSERT INTO leaderboard_cells (metric, config_key, dataset, scans, pipeline, total, count) "
+            "SELECT m.name, r.config_key, r.dataset, r.scans, MIN(r.pipeline), SUM(m.value), COUNT(*) "
             "FROM metrics m JOIN runs r ON r.id = m.run_id WHERE r.state = 'done' AND m.value IS NOT NULL "
-            "GROUP BY m.name, r.config_key, r.dataset")
+            "GROUP BY m.name, r.config_key, r.dataset, r.scans")
     filled = time.perf_counter()
     with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
         connection.exec_driver_sql("VACUUM ANALYZE")

@@ -114,32 +114,38 @@ def _until_results_change(session: Session, key: tuple, compute):
 
 
 def leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
-                offset: int = 0) -> dict[str, Any]:
+                offset: int = 0, scans: int | None = None) -> dict[str, Any]:
     """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets
-    (more datasets covered first; ties by mean value, then key).
+    (more datasets covered first; ties by mean value, then key), over runs of one scan limit: ``scans``,
+    by default the limit most of the metric's results have.
 
     A board changes only when a run completes, and ranking every configuration costs ~100 ms at 100,000
     runs, so boards are cached until the results version (bumped by each completion) moves on.
     """
-    return _until_results_change(session, ("board", metric, dataset, limit, offset),
-                                 lambda: ranked_leaderboard(session, metric, dataset, limit, offset))
+    return _until_results_change(session, ("board", metric, dataset, limit, offset, scans),
+                                 lambda: ranked_leaderboard(session, metric, dataset, limit, offset, scans))
 
 
 def leaderboard_choices(session: Session) -> dict[str, list[str]]:
-    """The metrics and datasets the leaderboard has values for (unsorted metric names)."""
+    """The metrics, datasets and scan limits the leaderboard has values for (unsorted metric names)."""
     cell = LeaderboardCell
     return _until_results_change(session, ("choices",), lambda: {
         "metrics": list(session.scalars(select(cell.metric).distinct())),
         "datasets": sorted(session.scalars(select(cell.dataset).distinct())),
+        "scans": sorted(session.scalars(select(cell.scans).distinct())),
     })
 
 
 def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None, limit: int = 50,
-                       offset: int = 0) -> dict[str, Any]:
-    """The leaderboard computed now, from the pre-aggregated cells (one per configuration and dataset)
-    that run completion maintains; ranking and paging happen in SQL, so only the page reaches Python."""
+                       offset: int = 0, scans: int | None = None) -> dict[str, Any]:
+    """The leaderboard computed now, from the pre-aggregated cells (one per configuration, dataset group
+    and scan limit) that run completion maintains; ranking and paging happen in SQL, so only the page
+    reaches Python."""
     cell = LeaderboardCell
-    where = [cell.metric == metric] + ([cell.dataset == dataset] if dataset is not None else [])
+    if scans is None:  # the scan limit most of this metric's results have (the longer one on a tie)
+        scans = session.scalar(select(cell.scans).where(cell.metric == metric).group_by(cell.scans)
+                               .order_by(func.sum(cell.count).desc(), cell.scans.desc()).limit(1))
+    where = [cell.metric == metric, cell.scans == scans] + ([cell.dataset == dataset] if dataset is not None else [])
     # float8 throughout: a Float divided by an Integer, or an average of ranks, is NUMERIC otherwise
     mean = (cell.total / cast(cell.count, Float)).label("mean")
     means = select(cell.config_key, cell.dataset, mean).where(*where).subquery()
@@ -181,7 +187,7 @@ def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None
             "mean_rank": sum(key_ranks) / len(key_ranks), "datasets": cells[key],
             "sequences": sum(c["sequences"] for c in cells[key].values()),
         })
-    return {"metric": metric, "dataset": dataset, "datasets": datasets, "total": total,
+    return {"metric": metric, "dataset": dataset, "scans": scans, "datasets": datasets, "total": total,
             "limit": limit, "offset": offset, "entries": entries}
 
 

@@ -89,7 +89,8 @@ def print_ablation(console: Console, table_data: dict) -> None:
 
 
 def print_leaderboard(console: Console, board: dict) -> None:
-    table = Table(title=f"leaderboard: mean {board['metric']} per dataset (rank)")
+    over = f", runs of {board['scans']} scans" if board.get("scans") else ""
+    table = Table(title=f"leaderboard: mean {board['metric']} per dataset (rank){over}")
     table.add_column("#")
     table.add_column("configuration")
     for ds in board["datasets"]:

@@ -297,14 +297,15 @@ def _add_to_leaderboard(session: Session, run: Run, metrics: dict[str, float]) -
     from service.palette import dataset_group
 
     group = dataset_group(run.sequence, run.dataset)
-    cells = [{"metric": name, "config_key": run.config_key, "dataset": group, "pipeline": run.pipeline,
-              "total": value, "count": 1} for name, value in metrics.items() if _finite(value) is not None]
+    cells = [{"metric": name, "config_key": run.config_key, "dataset": group, "scans": run.scans,
+              "pipeline": run.pipeline, "total": value, "count": 1}
+             for name, value in metrics.items() if _finite(value) is not None]
     if not cells:
         return
     insert = _insert(session, LeaderboardCell)
     session.execute(
         insert.on_conflict_do_update(
-            index_elements=["metric", "config_key", "dataset"],
+            index_elements=["metric", "config_key", "dataset", "scans"],
             set_={"total": LeaderboardCell.total + insert.excluded.total,
                   "count": LeaderboardCell.count + insert.excluded.count},
         ),

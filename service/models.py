@@ -132,6 +132,8 @@ class LeaderboardCell(Base):
     metric: Mapped[str] = mapped_column(String(64), primary_key=True)
     config_key: Mapped[str] = mapped_column(String(64), primary_key=True)
     dataset: Mapped[str] = mapped_column(String(100), primary_key=True)
+    #: the runs' scan limit: a board ranks runs of one length, and never counts a sequence twice
+    scans: Mapped[int] = mapped_column(Integer, primary_key=True)
     pipeline: Mapped[str] = mapped_column(String(32))
     total: Mapped[float] = mapped_column(Float)
     count: Mapped[int] = mapped_column(Integer)

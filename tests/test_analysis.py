@@ -111,6 +111,25 @@ def test_leaderboard_ranks_configurations_and_kiss_icp(stored):
         assert leaderboard(s, "ate_trans_m")["entries"] == []  # NaN metrics are not ranked
 
 
+def test_a_board_ranks_runs_of_one_scan_limit_and_counts_no_sequence_twice(stored):
+    """Cells mixed runs of different scan limits: the same sequence counted once per limit."""
+    sessions, _ = stored
+    with sessions() as s:
+        before = ranked_leaderboard(s, "rte_trans_m@10s")
+        spec = parse_spec({**SPEC, "name": "longer", "scans": 7, "grid": {"dewarp.method": ["imu"]}, "baseline": {}})
+        for run_id, _ in crud.submit_experiment(s, spec, expand(spec, 100)).to_enqueue:  # the imu runs, longer
+            crud.claim_run(s, run_id, "test")
+            crud.complete_run(s, run_id, "test", {
+                "metrics": {"rte_trans_m@10s": 100.0}, "header": {}, "trajectory": b"", "scan_table": b"",
+                "scans": 7, "failed_scans": 0, "seconds": 1.0, "scan_median_ms": 1.0})
+        default, longer = ranked_leaderboard(s, "rte_trans_m@10s"), ranked_leaderboard(s, "rte_trans_m@10s", scans=7)
+        assert leaderboard_choices(s)["scans"] == [5, 7]
+    assert default == before and default["scans"] == 5  # most results are of 5 scans; the 7-scan runs stay out
+    assert longer["scans"] == 7 and longer["total"] == 1
+    assert [c["mean"] for c in longer["entries"][0]["datasets"].values()] == [100.0] * 3
+    assert [c["sequences"] for c in longer["entries"][0]["datasets"].values()] == [1, 1, 1]
+
+
 def test_cached_leaderboard_is_recomputed_when_a_run_completes(stored):
     sessions, _ = stored
     with sessions() as s:
@@ -118,7 +137,8 @@ def test_cached_leaderboard_is_recomputed_when_a_run_completes(stored):
         assert leaderboard(s, "rte_trans_m@10s") is before  # nothing completed: the cached board
         assert before == ranked_leaderboard(s, "rte_trans_m@10s")
         # NaN ATE everywhere: only the RTE has cells to offer
-        assert leaderboard_choices(s) == {"metrics": ["rte_trans_m@10s"], "datasets": list(GROUPS.values())}
+        assert leaderboard_choices(s) == {"metrics": ["rte_trans_m@10s"], "datasets": list(GROUPS.values()),
+                                          "scans": [5]}
         spec = parse_spec({**SPEC, "name": "b", "grid": {"dewarp.method": ["imu"]}, "baseline": {},
                            "base": {"registration": {"max_iterations": 7}}})
         sub = crud.submit_experiment(s, spec, expand(spec, 100))

@@ -306,7 +306,8 @@ def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_i
 
 @router.get("/leaderboard", response_class=HTMLResponse)
 def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDep, metric: str | None = None,
-                     dataset: str | None = None, limit: PageLimit = 100, offset: PageOffset = 0):
+                     dataset: str | None = None, limit: PageLimit = 100, offset: PageOffset = 0,
+                     scans: int | None = Query(None, ge=1, le=1_000_000)):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
     choices = leaderboard_choices(session)
@@ -315,10 +316,12 @@ def leaderboard_page(request: Request, session: SessionDep, settings: SettingsDe
     except ValueError as e:
         return _message(422, "Unknown metric", str(e))
     dataset = dataset or None
-    board = leaderboard(session, metric, dataset=dataset, limit=limit, offset=offset)
+    board = leaderboard(session, metric, dataset=dataset, limit=limit, offset=offset, scans=scans)
     metrics, datasets = _sorted_metrics(choices["metrics"] + [metric]), choices["datasets"]
     return _page("leaderboard.html", board=board, metric=metric, dataset=dataset, metrics=metrics,
-                 datasets=datasets, colours={d: group_colour(d) for d in board["datasets"]}, page_title="Leaderboard",
+                 datasets=datasets, scan_limits=choices["scans"],
+                 colours={d: group_colour(d) for d in board["datasets"]}, page_title="Leaderboard",
                  query=lambda **changes: urlencode({k: v for k, v in {"metric": metric, "dataset": dataset,
-                                                                       "limit": limit, **changes}.items()
+                                                                       "scans": scans, "limit": limit,
+                                                                       **changes}.items()
                                                     if v is not None}))
