@@ -314,7 +314,7 @@ WITH cells AS (
     SELECT config_key, pipeline, dataset, total / count::float8 AS mean, total, count
     FROM leaderboard_cells WHERE {where}
 ), ranked AS (
-    SELECT *, row_number() OVER (PARTITION BY dataset ORDER BY mean, config_key) AS rank FROM cells
+    SELECT *, row_number() OVER (PARTITION BY dataset ORDER BY count DESC, mean, config_key) AS rank FROM cells
 ), ordered AS (
     SELECT config_key, count(*) OVER () AS configurations,
            row_number() OVER (ORDER BY count(*) DESC, avg(rank::float8), avg(mean), config_key) AS position

@@ -117,7 +117,8 @@ def leaderboard(session: Session, metric: str, dataset: str | None = None, limit
                 offset: int = 0, scans: int | None = None) -> dict[str, Any]:
     """Configurations ranked by their mean metric per dataset, and overall by mean rank over datasets
     (more datasets covered first; ties by mean value, then key), over runs of one scan limit: ``scans``,
-    by default the limit most of the metric's results have.
+    by default the limit most of the metric's results have. A mean is over the sequences of the dataset
+    the configuration ran on (``sequences`` in each cell); within a dataset, more sequences rank first.
 
     A board changes only when a run completes, and ranking every configuration costs ~100 ms at 100,000
     runs, so boards are cached until the results version (bumped by each completion) moves on.
@@ -148,10 +149,12 @@ def ranked_leaderboard(session: Session, metric: str, dataset: str | None = None
     where = [cell.metric == metric, cell.scans == scans] + ([cell.dataset == dataset] if dataset is not None else [])
     # float8 throughout: a Float divided by an Integer, or an average of ranks, is NUMERIC otherwise
     mean = (cell.total / cast(cell.count, Float)).label("mean")
-    means = select(cell.config_key, cell.dataset, mean).where(*where).subquery()
+    means = select(cell.config_key, cell.dataset, cell.count, mean).where(*where).subquery()
+    # within a dataset, more sequences rank first: a mean over 1 sequence never outranks one over 4
     ranked = select(
         means.c.config_key, means.c.dataset, means.c.mean,
-        func.row_number().over(partition_by=means.c.dataset, order_by=(means.c.mean, means.c.config_key)).label("rank"),
+        func.row_number().over(partition_by=means.c.dataset,
+                               order_by=(means.c.count.desc(), means.c.mean, means.c.config_key)).label("rank"),
     ).subquery()
     per_config = (
         select(ranked.c.config_key, func.count().label("datasets"),

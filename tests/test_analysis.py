@@ -130,6 +130,28 @@ def test_a_board_ranks_runs_of_one_scan_limit_and_counts_no_sequence_twice(store
     assert [c["sequences"] for c in longer["entries"][0]["datasets"].values()] == [1, 1, 1]
 
 
+def test_a_mean_over_fewer_sequences_never_outranks_one_over_more(stored):
+    """A configuration run on 1 sequence ranked above one run on 4 (issue 17)."""
+    sessions, _ = stored
+    twins = ["synthetic_short/campus_handheld_os1_64", "synthetic/campus_handheld_os1_64",
+             "synthetic/campus_handheld_os1_64/2"]  # three sequences of one group: the NC 2020 twin
+    with sessions() as s:
+        for name, sequences, value in (("one", twins[:1], 0.001), ("three", twins, 0.5)):
+            spec = parse_spec({"name": name, "sequences": sequences, "scans": 5, "metrics": ["rte_trans_m@10s"],
+                               "base": {"registration": {"max_iterations": 3 if name == "one" else 4}}})
+            for run_id, _ in crud.submit_experiment(s, spec, expand(spec, 100)).to_enqueue:
+                crud.claim_run(s, run_id, "test")
+                crud.complete_run(s, run_id, "test", {
+                    "metrics": {"rte_trans_m@10s": value}, "header": {}, "trajectory": b"", "scan_table": b"",
+                    "scans": 5, "failed_scans": 0, "seconds": 1.0, "scan_median_ms": 1.0})
+        board = ranked_leaderboard(s, "rte_trans_m@10s", dataset="newer_college_2020 twin")
+    cells = [(e["label"], e["datasets"]["newer_college_2020 twin"]) for e in board["entries"]]
+    assert [c["sequences"] for _, c in cells] == [3, 1, 1, 1, 1, 1]
+    assert cells[0][0].endswith("registration.max_iterations=4") and cells[0][1]["rank"] == 1
+    one = next(c for label, c in cells if label.endswith("registration.max_iterations=3"))
+    assert one["mean"] == 0.001 and one["rank"] == 2  # the lowest mean, over one sequence: behind the three
+
+
 def test_cached_leaderboard_is_recomputed_when_a_run_completes(stored):
     sessions, _ = stored
     with sessions() as s:
