@@ -35,8 +35,9 @@ if ! python_path="$(command -v "$python")"; then
   exit 1
 fi
 version="$("$python_path" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
+full_version="$("$python_path" -c 'import platform; print(platform.python_version())')"
 if ! "$python_path" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
-  echo "lo-bench: $python_path is Python $version; lo-bench needs Python 3.11 or newer." >&2
+  echo "lo-bench: $python_path is Python $full_version; lo-bench needs Python 3.11 or newer." >&2
   echo "  Install one (Debian 12 and Ubuntu 23.04+ ship it as python3) and point LOBENCH_PYTHON at it." >&2
   exit 1
 fi
@@ -48,7 +49,7 @@ extra="[evalio]"
 pip_install() { "$1" -m pip install --quiet --disable-pip-version-check -e ".${extra}"; }
 
 if [ "$LOBENCH_VENV" = "none" ]; then
-  echo "lo-bench: Python $version ($python_path), installing into it (LOBENCH_VENV=none)"
+  echo "lo-bench: Python $full_version ($python_path), installing into it (LOBENCH_VENV=none)"
   pip_install "$python_path"
   exit 0
 fi
@@ -67,7 +68,7 @@ else
       exit 1
     fi
   fi
-  echo "lo-bench: Python $version ($python_path), creating the environment $LOBENCH_VENV"
+  echo "lo-bench: Python $full_version ($python_path), creating the environment $LOBENCH_VENV"
   rm -rf "$LOBENCH_VENV"
   "$python_path" -m venv "$LOBENCH_VENV"
 fi
