@@ -276,7 +276,10 @@ def test_concurrent_submissions_make_one_set_of_runs(postgres_url):
         t.join()
     with session_factory(postgres_url)() as s:
         assert s.scalar(select(func.count()).select_from(Run)) == 40
-        assert s.scalar(select(func.count()).select_from(Experiment)) == 4
+        experiments = s.scalar(select(func.count()).select_from(Experiment))
+    # a submission that sees an earlier one committed is that experiment again; racing ones may each make one
+    assert 1 <= experiments <= 4 and sum(not r.repeat for r in results) == experiments
+    assert len({r.experiment.id for r in results}) == experiments
     assert sorted(len(r.to_enqueue) for r in results)[-1] <= 40
     assert sum(len(r.to_enqueue) for r in results) == 40  # every run is enqueued by exactly one submitter
     # and counted new by that one only: the others call it known (they all said 0 known, racing)
