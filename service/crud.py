@@ -76,12 +76,11 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
             .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys():
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
     experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
-    if earlier is None:
-        session.add(experiment)
-        session.flush()
     store = _store_by_copy if _is_postgresql(session) else _store_by_executemany
     ids, known, to_enqueue = store(session, unique)
     if earlier is None:
+        session.add(experiment)
+        session.flush()
         _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
     return Submission(experiment, len(unique), known, to_enqueue, missing, repeat=earlier is not None)

@@ -153,8 +153,8 @@ def add_missing_metrics(run_id: int, sessions: sessionmaker[Session] | None = No
             return "skipped"
         trajectory = stored_trajectory(artifacts)
     sequence = prepared_sequence(run.sequence)
-    if not sequence.has_ground_truth:
-        return "skipped"
+    if not sequence.has_ground_truth or sequence.digest() != run.sequence_digest:
+        return "skipped"  # no ground truth, or other data than the run was computed on
     metrics = evaluate_metrics(trajectory, sequence.ground_truth(), tuple(windows))
     with sessions() as session:
         crud.add_metrics(session, run_id, {k: v for k, v in metrics.items() if k not in have})
