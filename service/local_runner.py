@@ -109,8 +109,9 @@ def _refresh(progress, bars: dict[int, int], sessions) -> None:
         rows = session.execute(select(Run.id, Run.state, Run.scans_done).where(Run.id.in_(list(bars)))).all()
     for rid, state, done in rows:
         state = RunState(state)
-        progress.update(bars[rid], completed=done, state=state.value,
-                        visible=state == RunState.running)
+        # before its first scan a run opens its sequence: a twin renders then (once, cached), which takes a while
+        shown = "opening the sequence" if state == RunState.running and done == 0 else state.value
+        progress.update(bars[rid], completed=done, state=shown, visible=state == RunState.running)
 
 
 _child_settings: Settings | None = None

@@ -84,3 +84,28 @@ def test_a_spec_file_with_a_key_twice_is_refused_naming_its_line(tmp_path):
     assert done.returncode == 2, done.stdout + done.stderr
     assert f"spec.yaml: line {lines}: the key 'grid' appears twice in one mapping" in done.stderr
     assert not (tmp_path / "db.sqlite").exists()
+
+
+def test_a_run_before_its_first_scan_says_it_is_opening_its_sequence(tmp_path):
+    """It sat at '0/N running' while its twin rendered, saying nothing (issue 17)."""
+    from rich.progress import Progress
+
+    from service import crud
+    from service.core.db import upgrade
+    from service.local_runner import _refresh
+
+    url = f"sqlite:///{tmp_path / 'db.sqlite'}"
+    upgrade(url)
+    sessions = session_factory(url)
+    spec = parse_spec(SPEC)
+    with sessions() as s:
+        (first, _), (second, _) = crud.submit_experiment(s, spec, expand(spec, 10)).to_enqueue
+        crud.claim_run(s, first, "here")
+        crud.claim_run(s, second, "here")
+        crud.heartbeat(s, second, "here", 3)
+    with Progress(disable=True) as progress:
+        bars = {rid: progress.add_task(str(rid), total=8, state="queued", visible=False) for rid in (first, second)}
+        _refresh(progress, bars, sessions)
+        tasks = {t.id: t for t in progress.tasks}
+    assert tasks[bars[first]].fields["state"] == "opening the sequence" and tasks[bars[first]].visible
+    assert tasks[bars[second]].fields["state"] == "running" and tasks[bars[second]].completed == 3
