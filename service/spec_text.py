@@ -46,11 +46,15 @@ def load_yaml(text: str | bytes) -> dict:
 
 
 def _unique_pairs(pairs):
-    keys = [k for k, _ in pairs]
-    repeated = sorted({k for k in keys if keys.count(k) > 1})
-    if repeated:
-        raise SpecTextError(f"the key {repeated[0]!r} appears twice in one object")
-    return dict(pairs)
+    # one pass: a body under the size limit can hold ~100,000 keys in one object (counting each key
+    # against the list took a minute of CPU for 60,000)
+    mapping = dict(pairs)
+    if len(mapping) < len(pairs):
+        seen, repeated = set(), set()
+        for key, _ in pairs:
+            (repeated if key in seen else seen).add(key)
+        raise SpecTextError(f"the key {sorted(repeated)[0]!r} appears twice in one object")
+    return mapping
 
 
 def load_json(text: str | bytes) -> dict:

@@ -169,3 +169,15 @@ def test_bodies_past_the_configured_size_are_refused_before_they_are_read(api):
     # before anything else: no token is looked at for it
     assert client.post("/api/v1/experiments", content=big, headers={"Content-Type": "application/json"}).status_code == 413
     assert count(api["db"], Experiment) == 1
+
+
+def test_a_spec_object_with_many_keys_is_read_in_one_pass():
+    """A body under the size limit can hold ~100,000 keys in one object; the repeated-key check once
+    counted each key against all the others (60,000 keys: a minute of the API's CPU)."""
+    from service.spec_text import SpecTextError, load_json
+
+    many = {f"k{i}": i for i in range(100_000)}
+    assert load_json(json.dumps(many)) == many
+    twice = json.dumps(many)[:-1] + ', "k99999": 0, "k5": 1}'
+    with pytest.raises(SpecTextError, match="the key 'k5' appears twice in one object"):
+        load_json(twice)
