@@ -11,6 +11,9 @@ From the results in the database (:func:`service.analysis.ablation`) it writes
 * ``report.html``: the figures inlined (base64 SVG) and the tables, no request of any kind;
 * ``summary.md``: one row per (dataset, variant), plus one over all datasets per variant.
 
+The figures are :mod:`service.figure_data`'s, which the dashboard draws too; here they are
+drawn by matplotlib, at most ``MAX_WIDTH_IN`` wide so report.html shows them unscaled.
+
 The directory appears complete or not at all: everything is written into a temporary
 sibling that replaces ``out`` at the end.
 """
@@ -18,9 +21,9 @@ sibling that replaces ``out`` at the end.
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import io
-import itertools
 import math
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -33,20 +36,22 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import SQLAlchemyError
 
 from lo_core.metrics import parse_metric, parse_window
-from service.ablation import AblationSpec, axis_variants, parse_spec, variant_label
-from service.analysis import ALL_DATASETS, ablation, summarise
-from service.palette import (
-    dataset_colour,
-    dataset_group,
-    group_colour,
-    group_order,
-    group_title,
+from service.ablation import AblationSpec, parse_spec
+from service.analysis import ablation
+from service.figure_data import (
+    SYMLOG_LINEAR,
+    GroupStyle,
+    PercentAxis,
+    PercentFigure,
+    ablation_dots,
+    compared_variants,
+    grouped,
+    median_intervals,
+    variant_order,
+    window_panels,
 )
 
-#: linear inside +-this percent, logarithmic outside (the paper's features figure)
-SYMLOG_LINEAR_PERCENT = 100.0
 FIGURES = ("ablation", "medians", "window")
-ALL_COLOUR = "#000000"
 
 
 class ReportError(ValueError):
@@ -75,33 +80,10 @@ class ReportData:
     @property
     def compared_variants(self) -> list[str]:
         """Variants with a percent change (every variant that is not its own baseline)."""
-        compared = {e["variant"] for e in self.table["entries"] if not e["is_baseline"]}
-        return [v for v in self.variants if v in compared]
+        return compared_variants(self.table, self.variants)
 
 
 # --------------------------------------------------------------------------- collecting
-
-
-def variant_order(spec: AblationSpec) -> list[str]:
-    """The grid's variant labels in the order the spec lists its axes and values."""
-    axes = [(axis, list(axis_variants(axis, values, spec.pipeline))) for axis, values in spec.grid.items()]
-    return [variant_label(dict(zip([a for a, _ in axes], combo)))
-            for combo in itertools.product(*(labels for _, labels in axes))]
-
-
-def grouped(table: dict[str, Any], variants: list[str] | None = None) -> dict[str, Any]:
-    """An ablation table whose entries carry their dataset group, and whose summary is per group.
-
-    ``analysis.ablation`` summarises by the run's dataset, which is ``synthetic`` for every
-    twin; the paper's figures are per real dataset, so twins are grouped by what they twin.
-    The summary is ordered by variant (``variants``, else by name), then Table I, "all" last.
-    """
-    entries = [{**e, "group": dataset_group(e["sequence"], e["dataset"])} for e in table["entries"]]
-    rank = {v: i for i, v in enumerate(variants or sorted({e["variant"] for e in entries}))}
-    summary = sorted(summarise([{**e, "dataset": e["group"]} for e in entries]),
-                     key=lambda s: (rank.get(s["variant"], len(rank)), s["variant"], s["dataset"] == ALL_DATASETS,
-                                    group_order(s["dataset"])))
-    return {**table, "entries": entries, "summary": summary}
 
 
 def collect(session, experiment_id: int, metric: str | None = None) -> ReportData:
@@ -168,158 +150,133 @@ def collect_from(database_url: str, experiment_id: int, metric: str | None = Non
 # --------------------------------------------------------------------------- figures
 
 
-def _short_labels(variants: list[str]) -> dict[str, str]:
-    """``dewarp.method=imu`` -> ``method=imu``, one axis per line, when the short names stay distinct."""
-    axes = {part.split("=", 1)[0] for v in variants for part in v.split(",")}
-    short = {a: a.rsplit(".", 1)[-1] for a in axes}
-    if len(set(short.values())) < len(axes):
-        short = {a: a for a in axes}
-    return {v: "\n".join(f"{short[p.split('=', 1)[0]]}={p.split('=', 1)[1]}" if "=" in p else p
-                         for p in v.split(",")) for v in variants}
+MARKERS = {"circle": "o", "diamond": "D", "square": "s"}
+#: figures at most this wide (inches) are never scaled down in report.html (1100 px at 96 px per inch,
+#: less a margin), so their 8-10 pt text stays 11-13 px on the page
+MAX_WIDTH_IN = 10.5
+FONT = {"font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "xtick.labelsize": 8.5, "ytick.labelsize": 8.5,
+        "legend.fontsize": 8.5, "figure.titlesize": 11}
 
 
-def _groups_of(data: ReportData) -> list[str]:
-    return sorted({e["group"] for e in data.table["entries"]}, key=group_order)
-
-
-def _percent_axis(ax, values: list[float]) -> None:
-    """Symmetric-log y axis: linear within +-100 %, decades outside, ticks where a reader needs them."""
-    from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator
-
-    finite = [v for v in values if math.isfinite(v)]
-
-    def padded(v: float) -> float:  # a little room past the outermost dot, in the axis' own scale
-        return v * (2.0 if abs(v) > SYMLOG_LINEAR_PERCENT else 1.15)
-
-    low, high = padded(min(finite + [-10.0])), padded(max(finite + [10.0]))
-    ax.set_yscale("symlog", linthresh=SYMLOG_LINEAR_PERCENT, linscale=1.0)
-    ax.set_ylim(low, high)
-    top = max(-low, high)
-    if top > SYMLOG_LINEAR_PERCENT:
-        ticks = [-100.0, -50.0, 0.0, 50.0, 100.0]
-    else:
-        ticks = list(MaxNLocator(nbins=6, symmetric=True).tick_values(-top, top))
-    minor = []
-    decade = SYMLOG_LINEAR_PERCENT
-    while decade <= top:
-        ticks += [-decade, decade]
-        minor += [sign * k * decade for k in range(2, 10) for sign in (-1, 1) if k * decade <= top]
-        decade *= 10
-    ticks = [t for t in ticks if low <= t <= high]
-    ax.yaxis.set_major_locator(FixedLocator(sorted(set(ticks))))
-    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:+g}" if v else "0"))
-    ax.yaxis.set_minor_locator(FixedLocator(minor))
-    ax.axhline(0.0, color="#444444", linewidth=0.8, zorder=1)
-    ax.grid(axis="y", color="#dddddd", linewidth=0.6)
-    ax.set_ylabel("change against the baseline [%]")
-
-
-def _variant_axis(ax, variants: list[str]) -> None:
-    labels = _short_labels(variants)
-    long = max((len(line) for v in variants for line in labels[v].split("\n")), default=0) > 14
-    ax.set_xticks(range(len(variants)), [labels[v] for v in variants], fontsize=8,
-                  rotation=30 if long else 0, ha="right" if long else "center")
-    ax.set_xlim(-0.6, len(variants) - 0.4)
-
-
-def _legend(ax, groups: list[str], extra: list[tuple[str, str]] = ()) -> None:
-    from matplotlib.lines import Line2D
-
-    handles = [Line2D([], [], linestyle="", marker="o", color=group_colour(g), label=group_title(g)) for g in groups]
-    handles += [Line2D([], [], linestyle="", marker="D", color=c, label=label) for label, c in extra]
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False, fontsize=8)
-
-
-def _column_figure(columns: int):
-    """A figure whose plot is ~1.2 in per variant column; labels and legend extend it (saved tight)."""
+def _figure(width: float, height: float):
     from matplotlib.figure import Figure
 
-    width, height = max(2.5, 1.2 * columns), 3.6
-    fig = Figure(figsize=(width + 1.0, height + 0.6))
-    ax = fig.add_axes((1.0 / (width + 1.0), 0.3 / (height + 0.6), width / (width + 1.0), height / (height + 0.6)))
-    return fig, ax
+    return Figure(figsize=(min(width, MAX_WIDTH_IN), height), layout="constrained")
+
+
+def _in_report_fonts(draw):
+    """``draw`` with the report's font sizes (matplotlib reads them as each artist is made)."""
+    @functools.wraps(draw)
+    def drawn(*args, **kwargs):
+        from matplotlib import rc_context
+
+        with rc_context(FONT):
+            return draw(*args, **kwargs)
+    return drawn
+
+
+def _legend(fig, styles: list[GroupStyle], kind: str) -> None:
+    """Below the plot, across its width: a legend at the side took 40 % of a two-column figure."""
+    from matplotlib.lines import Line2D
+
+    if kind == "sequence":
+        handles = [Line2D([], [], linestyle="", marker=MARKERS[s.marker], markerfacecolor=s.fill,
+                          markeredgecolor="#222222", markeredgewidth=0.5, label=s.label) for s in styles]
+    else:
+        handles = [Line2D([], [], linestyle="-", marker=MARKERS[s.marker], color=s.line, markerfacecolor=s.fill,
+                          markeredgecolor="#222222", markeredgewidth=0.5, label=s.label) for s in styles]
+    # as many entries across as fit the figure's width (about 0.065 in per character at 8.5 pt, plus the marker)
+    entry = 0.45 + 0.065 * max((len(s.label) for s in styles), default=1)
+    across = max(1, min(len(handles), int(fig.get_figwidth() // entry)))
+    fig.legend(handles=handles, loc="outside lower center", ncol=across, frameon=False,
+               fontsize=FONT["legend.fontsize"])
+
+
+def _percent_axis(ax, axis: PercentAxis) -> None:
+    """The prepared symmetric-log axis: linear within +-100 %, a decade as tall as that half outside
+    (``linscale`` 0.9 makes matplotlib's linear half exactly one decade, as the dashboard draws it)."""
+    from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
+
+    ax.set_yscale("symlog", linthresh=SYMLOG_LINEAR, linscale=0.9)
+    ax.set_ylim(axis.low, axis.high)
+    ax.yaxis.set_major_locator(FixedLocator(list(axis.ticks)))
+    ax.yaxis.set_major_formatter(FixedFormatter(list(axis.labels)))
+    ax.yaxis.set_minor_locator(NullLocator())
+    ax.grid(axis="y", color="#dddddd", linewidth=0.6)
+    for edge in (-SYMLOG_LINEAR, SYMLOG_LINEAR):  # dotted where the axis turns logarithmic
+        if axis.low <= edge <= axis.high:
+            ax.axhline(edge, color="#bbbbbb", linewidth=0.8, linestyle=":", zorder=1)
+    ax.axhline(0.0, color="#444444", linewidth=1.0, zorder=2)
+    ax.annotate("baseline", (1.0, 0.0), xycoords=("axes fraction", "data"), xytext=(-2, 2),
+                textcoords="offset points", ha="right", va="bottom", fontsize=7.5, color="#444444")
+
+
+@_in_report_fonts
+def percent_plot(figure: PercentFigure):
+    """A :class:`~service.figure_data.PercentFigure` drawn by matplotlib."""
+    columns = len(figure.columns)
+    long = max((len(line) for lines in figure.column_labels for line in lines), default=0) > 18
+    fig = _figure(1.5 + max(4.5, (1.0 if long else 1.25) * columns), 4.8)
+    ax = fig.add_subplot()
+    for g, series in enumerate(figure.series):
+        style = series.style
+        if figure.kind == "sequence":
+            for col in range(columns):  # one group per (column, dataset group): the SVG names each
+                dots = [d for d in series.items if d.variant == figure.columns[col]]
+                if dots:
+                    ax.scatter([d.x for d in dots], [d.change for d in dots], c=style.fill,
+                               marker=MARKERS[style.marker], s=30, edgecolors="#222222", linewidths=0.5, zorder=3,
+                               gid=f"points-{col}-{g}")
+        else:
+            med = np.array([i.median for i in series.items])
+            low, high = np.array([i.low for i in series.items]), np.array([i.high for i in series.items])
+            ax.errorbar([i.x for i in series.items], med, yerr=[med - low, high - med], fmt=MARKERS[style.marker],
+                        color=style.line, ecolor=style.line, markerfacecolor=style.fill, markeredgecolor="#222222",
+                        markeredgewidth=0.5, elinewidth=1.3, capsize=2.5, markersize=6, zorder=3, gid=f"medians-{g}")
+    ax.set_xticks(range(columns), ["\n".join(lines) for lines in figure.column_labels],
+                  rotation=30 if long else 0, ha="right" if long else "center")
+    ax.set_xlim(-0.6, columns - 0.4)
+    ax.set_xlabel(figure.x_title)
+    ax.set_ylabel(figure.y_title)
+    _percent_axis(ax, figure.axis)
+    fig.suptitle(figure.title)
+    ax.set_title(figure.subtitle, fontsize=8.5, color="#555555")
+    _legend(fig, [s.style for s in figure.series], figure.kind)
+    return fig
 
 
 def ablation_figure(data: ReportData):
-
-    variants = data.compared_variants
-    groups = _groups_of(data)
-    fig, ax = _column_figure(len(variants))
-    values = []
-    for col, variant in enumerate(variants):
-        entries = [e for e in data.table["entries"] if e["variant"] == variant and e["percent_change"] is not None]
-        entries.sort(key=lambda e: (group_order(e["group"]), e["sequence"]))
-        # dots of one column spread by dataset, so equal values of two datasets stay visible
-        offsets = {g: (i - (len(groups) - 1) / 2) * 0.5 / max(len(groups), 1) for i, g in enumerate(groups)}
-        xs = [col + offsets[e["group"]] for e in entries]
-        ys = [e["percent_change"] for e in entries]
-        values += ys
-        ax.scatter(xs, ys, c=[dataset_colour(e["sequence"], e["dataset"]) for e in entries], s=28,
-                   edgecolors="#222222", linewidths=0.4, zorder=3, gid=f"points-{col}")
-    _variant_axis(ax, variants)
-    _percent_axis(ax, values)
-    ax.set_title(f"{data.name}: {data.metric}, percent change per sequence", fontsize=10)
-    _legend(ax, groups)
-    return fig
+    return percent_plot(ablation_dots(data.table, data.variants))
 
 
 def medians_figure(data: ReportData):
-
-    variants = data.compared_variants
-    groups = _groups_of(data) + [ALL_DATASETS]
-    fig, ax = _column_figure(len(variants))
-    col_of = {v: i for i, v in enumerate(variants)}
-    offsets = {g: (i - (len(groups) - 1) / 2) * 0.7 / len(groups) for i, g in enumerate(groups)}
-    values = []
-    for i, g in enumerate(groups):
-        rows = [s for s in data.summary if s["dataset"] == g and s["variant"] in col_of]
-        if not rows:
-            continue
-        xs = [col_of[s["variant"]] + offsets[g] for s in rows]
-        med = np.array([s["median_change"] for s in rows])
-        low = np.array([s["interval_95"][0] for s in rows])
-        high = np.array([s["interval_95"][1] for s in rows])
-        values += [*med, *low, *high]
-        colour = ALL_COLOUR if g == ALL_DATASETS else group_colour(g)
-        ax.errorbar(xs, med, yerr=[med - low, high - med], fmt="D" if g == ALL_DATASETS else "o", color=colour,
-                    ecolor=colour, elinewidth=1.2, capsize=2.5, markersize=5, zorder=3, gid=f"medians-{i}")
-    _variant_axis(ax, variants)
-    _percent_axis(ax, values)
-    ax.set_ylabel("median change [%], 95% interval")
-    ax.set_title(f"{data.name}: median change in {data.metric} per dataset", fontsize=10)
-    _legend(ax, groups[:-1], [("all sequences", ALL_COLOUR)])
-    return fig
+    return percent_plot(median_intervals(data.table, data.variants))
 
 
+@_in_report_fonts
 def window_figure(data: ReportData):
-    from matplotlib.figure import Figure
-
-    variants = [v for v in data.variants if any(k[0] == v for k in data.windows)]
-    columns = min(len(variants), 4)
-    rows = math.ceil(len(variants) / columns)
-    fig = Figure(figsize=(3.6 * columns + 2.2, 3.2 * rows))
+    """The paper's window figure, one panel per variant, at most three across."""
+    prepared = window_panels(data.table, data.variants, data.windows, data.metric, data.window_unit)
+    count = len(prepared.panels)
+    columns = min(count, 3)
+    rows = math.ceil(count / columns)
+    fig = _figure(0.8 + 3.1 * columns, 0.9 + 2.5 * rows)
     axes = fig.subplots(rows, columns, squeeze=False, sharex=True, sharey=True)
-    dataset_of = {e["sequence"]: (e["dataset"], e["group"]) for e in data.table["entries"]}
-    base, _ = parse_metric(data.metric)
-    labels = _short_labels(variants)
-    for i, variant in enumerate(variants):
+    for i, (title, lines) in enumerate(prepared.panels):
         ax = axes[i // columns][i % columns]
-        for (v, sequence), points in sorted(data.windows.items()):
-            if v != variant:
-                continue
-            xs, ys = zip(*points)
-            ax.plot(xs, ys, marker="o", markersize=3, linewidth=1.2,
-                    color=dataset_colour(sequence, dataset_of[sequence][0]), gid=f"window-{i}")
-        ax.set_title(labels[variant].replace("\n", ", "), fontsize=9)
+        for line in lines:
+            ax.plot(line.windows, line.values, marker=MARKERS[line.style.marker], markersize=3.5, linewidth=1.3,
+                    color=line.style.line, gid=f"window-{i}")
+        ax.set_title(title, fontsize=9)
         ax.grid(color="#dddddd", linewidth=0.6)
-        ax.set_xlabel(f"window [{data.window_unit}]")
+        if i // columns == rows - 1 or i + columns >= count:
+            ax.set_xlabel(prepared.x_title)
         if i % columns == 0:
-            ax.set_ylabel(base)
-    for j in range(len(variants), rows * columns):
+            ax.set_ylabel(prepared.y_title)
+    for j in range(count, rows * columns):
         axes[j // columns][j % columns].set_visible(False)
-    _legend(axes[0][columns - 1], sorted({g for _, g in dataset_of.values()}, key=group_order))
-    fig.suptitle(f"{data.name}: {base} against window length", fontsize=10)
-    fig.tight_layout()
+    _legend(fig, list(prepared.groups), "window")
+    fig.suptitle(prepared.title)
     return fig
 
 

@@ -230,7 +230,8 @@ def findings_markdown(judged: dict[str, list[Finding]], records: list[Experiment
     """The findings page: a row per finding with its interval and a verdict per judged metric (the first
     is the claims' translation metric), then how verdicts are reached, and the details of each."""
     from lo_core import __version__
-    from service.report import grouped, markdown_table, summary_rows, variant_order
+    from service.figure_data import grouped, variant_order
+    from service.report import markdown_table, summary_rows
 
     metric, *others = judged
     findings = judged[metric]

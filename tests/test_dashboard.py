@@ -217,7 +217,8 @@ def test_experiment_page_draws_one_dot_per_compared_sequence(stored, watched):
     assert set(offered) == valued and offered[:2] == ABLATION["metrics"]
     page.select_option("select[name=metric]", "ate_trans_m")
     page.wait_for_url("**metric=ate_trans_m")
-    assert "ate_trans_m" in page.evaluate("() => document.getElementById('chart-ablation').layout.title.text")
+    title = page.evaluate("() => document.getElementById('chart-ablation').layout.title")
+    assert title["text"] == "Change in ATE, translation, per sequence" and "ate_trans_m" in title["subtitle"]["text"]
     watched.assert_clean()
 
 
@@ -382,3 +383,70 @@ def test_the_scan_figure_leaves_out_what_a_pipeline_does_not_report():
     assert [lo_core.layout[k].title.text for k in ("yaxis", "yaxis2", "yaxis3")] == [
         "ms per scan", "correspondences", "iterations"]
     assert lo_core.data[-1].yaxis == "y3" and lo_core.data[-1].y == (0,)  # the failure marked on iterations
+
+
+#: a desktop window and a phone (an iPhone 12-15's CSS width)
+WIDTHS = {"desktop": 1400, "phone": 390}
+
+
+def _chart_reading(page: Page, chart: str) -> dict:
+    """What a reader sees of a drawn chart: tick labels, titles, zero lines and where the legend sits."""
+    page.wait_for_selector(f"#chart-{chart}.js-plotly-plot .legend")
+    return page.evaluate(f"""() => {{
+        const root = document.getElementById('chart-{chart}');
+        const box = e => {{ const r = e.getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom]; }};
+        // a title wrapped over lines (on a phone) is one tspan per line
+        const text = e => e.querySelectorAll('tspan.line').length
+            ? [...e.querySelectorAll('tspan.line')].map(t => t.textContent).join(' ') : e.textContent;
+        const texts = sel => [...root.querySelectorAll(sel)].map(text);
+        return {{yticks: texts('.ytick text'), xtitle: texts('.xtitle'), ytitle: texts('.ytitle'),
+                 title: texts('.gtitle'), subtitle: texts('.gtitle-subtitle'),
+                 xzero: root.querySelectorAll('.xzl').length, yzero: root.querySelectorAll('.yzl').length,
+                 legend: box(root.querySelector('.legend')), plot: box(root.querySelector('.nsewdrag')),
+                 chart: box(root)}};
+    }}""")
+
+
+@pytest.mark.parametrize("width", list(WIDTHS.values()), ids=list(WIDTHS))
+def test_experiment_figures_can_be_read_at_desktop_and_phone_width(stored, signed_in, server, width):
+    """Issue 17's figure defects, checked where a reader meets them: past +100 % the axis is labelled, titles
+    say the metric in words and that lower is better, the x axis has a title and no zero line through its
+    first column, a legend below the plot even for one dataset; nothing on the page runs off the side.
+    With LOBENCH_SCREENSHOTS=DIR the pages are also saved there to look at."""
+    # and an experiment of one dataset, whose one legend entry Plotly would leave out
+    one = dict(ABLATION, name=f"one dataset {width}", sequences=[SEQS[0]])
+    experiments = {"ablation": stored["ids"]["ablation"], "one": submit(stored["sessions"], one)}
+    truth = stored["truths"][SEQS[0]]
+    for run in experiment_runs(stored["sessions"], experiments["one"]):
+        if run.state == "queued":
+            dewarp = run.params["dewarp"]["method"]
+            finish(stored["sessions"], run.id,
+                   result_of(drifting(truth, DRIFT[("lo_core", dewarp)][0]), truth))
+    context = signed_in.browser.new_context(viewport={"width": width, "height": 900})
+    context.add_cookies([{"name": TOKEN_COOKIE, "value": stored["token"], "url": server}])
+    page = context.new_page()
+    try:
+        for name, experiment_id in experiments.items():
+            response = page.goto(f"{server}/experiments/{experiment_id}")
+            assert response is not None and response.status == 200
+            for chart in ("ablation", "medians"):
+                seen = _chart_reading(page, chart)
+                labelled = [float(t.rstrip("%").replace("\u2212", "-")) for t in seen["yticks"]]
+                assert seen["title"][0].startswith(("Change in RTE over 10 s, translation",
+                                                    "Median change in RTE over 10 s, translation"))
+                assert "lower is better" in seen["subtitle"][0] and "dewarp: none" in seen["subtitle"][0]
+                assert seen["xtitle"] == ["dewarp"] and seen["ytitle"][0].startswith(("change", "median change"))
+                assert seen["xzero"] == 0 and seen["yzero"] == 1  # the baseline's line, none through a column
+                legend, plot, whole = seen["legend"], seen["plot"], seen["chart"]
+                assert legend[1] >= plot[3] - 1  # below the plot, not beside it
+                assert whole[0] - 1 <= legend[0] and legend[2] <= whole[2] + 1
+                if name == "ablation":
+                    # the diverged run sits far past +100 %: ticks label that part of the axis too
+                    assert max(labelled) > 100 and sum(t > 100 for t in labelled) >= 2
+            if os.environ.get("LOBENCH_SCREENSHOTS"):
+                page.screenshot(path=f"{os.environ['LOBENCH_SCREENSHOTS']}/experiment-{name}-{width}.png",
+                                full_page=True)
+            # nothing runs off the side of the window: wide tables scroll inside their own box
+            assert page.evaluate("() => document.documentElement.scrollWidth") <= width
+    finally:
+        context.close()

@@ -96,18 +96,19 @@ def test_files_are_valid_images_of_real_size(report_dir):
         assert root.tag == f"{SVG}svg" and len(list(root.iter(f"{SVG}path"))) > 20
 
 
-def points_of(svg_root, gid):
-    group = next(g for g in svg_root.iter(f"{SVG}g") if g.get("id") == gid)
-    return [re.search(r"fill: (#[0-9a-f]{6})", u.get("style")).group(1) for u in group.iter(f"{SVG}use")]
+def points_of(svg_root, column):
+    """The fill colours of a column's dots (one SVG group per dataset group in each column)."""
+    groups = [g for g in svg_root.iter(f"{SVG}g") if (g.get("id") or "").startswith(f"points-{column}-")]
+    return [re.search(r"fill: (#[0-9a-f]{6})", u.get("style")).group(1) for g in groups for u in g.iter(f"{SVG}use")]
 
 
 def test_ablation_figure_has_one_dot_per_sequence_per_variant_in_dataset_colours(report_dir):
     root = ET.parse(report_dir / "ablation.svg").getroot()
     expected = sorted(dataset_colour(s, "synthetic_short") for s in SEQS)
     # columns: the two variants compared with no dewarping, in the spec's order
-    assert sorted(points_of(root, "points-0")) == expected
-    assert sorted(points_of(root, "points-1")) == expected
-    assert not any(g.get("id") == "points-2" for g in root.iter(f"{SVG}g"))
+    assert sorted(points_of(root, 0)) == expected
+    assert sorted(points_of(root, 1)) == expected
+    assert points_of(root, 2) == []
 
 
 def test_axis_is_symmetric_log_past_100_percent(stored):
@@ -208,4 +209,4 @@ def test_failed_runs_are_named_and_left_out(tmp_path):
     assert "| all | dewarp.method=imu | 2 | -50.0 |" in summary
     assert "too few correspondences" in (out / "report.html").read_text()
     root = ET.parse(out / "ablation.svg").getroot()
-    assert len(points_of(root, "points-1")) == 2
+    assert len(points_of(root, 1)) == 2

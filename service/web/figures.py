@@ -1,18 +1,13 @@
 """Every chart the dashboard draws, as plain functions returning Plotly figures.
 
-Builders take what the analysis returns (``service.analysis.ablation``'s dict, grouped
-by :func:`service.report.grouped` as the report groups it; a run's metrics; its stored
-arrays) and never touch the database.
-
-Colours are the paper's (Table I, :mod:`service.palette`): each public dataset has its
-own, and a synthetic twin takes the colour of the dataset it imitates, drawn as a
-diamond instead of a circle so the two can share a chart.
+An experiment's figures are drawn from what :mod:`service.figure_data` prepared (the same
+preparation ``lobench report`` draws with matplotlib); a run's figures from its metrics and
+stored arrays. Nothing here touches the database.
 """
 
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,20 +15,18 @@ import plotly.graph_objects as go
 
 from lo_core.metrics import ate, match_by_stamp, parse_metric, parse_window
 from lo_core.types import NS_PER_S, Trajectory
-from service.analysis import ALL_DATASETS
-from service.palette import (
-    PAPER_COLOURS,
-    dataset_group,
-    group_colour,
-    group_order,
-    group_title,
+from service.figure_data import (
+    ALL_COLOUR,
+    SYMLOG_LINEAR,
+    PercentFigure,
+    ablation_dots,
+    group_style,
+    median_intervals,
+    symlog,
 )
+from service.palette import PAPER_COLOURS
 
-#: summaries over every dataset
-ALL_COLOUR = "#222222"
-GROUND_TRUTH_COLOUR = "#222222"
-#: the percent-change axis is linear inside +-this and logarithmic outside, as in the paper's features figure
-SYMLOG_LINEAR = 100.0
+GROUND_TRUTH_COLOUR = ALL_COLOUR
 _AXIS = {"gridcolor": "#e8ecf1", "linecolor": "#c9d0d8", "zerolinecolor": "#c9d0d8", "ticks": "outside",
          "tickcolor": "#c9d0d8", "automargin": True}
 #: a small white style of our own: Plotly's "plotly_white" carries defaults for every trace type, which cost
@@ -44,159 +37,81 @@ TEMPLATE = {"layout": {"paper_bgcolor": "white", "plot_bgcolor": "white", "color
                        "hoverlabel": {"align": "left"}, "xaxis": _AXIS, "yaxis": _AXIS}}
 
 
-def group_style(group: str) -> dict:
-    """Marker of a dataset group (:func:`service.palette.dataset_group`): its colour, a diamond for twins."""
-    if group == ALL_DATASETS:
-        return {"color": ALL_COLOUR, "symbol": "circle"}
-    return {"color": group_colour(group), "symbol": "diamond" if group.endswith(" twin") else "circle"}
-
-
 def group_label(group: str) -> str:
-    return "all datasets" if group == ALL_DATASETS else group_title(group)
-
-
-def _group_order(group: str) -> tuple:
-    return (group == ALL_DATASETS, *group_order(group))
-
-
-# ----------------------------------------------------------------------- symmetric-log axis
-
-
-def symlog(values) -> np.ndarray:
-    """Linear inside +-SYMLOG_LINEAR, one decade per SYMLOG_LINEAR of axis outside it."""
-    v = np.asarray(values, dtype=float)
-    magnitude = np.abs(v)
-    outside = SYMLOG_LINEAR * (1.0 + np.log10(np.maximum(magnitude, SYMLOG_LINEAR) / SYMLOG_LINEAR))
-    return np.where(magnitude <= SYMLOG_LINEAR, v, np.sign(v) * outside)
-
-
-def symlog_axis(percent: np.ndarray) -> dict:
-    """Axis settings for data plotted through :func:`symlog`: ticks labelled in real percent, the linear
-    part always in view."""
-    percent = np.asarray(percent, dtype=float)
-    low = min(float(np.min(percent, initial=0.0)), -SYMLOG_LINEAR)
-    high = max(float(np.max(percent, initial=0.0)), SYMLOG_LINEAR)
-    ticks = [-SYMLOG_LINEAR, -SYMLOG_LINEAR / 2, 0.0, SYMLOG_LINEAR / 2, SYMLOG_LINEAR]
-    decade = SYMLOG_LINEAR * 10
-    while decade / 10 < max(high, -low):  # ticks past the data's range are simply not drawn
-        ticks = [-decade, *ticks, decade]
-        decade *= 10
-    pad = 0.06 * float(symlog(high) - symlog(low))
-    return {"tickvals": symlog(ticks).tolist(), "ticktext": [f"{t:+g}%" if t else "0%" for t in ticks],
-            "range": [float(symlog(low)) - pad, float(symlog(high)) + pad], "zeroline": True,
-            "zerolinecolor": "#888", "zerolinewidth": 1}
+    return group_style(group).label
 
 
 # ----------------------------------------------------------------------- the experiment
 
 
-def compared_variants(table: dict, variants: list[str] | None = None) -> list[str]:
-    """The figure's columns, in ``variants``' order if given: variants compared with a baseline (a baseline
-    against itself says nothing)."""
-    compared = {e["variant"] for e in table["entries"] if not e["is_baseline"]}
-    return [v for v in (variants or table["variants"]) if v in compared]
+def _hover_sequence(metric: str) -> str:
+    return ("%{customdata[0]}<br>%{customdata[1]}<br>change %{customdata[2]:+.1f}%<br>"
+            f"{metric} %{{customdata[3]:.4g}} (baseline %{{customdata[4]:.4g}})<extra></extra>")
 
 
-def plotted_entries(table: dict) -> list[dict]:
-    """One dot per (variant, sequence) with a percent change: what :func:`ablation_figure` draws."""
-    return [e for e in table["entries"] if not e["is_baseline"] and e["percent_change"] is not None]
+def _trace(figure: PercentFigure, series) -> go.Scatter:
+    style = series.style
+    items = series.items
+    x = [i.x for i in items]
+    if figure.kind == "sequence":
+        return go.Scatter(
+            x=x, y=symlog([d.change for d in items]).tolist(), mode="markers", name=style.label,
+            marker={"color": style.fill, "symbol": style.marker, "size": 10, "line": {"width": 1, "color": "#333"}},
+            customdata=[[d.sequence, d.variant, d.change, d.value, d.baseline_value, d.run_id] for d in items],
+            hovertemplate=_hover_sequence(figure.metric), meta={"kind": "sequence"})
+    median = symlog([i.median for i in items])
+    return go.Scatter(
+        x=x, y=median.tolist(), mode="markers", name=style.label,
+        marker={"color": style.fill, "size": 10, "symbol": style.marker, "line": {"width": 1, "color": "#333"}},
+        error_y={"type": "data", "symmetric": False, "array": (symlog([i.high for i in items]) - median).tolist(),
+                 "arrayminus": (median - symlog([i.low for i in items])).tolist(), "color": style.line,
+                 "thickness": 1.5, "width": 4},
+        customdata=[[i.variant, i.median, i.low, i.high, i.sequences, i.improved, i.worsened] for i in items],
+        hovertemplate=(f"{style.label}<br>%{{customdata[0]}}<br>median %{{customdata[1]:+.1f}}% "
+                       "[%{customdata[2]:+.1f}, %{customdata[3]:+.1f}]<br>%{customdata[4]} sequences: "
+                       "%{customdata[5]} better, %{customdata[6]} worse<extra></extra>"),
+        meta={"kind": "median"})
 
 
-def _column_label(variant: str) -> str:
-    return variant.replace(",", "<br>")
-
-
-def _offsets(count: int, width: float = 0.5) -> np.ndarray:
-    """Positions of ``count`` side-by-side groups within one column."""
-    if count <= 1:
-        return np.zeros(max(count, 1))
-    return np.linspace(-width / 2, width / 2, count)
+def percent_figure(figure: PercentFigure) -> go.Figure:
+    """A :class:`~service.figure_data.PercentFigure` drawn by Plotly: the percent axis through
+    :func:`symlog`, ticks labelled in real percent, the baseline's zero line, the legend below."""
+    axis = figure.axis
+    columns = len(figure.columns)
+    # dotted where the axis turns logarithmic, faint lines between columns
+    edges = [{"type": "line", "xref": "paper", "x0": 0, "x1": 1, "y0": float(symlog(y)), "y1": float(symlog(y)),
+              "line": {"dash": "dot", "color": "#bbb", "width": 1}}
+             for y in (-SYMLOG_LINEAR, SYMLOG_LINEAR) if axis.low <= y <= axis.high]
+    separators = [{"type": "line", "yref": "paper", "y0": 0, "y1": 1, "x0": k + 0.5, "x1": k + 0.5,
+                   "line": {"color": "#eee", "width": 1}} for k in range(columns - 1)]
+    layout = _layout(
+        figure.title, 480, margin={"l": 70, "r": 20, "t": 70, "b": 60},
+        legend={"orientation": "h", "x": 0, "y": -0.18, "yanchor": "top"}, showlegend=True,
+        xaxis={"title": {"text": figure.x_title}, "tickvals": list(range(columns)),
+               "ticktext": ["<br>".join(lines) for lines in figure.column_labels],
+               "range": [-0.6, columns - 0.4], "showgrid": False, "zeroline": False},
+        yaxis={"title": {"text": figure.y_title}, "tickvals": symlog(axis.ticks).tolist(),
+               "ticktext": list(axis.labels), "range": [float(symlog(axis.low)), float(symlog(axis.high))],
+               "zeroline": True, "zerolinecolor": "#666", "zerolinewidth": 1.5},
+        shapes=edges + separators)
+    layout["title"]["subtitle"] = {"text": figure.subtitle, "font": {"size": 12, "color": "#555"}}
+    return go.Figure(data=[_trace(figure, s) for s in figure.series], layout=layout)
 
 
 def ablation_figure(table: dict, variants: list[str] | None = None) -> go.Figure:
-    """The paper's ablation figure: percent change against the baseline, one column per variant, one dot per
-    sequence, coloured by dataset, on a symmetric-log axis."""
-    columns = compared_variants(table, variants)
-    entries = plotted_entries(table)
-    metric = table["metric"]
-    groups: dict[str, list[dict]] = defaultdict(list)
-    for e in entries:
-        groups[dataset_group(e["sequence"], e["dataset"])].append(e)
-    ordered = sorted(groups, key=_group_order)
-    traces = []
-    for group, offset in zip(ordered, _offsets(len(ordered), width=0.4)):
-        points = groups[group]
-        # sequences of one group in one column spread a little so equal values stay visible
-        x = [columns.index(e["variant"]) + offset + 0.03 * ((k % 5) - 2) for k, e in enumerate(points)]
-        traces.append(go.Scatter(
-            x=x, y=symlog([e["percent_change"] for e in points]).tolist(), mode="markers", name=group_label(group),
-            marker={**group_style(group), "size": 10, "line": {"width": 1, "color": "#333"}},
-            customdata=[[e["sequence"], e["variant"], e["percent_change"], e["value"], e["baseline_value"], e["run_id"]]
-                        for e in points],
-            hovertemplate=("%{customdata[0]}<br>%{customdata[1]}<br>change %{customdata[2]:+.1f}%<br>"
-                           f"{metric} %{{customdata[3]:.4g}} (baseline %{{customdata[4]:.4g}})<extra></extra>"),
-            meta={"kind": "sequence"},
-        ))
-    return go.Figure(data=traces, layout=_percent_layout(
-        columns, [e["percent_change"] for e in entries],
-        f"Change in {metric} against the baseline ({_baseline_text(table)})"))
+    """The paper's ablation figure (:func:`service.figure_data.ablation_dots`)."""
+    return percent_figure(ablation_dots(table, variants))
 
 
 def median_figure(table: dict, variants: list[str] | None = None) -> go.Figure:
-    """Per dataset group (and over all of them): the median percent change of each variant and its bootstrap
-    95% interval, on the same axis as :func:`ablation_figure`. ``table["summary"]`` is per group."""
-    columns = compared_variants(table, variants)
-    rows = [s for s in table["summary"] if s["variant"] in columns]
-    datasets = sorted({s["dataset"] for s in rows}, key=_group_order)
-    offsets = _offsets(len(datasets), width=0.4)
-    traces, shown = [], []
-    for dataset, offset in zip(datasets, offsets):
-        colour = group_style(dataset)["color"]
-        mine = [s for s in rows if s["dataset"] == dataset]
-        median = np.array([s["median_change"] for s in mine])
-        low = np.array([s["interval_95"][0] for s in mine])
-        high = np.array([s["interval_95"][1] for s in mine])
-        shown += [*median, *low, *high]
-        label = group_label(dataset)
-        traces.append(go.Scatter(
-            x=[columns.index(s["variant"]) + offset for s in mine], y=symlog(median).tolist(), mode="markers",
-            name=label, marker={"color": colour, "size": 11, "symbol": "line-ew-open", "line": {"width": 3, "color": colour}},
-            error_y={"type": "data", "symmetric": False, "array": (symlog(high) - symlog(median)).tolist(),
-                     "arrayminus": (symlog(median) - symlog(low)).tolist(), "color": colour,
-                     "thickness": 1.5, "width": 4},
-            customdata=[[s["variant"], s["median_change"], s["interval_95"][0], s["interval_95"][1], s["sequences"],
-                         s["improved"], s["worsened"]] for s in mine],
-            hovertemplate=(f"{label}<br>%{{customdata[0]}}<br>median %{{customdata[1]:+.1f}}% "
-                           "[%{customdata[2]:+.1f}, %{customdata[3]:+.1f}]<br>%{customdata[4]} sequences: "
-                           "%{customdata[5]} better, %{customdata[6]} worse<extra></extra>"),
-            meta={"kind": "median"},
-        ))
-    return go.Figure(data=traces, layout=_percent_layout(
-        columns, shown, f"Median change in {table['metric']} per dataset, with 95% interval"))
-
-
-def _percent_layout(columns: list[str], percent: list[float], title: str) -> dict:
-    # dotted where the axis turns logarithmic, faint lines between columns
-    edges = [{"type": "line", "xref": "paper", "x0": 0, "x1": 1, "y0": float(symlog(y)), "y1": float(symlog(y)),
-              "line": {"dash": "dot", "color": "#bbb", "width": 1}} for y in (-SYMLOG_LINEAR, SYMLOG_LINEAR)]
-    separators = [{"type": "line", "yref": "paper", "y0": 0, "y1": 1, "x0": k + 0.5, "x1": k + 0.5,
-                   "line": {"color": "#eee", "width": 1}} for k in range(len(columns) - 1)]
-    return _layout(
-        title, 460, margin={"l": 70, "r": 20, "t": 50, "b": 90}, legend={"orientation": "h", "y": -0.25},
-        xaxis={"tickvals": list(range(len(columns))), "ticktext": [_column_label(c) for c in columns],
-               "range": [-0.6, len(columns) - 0.4], "showgrid": False},
-        yaxis={"title": "change (%)", **symlog_axis(np.array(percent, dtype=float))}, shapes=edges + separators,
-    )
+    """Medians per dataset group with their 95% intervals (:func:`service.figure_data.median_intervals`)."""
+    return percent_figure(median_intervals(table, variants))
 
 
 def _layout(title: str, height: int, **layout) -> dict:
     """A whole layout, given to the Figure at once: every later update re-validates (and copies) it."""
     return {"template": TEMPLATE, "title": {"text": title, "font": {"size": 15}}, "height": height,
             "margin": {"l": 60, "r": 20, "t": 50, "b": 50}, **layout}
-
-
-def _baseline_text(table: dict) -> str:
-    return ", ".join(f"{axis}={value}" for axis, value in (table.get("baseline") or {}).items()) or "base"
 
 
 # ----------------------------------------------------------------------- one run

@@ -40,6 +40,7 @@ from service.analysis import ablation, describe_config, leaderboard, leaderboard
 from service.api.deps import (TOKEN_COOKIE, PageLimit, PageOffset, RowId, SessionDep, SettingsDep, bearer_token,
                               holds_token)
 from service.core.security import verify_token
+from service.figure_data import compared_variants, grouped, plotted_entries, variant_order
 from service.jobs import stored_trajectory, unpack_arrays
 from service.models import (
     Experiment,
@@ -50,7 +51,6 @@ from service.models import (
     RunState,
 )
 from service.palette import dataset_colour, group_colour
-from service.report import grouped, variant_order
 from service.web import figures
 
 HERE = Path(__file__).parent
@@ -229,8 +229,8 @@ def experiment_page(request: Request, session: SessionDep, settings: SettingsDep
     ).all()
     spec_metrics = list(experiment.spec.get("metrics") or [])
     metrics = spec_metrics + [m for m in _sorted_metrics(stored) if m not in spec_metrics]
-    compared = figures.compared_variants(table, variants)
-    points = len(figures.plotted_entries(table))
+    compared = compared_variants(table, variants)
+    points = len(plotted_entries(table))
     charts = []
     if points:
         charts = [("ablation", figures.figure_json(figures.ablation_figure(table, variants))),

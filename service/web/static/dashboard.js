@@ -3,11 +3,43 @@
 
 const PLOT_CONFIG = {displaylogo: false, responsive: true};
 
+// Plotly neither wraps a title nor shrinks a legend: on a phone-wide chart the title breaks over
+// lines at spaces and the text gets a little smaller, so nothing is cut off at the sides.
+const NARROW_PX = 600;
+
+function wrapped(text, characters) {
+  const lines = [];
+  let line = "";
+  for (const word of text.split(" ")) {
+    if (line && line.length + 1 + word.length > characters) { lines.push(line); line = word; }
+    else line = line ? line + " " + word : word;
+  }
+  return lines.concat(line ? [line] : []).join("<br>");
+}
+
+function fitToWidth(layout, width) {
+  if (width >= NARROW_PX) return layout;
+  const characters = Math.max(20, Math.floor(width / 8));
+  const title = layout.title || {};
+  const fitted = {...layout, font: {...(layout.font || {}), size: 11}};
+  if (title.text) {
+    const lines = wrapped(title.text, characters);
+    const subtitle = title.subtitle && title.subtitle.text ? wrapped(title.subtitle.text, characters + 6) : null;
+    const extra = (lines.split("<br>").length - 1) * 18 + (subtitle ? (subtitle.split("<br>").length - 1) * 15 : 0);
+    fitted.title = {...title, text: lines, font: {...(title.font || {}), size: 13},
+                    ...(subtitle ? {subtitle: {...title.subtitle, text: subtitle}} : {})};
+    fitted.margin = {...(layout.margin || {}), t: ((layout.margin || {}).t || 50) + extra, l: 55, r: 10};
+    fitted.height = (layout.height || 450) + extra;
+  }
+  return fitted;
+}
+
 function renderCharts(root) {
   if (!window.Plotly) return;
   for (const holder of root.querySelectorAll("script[data-chart]")) {
     const figure = JSON.parse(holder.textContent);
-    Plotly.newPlot(document.getElementById(holder.dataset.chart), figure.data, figure.layout, PLOT_CONFIG);
+    const element = document.getElementById(holder.dataset.chart);
+    Plotly.newPlot(element, figure.data, fitToWidth(figure.layout, element.clientWidth), PLOT_CONFIG);
   }
 }
 
