@@ -450,3 +450,34 @@ def test_experiment_figures_can_be_read_at_desktop_and_phone_width(stored, signe
             assert page.evaluate("() => document.documentElement.scrollWidth") <= width
     finally:
         context.close()
+
+
+@pytest.mark.parametrize("width", list(WIDTHS.values()), ids=list(WIDTHS))
+def test_every_page_fits_the_window_at_desktop_and_phone_width(stored, signed_in, server, width):
+    """The runs table overflowed a 1400 px window, and at 390 px titles, legends and tables ran off the side:
+    no page is wider than the window, and no chart's title or legend is wider than its chart."""
+    run = next(r for r in experiment_runs(stored["sessions"], stored["ids"]["ablation"])
+               if r.sequence == SEQS[0] and r.params["dewarp"]["method"] == "imu")
+    context = signed_in.browser.new_context(viewport={"width": width, "height": 900})
+    context.add_cookies([{"name": TOKEN_COOKIE, "value": stored["token"], "url": server}])
+    page = context.new_page()
+    try:
+        for path in ("/", "/leaderboard", f"/experiments/{stored['ids']['kiss']}", f"/runs/{run.id}"):
+            response = page.goto(server + path)
+            assert response is not None and response.status == 200
+            if path.startswith("/runs/"):
+                page.wait_for_selector("#chart-scans.js-plotly-plot")
+            if os.environ.get("LOBENCH_SCREENSHOTS"):
+                name = path.strip("/").replace("/", "-") or "experiments"
+                page.screenshot(path=f"{os.environ['LOBENCH_SCREENSHOTS']}/{name}-{width}.png", full_page=True)
+            assert page.evaluate("() => document.documentElement.scrollWidth") <= width, path
+            overflowing = page.evaluate("""() => [...document.querySelectorAll('.js-plotly-plot')].flatMap(chart => {
+                const box = chart.getBoundingClientRect();
+                return [...chart.querySelectorAll('.gtitle, .legend')].filter(part => {
+                    const r = part.getBoundingClientRect();
+                    return r.left < box.left - 1 || r.right > box.right + 1;
+                }).map(part => chart.id + ' ' + part.getAttribute('class'));
+            })""")
+            assert overflowing == [], path
+    finally:
+        context.close()

@@ -161,7 +161,8 @@ def trajectory_figure(tracks: RunTracks, colour: str = PAPER_COLOURS[0]) -> go.F
     traces.append(go.Scatter(x=[float(est[0, 0])], y=[float(est[0, 1])], mode="markers", name="start",
                              marker={"color": colour, "size": 10, "symbol": "circle-open", "line": {"width": 2}}))
     return go.Figure(data=traces, layout=_layout(
-        "Trajectory, top-down (first poses aligned)", 460, xaxis={"title": "x (m)"},
+        "Trajectory, top-down (first poses aligned)", 480, legend={"orientation": "h", "y": -0.18},
+        xaxis={"title": "x (m)"},
         yaxis={"title": "y (m)", "scaleanchor": "x", "scaleratio": 1}))
 
 
