@@ -10,7 +10,7 @@ import pytest
 from lo_core.config import PipelineConfig
 from lo_core.pipeline import LidarOdometry
 from lo_core.se3 import se3_log
-from lo_core.sources import SourceError, open_source
+from lo_core.source_resolver import SourceError, open_source
 from lo_core.sources.scan_folder import ScanFolderError, ScanFolderSequence
 
 DATA = Path(__file__).parent / "data" / "small_gicp"

@@ -509,7 +509,7 @@ def test_imu_stamps_going_backwards_are_found_when_the_imu_is_read(tmp_path):
 
 
 def test_transform_option_formats():
-    from lo_core.sources import SourceError, parse_transform
+    from lo_core.source_resolver import SourceError, parse_transform
 
     T = _pose(0.1, -0.2, 0.3, 0.4, 0.1, -0.2)
     q = quat_from_rotation(np.ascontiguousarray(T[:3, :3]))

@@ -21,7 +21,7 @@ def inspect(
     Only the first messages of each topic are decoded, so it stays quick on long recordings. A bag's
     every message is read once against its index: a damaged bag is named as such, with exit code 1.
     """
-    from lo_core.sources import source_errors, summarise_source
+    from lo_core.source_resolver import source_errors, summarise_source
 
     try:
         summary = summarise_source(path)

@@ -14,7 +14,7 @@ from lo_core.registry import PipelineEntry, UnknownPipelineError, get_pipeline
 from lo_core.run import NeedsGroundTruth, RunSpec, check_oracles, run_and_write
 from lo_core.sequence import Sequence
 from lo_core.simulator.sensors import LIDARS
-from lo_core.sources import open_source, source_errors
+from lo_core.source_resolver import open_source, source_errors
 
 
 def open_checked(source: str, **options) -> Sequence:
