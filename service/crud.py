@@ -1,4 +1,4 @@
-"""Every write the service makes to the database, in one place.
+"""Every query the service makes, in one place: the writes, then the reads the pages and the API share.
 
 State changes are single conditional UPDATEs (``... WHERE state = 'queued'``),
 so two workers, a reconciler and a cancel can race and the database decides:
@@ -399,6 +399,48 @@ def bump_enqueues(session: Session, run_ids: list[int]) -> list[tuple[int, int]]
     ).all()
     session.commit()
     return [tuple(r) for r in rows]
+
+
+# ----------------------------------------------------------------------- reads
+
+
+def experiments_page(session: Session, limit: int, offset: int) -> tuple[int, list[Experiment]]:
+    """How many experiments there are, and one page of them, newest first."""
+    total = session.scalar(select(func.count()).select_from(Experiment))
+    rows = session.scalars(select(Experiment).order_by(Experiment.id.desc()).limit(limit).offset(offset)).all()
+    return total, list(rows)
+
+
+def experiment_members(session: Session, experiment_id: int) -> list[tuple[str, str, Run]]:
+    """(variant, sequence, run) of every run of an experiment, by variant and sequence."""
+    return [tuple(r) for r in session.execute(
+        select(ExperimentRun.variant, ExperimentRun.sequence, Run)
+        .join(Run, Run.id == ExperimentRun.run_id)
+        .where(ExperimentRun.experiment_id == experiment_id)
+        .order_by(ExperimentRun.variant, ExperimentRun.sequence)
+    ).all()]
+
+
+def runs_by_id(session: Session, run_ids: set[int]) -> dict[int, Run]:
+    if not run_ids:
+        return {}
+    return {r.id: r for r in session.scalars(select(Run).where(Run.id.in_(run_ids)))}
+
+
+def valued_metric_names(session: Session, experiment_id: int) -> list[str]:
+    """The metrics some run of the experiment has a value of (a 30 m window on a 20 m sequence has none)."""
+    return list(session.scalars(
+        select(Metric.name).distinct().join(ExperimentRun, ExperimentRun.run_id == Metric.run_id)
+        .where(ExperimentRun.experiment_id == experiment_id, Metric.value.is_not(None))
+    ).all())
+
+
+def experiments_of_run(session: Session, run_id: int) -> list[tuple[int, str, str]]:
+    """(experiment id, name, variant) of every experiment a run belongs to."""
+    return [tuple(r) for r in session.execute(
+        select(Experiment.id, Experiment.name, ExperimentRun.variant).join(ExperimentRun)
+        .where(ExperimentRun.run_id == run_id).order_by(Experiment.id)
+    ).all()]
 
 
 def progress_counts(session: Session, experiment_id: int) -> dict[str, int]:

@@ -23,7 +23,6 @@ from urllib.parse import urlencode
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
-from sqlalchemy import select
 
 from lo_core.metrics import (
     ATE_METRICS,
@@ -42,14 +41,7 @@ from service.api.deps import (TOKEN_COOKIE, PageLimit, PageOffset, RowId, Sessio
 from service.core.security import verify_token
 from service.figure_data import compared_variants, grouped, plotted_entries, variant_order
 from service.jobs import stored_trajectory, unpack_arrays
-from service.models import (
-    Experiment,
-    ExperimentRun,
-    Metric,
-    Run,
-    RunArtifacts,
-    RunState,
-)
+from service.models import Experiment, Run, RunArtifacts, RunState
 from service.palette import dataset_colour, group_colour
 from service.web import figures
 
@@ -195,8 +187,7 @@ def experiments_page(request: Request, session: SessionDep, settings: SettingsDe
                      refresh: int = Query(DEFAULT_REFRESH_S, ge=1, le=3600)):
     if (denied := _denied(request, session, settings)) is not None:
         return denied
-    total = session.query(Experiment).count()
-    rows = session.scalars(select(Experiment).order_by(Experiment.id.desc()).limit(limit).offset(offset)).all()
+    total, rows = crud.experiments_page(session, limit, offset)
     items = [{"experiment": e, "progress": crud.progress_counts(session, e.id)} for e in rows]
     unfinished = any(_unfinished(item["progress"]) for item in items)
     return _page("experiments.html", items=items, total=total, limit=limit, offset=offset,
@@ -221,12 +212,8 @@ def experiment_page(request: Request, session: SessionDep, settings: SettingsDep
     table = grouped(ablation(session, experiment, metric or None), variants)
     progress = crud.progress_counts(session, experiment_id)
     run_ids = {e["run_id"] for e in table["entries"]}
-    runs = {r.id: r for r in session.scalars(select(Run).where(Run.id.in_(run_ids)))} if run_ids else {}
-    # the metrics some run of the experiment has a value of (a 30 m window on a 20 m sequence has none)
-    stored = session.scalars(
-        select(Metric.name).distinct().join(ExperimentRun, ExperimentRun.run_id == Metric.run_id)
-        .where(ExperimentRun.experiment_id == experiment_id, Metric.value.is_not(None))
-    ).all()
+    runs = crud.runs_by_id(session, run_ids)
+    stored = crud.valued_metric_names(session, experiment_id)
     spec_metrics = list(experiment.spec.get("metrics") or [])
     metrics = spec_metrics + [m for m in _sorted_metrics(stored) if m not in spec_metrics]
     compared = compared_variants(table, variants)
@@ -265,10 +252,7 @@ def run_page(request: Request, session: SessionDep, settings: SettingsDep, run_i
     if run is None:
         return _message(404, "No such run", f"There is no run {run_id}.")
     metrics = {m.name: m.value for m in run.metrics}
-    experiments = session.execute(
-        select(Experiment.id, Experiment.name, ExperimentRun.variant).join(ExperimentRun)
-        .where(ExperimentRun.run_id == run_id).order_by(Experiment.id)
-    ).all()
+    experiments = crud.experiments_of_run(session, run_id)
     charts, notes = [], []
     artifacts = session.get(RunArtifacts, run_id)
     if artifacts is not None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request
-from sqlalchemy import func, select
 
 from service import crud, queue
 from service.ablation import AblationSpec, SpecError, expand, parse_spec
@@ -19,7 +18,7 @@ from service.api.deps import (
     get_or_404,
     metric_parameter,
 )
-from service.models import Experiment, ExperimentRun, Run
+from service.models import Experiment
 from service.spec_text import YAML_MEDIA_TYPES, SpecTextError, load_json, load_yaml
 from service.schemas import (
     CancelOut,
@@ -79,20 +78,14 @@ def submit(request: Request, session: SessionDep, settings: SettingsDep, _token:
 
 @router.get("", response_model=ExperimentPage, dependencies=[ReadAccess])
 def list_experiments(session: SessionDep, limit: PageLimit = 50, offset: PageOffset = 0):
-    total = session.scalar(select(func.count()).select_from(Experiment))
-    rows = session.scalars(select(Experiment).order_by(Experiment.id.desc()).limit(limit).offset(offset)).all()
+    total, rows = crud.experiments_page(session, limit, offset)
     return {"total": total, "items": [_summary(session, e) for e in rows]}
 
 
 @router.get("/{experiment_id}", response_model=ExperimentDetail, dependencies=[ReadAccess], responses=NOT_FOUND)
 def get_experiment(session: SessionDep, experiment_id: RowId):
     experiment = _experiment_or_404(session, experiment_id)
-    rows = session.execute(
-        select(ExperimentRun.variant, ExperimentRun.sequence, Run)
-        .join(Run, Run.id == ExperimentRun.run_id)
-        .where(ExperimentRun.experiment_id == experiment_id)
-        .order_by(ExperimentRun.variant, ExperimentRun.sequence)
-    ).all()
+    rows = crud.experiment_members(session, experiment_id)
     runs = [ExperimentRunOut(run_id=r.id, variant=v, sequence=s, state=r.state.value, scans_done=r.scans_done,
                              scans=r.scans, attempts=r.attempts, error=r.error) for v, s, r in rows]
     return {**_summary(session, experiment), "spec": experiment.spec, "runs": runs}
