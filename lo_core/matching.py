@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lo_core.config import RegistrationConfig
-from lo_core.features import ScanFeatures, fit_edge_directions, fit_plane_normals, fit_planes_algebraic
+from lo_core.features import ScanFeatures
+from lo_core.features.fits import fit_edge_directions, fit_plane_normals, fit_planes_algebraic
 from lo_core.neighbours import build_voxel_index, k_nearest, nearest_neighbour
 from lo_core.registration import (
     LM_INITIAL_DAMPING,

@@ -10,6 +10,8 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 from lo_core import features as F
+from lo_core.features import column_grid, eigen, fits, preprocess, scan_lines, selection
+from lo_core.features import curvature as curvature_kernels
 from lo_core.catalogue import open_sequence
 from lo_core.simulator.terrain import terrain_derivatives
 from lo_core.simulator.world import KIND_BOX, KIND_CYLINDER, KIND_TERRAIN
@@ -40,7 +42,7 @@ def toy_scan(rng: np.random.Generator, rows: int = 6, columns: int = 120, dropou
 
 
 def segments(row, col, max_col_gap=2):
-    return F.segment_of_each_point(*F.line_segments(row, col, max_col_gap))
+    return scan_lines.segment_of_each_point(*scan_lines.line_segments(row, col, max_col_gap))
 
 
 @lru_cache(maxsize=None)
@@ -194,17 +196,17 @@ def reference_extract_features(scan, curvature, min_range, max_range):
     n = N
     edge_thr, planar_thr = F.DEFAULT_THRESHOLDS[curvature]
     points, row, col = np.asarray(scan.points, dtype=np.float64), scan.row, scan.col
-    starts, ends = slow_line_segments(row, col, F.NO_GAP_LIMIT)
-    lo, hi = F.segment_of_each_point(*slow_line_segments(row, col, 2))
-    valid = F.reject_unreliable(points, lo, hi, n, min_range, max_range, 0.9, 0.01, curvature == "nn_eigen")
-    score = F.curvature_scores(points, row, lo, hi, curvature, n, n)
+    starts, ends = slow_line_segments(row, col, scan_lines.NO_GAP_LIMIT)
+    lo, hi = scan_lines.segment_of_each_point(*slow_line_segments(row, col, 2))
+    valid = preprocess.reject_unreliable(points, lo, hi, n, min_range, max_range, 0.9, 0.01, curvature == "nn_eigen")
+    score = curvature_kernels.curvature_scores(points, row, lo, hi, curvature, n, n)
     edge_idx, planar_idx, point_idx = slow_select(score, valid, starts, ends, 6, n, 10, 50, 50, edge_thr, planar_thr)
     planar = points[planar_idx]
-    normals, centroids, plane_ok = F.fit_plane_normals(
+    normals, centroids, plane_ok = fits.fit_plane_normals(
         planar, row[planar_idx], ckdtree_neighbours(planar, min(5, len(planar)), 2.0), 5, 2, 0.1
     )
     edges = points[edge_idx]
-    directions, edge_centroids, edge_ok = F.fit_edge_directions(
+    directions, edge_centroids, edge_ok = fits.fit_edge_directions(
         edges, ckdtree_neighbours(edges, min(5, len(edges)), 1.0), 3, 3.0
     )
     return dict(
@@ -258,7 +260,7 @@ def test_closed_form_3x3_eigen_matches_lapack():
     mats += [np.eye(3) * 2.5, np.diag([3.0, 1.0, 2.0]), np.zeros((3, 3))]
     for a in mats:
         values, vectors = np.linalg.eigh(a)
-        got_values, got_vectors = F.symmetric_eigen_3x3(a)
+        got_values, got_vectors = eigen.symmetric_eigen_3x3(a)
         scale = max(np.abs(values).max(), 1e-300)
         np.testing.assert_allclose(got_values, values, rtol=0, atol=1e-14 * scale)
         np.testing.assert_allclose(got_vectors.T @ got_vectors, np.eye(3), atol=1e-12)
@@ -286,10 +288,10 @@ def test_batched_jacobi_is_the_single_one_bit_for_bit_and_both_are_eigh():
     mats += [np.zeros((3, 3)), np.eye(3), np.diag([1e-300, 1.0, 1e300])]
     upper = np.array([[a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2]] for a in mats])
     vectors = np.empty((len(mats), 9))
-    F._jacobi_symmetric_batch(upper, vectors, len(mats))
+    eigen.jacobi_symmetric_batch(upper, vectors, len(mats))
     for a, u, v in zip(mats, upper, vectors):
         m, single = a.copy(), np.empty((3, 3))
-        F._jacobi_symmetric_3x3(m, single)
+        eigen.jacobi_symmetric_3x3(m, single)
         np.testing.assert_array_equal(u, m[np.triu_indices(3)])
         np.testing.assert_array_equal(v.reshape(3, 3), single)
         scale = max(np.abs(a).max(), 1e-300)
@@ -297,13 +299,13 @@ def test_batched_jacobi_is_the_single_one_bit_for_bit_and_both_are_eigh():
         np.testing.assert_allclose(single @ np.diag(np.diag(m)) @ single.T, a, rtol=0, atol=1e-12 * scale)
 
 
-@pytest.mark.parametrize("gap", [1, 2, F.NO_GAP_LIMIT])
+@pytest.mark.parametrize("gap", [1, 2, scan_lines.NO_GAP_LIMIT])
 def test_line_segments_match_slow(gap):
     _, row, col = toy_scan(np.random.default_rng(1), dropout=0.2)
-    for got, want in zip(F.line_segments(row, col, gap), slow_line_segments(row, col, gap)):
+    for got, want in zip(scan_lines.line_segments(row, col, gap), slow_line_segments(row, col, gap)):
         np.testing.assert_array_equal(got, want)
-    if gap == F.NO_GAP_LIMIT:
-        starts, ends = F.line_segments(row, col, gap)
+    if gap == scan_lines.NO_GAP_LIMIT:
+        starts, ends = scan_lines.line_segments(row, col, gap)
         assert len(starts) == len(np.unique(row))
         assert all(np.all(row[s:e] == row[s]) for s, e in zip(starts, ends))
 
@@ -313,7 +315,7 @@ def test_reject_unreliable_matches_slow(near_side):
     pts, row, col = toy_scan(np.random.default_rng(2))
     lo, hi = segments(row, col)
     args = (pts, lo, hi, N, 1.0, 50.0, 0.9, 0.01, near_side)
-    got = F.reject_unreliable(*args)
+    got = preprocess.reject_unreliable(*args)
     np.testing.assert_array_equal(got, slow_reject_unreliable(*args))
     assert 0.3 < got.mean() < 0.95  # every rule fires but most points survive
 
@@ -325,8 +327,8 @@ def test_occlusion_masks_the_far_side_and_keeps_the_corner():
     pts = np.column_stack([x, depth, np.zeros(50)])
     row, col = np.zeros(50, np.int32), np.arange(50, dtype=np.int32)
     lo, hi = segments(row, col)
-    loam = F.reject_unreliable(pts, lo, hi, N, 0.0, 100.0, 0.9, 0.01, False)
-    nn = F.reject_unreliable(pts, lo, hi, N, 0.0, 100.0, 0.9, 0.01, True)
+    loam = preprocess.reject_unreliable(pts, lo, hi, N, 0.0, 100.0, 0.9, 0.01, False)
+    nn = preprocess.reject_unreliable(pts, lo, hi, N, 0.0, 100.0, 0.9, 0.01, True)
     assert not loam[16:20].any() and not loam[30:34].any()  # far side of both jumps
     assert loam[20] and loam[29]  # the box's own corners stay edge candidates
     assert not nn[20:24].any() and not nn[26:30].any()
@@ -336,27 +338,27 @@ def test_occlusion_masks_the_far_side_and_keeps_the_corner():
 def test_loam_curvature_matches_slow():
     pts, row, col = toy_scan(np.random.default_rng(3))
     lo, hi = segments(row, col)
-    np.testing.assert_allclose(F.loam_curvature(pts, lo, hi, N), slow_loam_curvature(pts, lo, hi, N), rtol=1e-9)
+    np.testing.assert_allclose(curvature_kernels.loam_curvature(pts, lo, hi, N), slow_loam_curvature(pts, lo, hi, N), rtol=1e-9)
 
 
 def test_scanline_eigen_matches_slow_and_is_zero_on_a_straight_line():
     pts, row, col = toy_scan(np.random.default_rng(4))
     lo, hi = segments(row, col)
-    got = F.scanline_eigen_score(pts, lo, hi, N)
+    got = curvature_kernels.scanline_eigen_score(pts, lo, hi, N)
     np.testing.assert_allclose(got, slow_scanline_eigen(pts, lo, hi, N), rtol=1e-7, atol=1e-12)
     line = np.column_stack([np.arange(20.0), np.full(20, 3.0), np.zeros(20)])
     lo, hi = np.zeros(20, np.int64), np.full(20, 20, np.int64)
-    assert np.nanmax(F.scanline_eigen_score(line, lo, hi, N)) < 1e-12
+    assert np.nanmax(curvature_kernels.scanline_eigen_score(line, lo, hi, N)) < 1e-12
 
 
 def test_nn_eigen_matches_slow_and_needs_two_lines():
     pts, row, _ = toy_scan(np.random.default_rng(5))
     _, idx = cKDTree(pts).query(pts, k=2 * N + 1, distance_upper_bound=1.0)
-    got = F.nn_eigen_score(pts, row, idx.astype(np.int64), 2)
+    got = curvature_kernels.nn_eigen_score(pts, row, idx.astype(np.int64), 2)
     np.testing.assert_allclose(got, slow_nn_eigen(pts, row, idx, 2), rtol=1e-7, atol=1e-12)
     assert np.isfinite(got).mean() > 0.5
     one_line = np.zeros_like(row)
-    assert np.isnan(F.nn_eigen_score(pts, one_line, idx.astype(np.int64), 2)).all()
+    assert np.isnan(curvature_kernels.nn_eigen_score(pts, one_line, idx.astype(np.int64), 2)).all()
 
 
 @pytest.mark.parametrize("caps", [(10, 50, 50), (2, 3, 4), (0, 5, 1)])
@@ -368,7 +370,7 @@ def test_select_features_matches_slow(caps):
     valid = rng.uniform(size=count) > 0.1
     starts, ends = np.array([0, 250, 251, 700]), np.array([250, 251, 700, 700])  # incl. tiny/empty lines
     args = (scores, valid, starts, ends, 6, N, *caps, 5.0, 0.5)
-    for got, want in zip(F.select_features(*args), slow_select(*args)):
+    for got, want in zip(selection.select_features(*args), slow_select(*args)):
         np.testing.assert_array_equal(got, want)
 
 
@@ -383,7 +385,7 @@ def test_select_features_breaks_ties_by_index():
     assert len(np.unique(scores[np.isfinite(scores)])) < 0.1 * count
     for caps in ((10, 50, 50), (3, 4, 5)):
         args = (scores, valid, starts, ends, 6, N, *caps, 5.0, 2.0)
-        for got, want in zip(F.select_features(*args), slow_select(*args)):
+        for got, want in zip(selection.select_features(*args), slow_select(*args)):
             np.testing.assert_array_equal(got, want)
 
 
@@ -394,11 +396,11 @@ def test_select_features_in_order_takes_any_tie_order():
     valid = rng.uniform(size=count) > 0.1
     starts, ends = np.array([0, 200]), np.array([200, 500])
     args = (scores, valid, starts, ends, 4, N, 5, 20, 10, 5.0, 2.0)
-    want = F.select_features(*args)
+    want = selection.select_features(*args)
     for _ in range(5):
         shuffled = rng.permutation(count)
         order = shuffled[np.argsort(scores[shuffled], kind="stable")]  # ties in random order
-        for got, w in zip(F.select_features_in_order(order, *args), want):
+        for got, w in zip(selection.select_features_in_order(order, *args), want):
             np.testing.assert_array_equal(got, w)
 
 
@@ -416,7 +418,7 @@ def test_diagonal_order_is_numbas_argsort():
             m[trial % 3, trial % 3] = np.nan
         if trial % 7 == 0:
             m[(trial + 1) % 3, (trial + 1) % 3] = np.nan
-        F._diagonal_order(m, order)
+        eigen.diagonal_order(m, order)
         np.testing.assert_array_equal(order, _numba_argsort(np.diag(m).copy()))
 
 
@@ -435,7 +437,7 @@ def neighbour_test_cloud(rng):
 @pytest.mark.parametrize("k, radius", [(1, 2.0), (5, 2.0), (5, 0.5), (9, 1.0), (5, 100.0), (700, 3.0)])
 def test_self_k_nearest_matches_slow(k, radius):
     cloud = neighbour_test_cloud(np.random.default_rng(19))
-    got = F.self_k_nearest(cloud, k, radius)
+    got = column_grid.self_k_nearest(cloud, k, radius)
     np.testing.assert_array_equal(got, slow_self_k_nearest(cloud, k, radius))
     if radius == 2.0:
         pair = np.flatnonzero((cloud == [10.0, 10.0, 0.0]).all(axis=1))[0]
@@ -446,10 +448,10 @@ def test_self_k_nearest_matches_ckdtree_without_ties():
     rng = np.random.default_rng(20)
     cloud = np.vstack([rng.normal(0.0, 1.0, (500, 3)), rng.uniform(-50, 50, (300, 3))])
     for k, radius in ((5, 2.0), (5, 1.0), (3, 0.2)):
-        np.testing.assert_array_equal(F.self_k_nearest(cloud, k, radius), ckdtree_neighbours(cloud, k, radius))
+        np.testing.assert_array_equal(column_grid.self_k_nearest(cloud, k, radius), ckdtree_neighbours(cloud, k, radius))
     # a huge footprint for few points coarsens the grid instead of allocating it
     spread = np.vstack([cloud[:20], [[1e6, -1e6, 3.0], [-1e6, 1e6, -3.0]]])
-    np.testing.assert_array_equal(F.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
+    np.testing.assert_array_equal(column_grid.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
 
 
 def slow_self_k_nearest_other_lines(cloud, line, k, radius, queries):
@@ -472,7 +474,7 @@ def test_self_k_nearest_other_lines_matches_slow(k, radius):
     cloud = neighbour_test_cloud(np.random.default_rng(22))
     line = np.random.default_rng(23).integers(0, 4, len(cloud)).astype(np.int64)
     queries = np.random.default_rng(25).random(len(cloud)) < 0.7
-    got = F.self_k_nearest_other_lines(cloud, line, k, radius, queries)
+    got = column_grid.self_k_nearest_other_lines(cloud, line, k, radius, queries)
     np.testing.assert_array_equal(got, slow_self_k_nearest_other_lines(cloud, line, k, radius, queries))
     found = got < len(cloud)
     assert found.any() and not (line[np.where(found, got, 0)] == line[:, None])[found].any()
@@ -482,8 +484,8 @@ def test_self_k_nearest_other_lines_matches_slow(k, radius):
 def test_lacking_other_lines_counts_the_neighbours_off_the_querys_line():
     line = np.array([0, 0, 1, 1, 2])
     nearest = np.array([[0, 1, 2, 5], [1, 0, 5, 5], [2, 3, 0, 4], [3, 2, 5, 5], [4, 5, 5, 5]])
-    np.testing.assert_array_equal(F.lacking_other_lines(nearest, line, 1, 5), [False, True, False, True, True])
-    np.testing.assert_array_equal(F.lacking_other_lines(nearest, line, 2, 5), [True, True, False, True, True])
+    np.testing.assert_array_equal(column_grid.lacking_other_lines(nearest, line, 1, 5), [False, True, False, True, True])
+    np.testing.assert_array_equal(column_grid.lacking_other_lines(nearest, line, 2, 5), [True, True, False, True, True])
 
 
 def slow_neighbours_across_lines(nearest, other_lines, missing):
@@ -500,7 +502,7 @@ def test_neighbours_across_lines_gives_way_to_other_lines_only_where_they_are_mi
     m = 9
     nearest = np.array([[0, 1, 2, 3, 4], [5, 1, 6, 7, m], [2, 3, 4, 1, 0], [8, m, m, m, m]])
     other = np.array([[7, 8], [6, m], [1, 0], [m, m]])
-    got = F.neighbours_across_lines(nearest, other, m)
+    got = column_grid.neighbours_across_lines(nearest, other, m)
     np.testing.assert_array_equal(got, [[0, 1, 2, 7, 8], [5, 1, 7, 6, m], [2, 3, 4, 1, 0], [8, m, m, m, m]])
     rng = np.random.default_rng(24)
 
@@ -509,7 +511,7 @@ def test_neighbours_across_lines_gives_way_to_other_lines_only_where_they_are_mi
         return np.array([np.where(np.arange(width) < rng.integers(0, width + 1), r, 40) for r in rows])
 
     nearest, other = table(6), table(2)
-    np.testing.assert_array_equal(F.neighbours_across_lines(nearest, other, 40),
+    np.testing.assert_array_equal(column_grid.neighbours_across_lines(nearest, other, 40),
                                   slow_neighbours_across_lines(nearest, other, 40))
 
 
@@ -519,12 +521,12 @@ def test_planes_of_a_sparse_ground_need_points_from_the_next_ring():
     rings = [np.column_stack([np.arange(-3, 3, 0.2), np.full(30, y), np.zeros(30)]) for y in (10.0, 11.3, 12.6)]
     cloud = np.vstack(rings)
     line = np.repeat(np.arange(3), 30).astype(np.int64)
-    nearest = F.self_k_nearest(cloud, 5, 2.0)
-    lacking = F.lacking_other_lines(nearest, line, 1, len(cloud))
+    nearest = column_grid.self_k_nearest(cloud, 5, 2.0)
+    lacking = column_grid.lacking_other_lines(nearest, line, 1, len(cloud))
     assert lacking.all()
-    other = F.self_k_nearest_other_lines(cloud, line, 1, 2.0, lacking)
-    _, _, ok_nearest = F.fit_plane_normals(cloud, line, nearest, 5, 2, 0.1)
-    normals, _, ok = F.fit_plane_normals(cloud, line, F.neighbours_across_lines(nearest, other, len(cloud)), 5, 2, 0.1)
+    other = column_grid.self_k_nearest_other_lines(cloud, line, 1, 2.0, lacking)
+    _, _, ok_nearest = fits.fit_plane_normals(cloud, line, nearest, 5, 2, 0.1)
+    normals, _, ok = fits.fit_plane_normals(cloud, line, column_grid.neighbours_across_lines(nearest, other, len(cloud)), 5, 2, 0.1)
     assert not ok_nearest.any()
     assert ok.all() and np.allclose(np.abs(normals[:, 2]), 1.0)
 
@@ -554,8 +556,8 @@ def test_feature_neighbours_falls_back_to_the_tree():
     cloud = neighbour_test_cloud(np.random.default_rng(21))[:200]
     cloud = cloud[np.isfinite(cloud).all(axis=1)]
     for k, radius in ((5, np.inf), (1, np.inf), (3, 0.0)):
-        np.testing.assert_array_equal(F.feature_neighbours(cloud, k, radius), ckdtree_neighbours(cloud, k, radius))
-    assert F.feature_neighbours(cloud, 5, 2.0).shape == (len(cloud), 5)
+        np.testing.assert_array_equal(column_grid.feature_neighbours(cloud, k, radius), ckdtree_neighbours(cloud, k, radius))
+    assert column_grid.feature_neighbours(cloud, 5, 2.0).shape == (len(cloud), 5)
 
 
 def test_fit_plane_normals_matches_slow_and_finds_the_plane():
@@ -575,7 +577,7 @@ def test_fit_plane_normals_matches_slow_and_finds_the_plane():
     rows = np.concatenate([rng.integers(0, 4, 200), np.zeros(60), rng.integers(0, 4, 40)]).astype(np.int32)
     _, idx = cKDTree(cloud).query(cloud, k=5, distance_upper_bound=2.0)
     idx = idx.astype(np.int64)
-    normals, centroids, ok = F.fit_plane_normals(cloud, rows, idx, 5, 2, 0.1)
+    normals, centroids, ok = fits.fit_plane_normals(cloud, rows, idx, 5, 2, 0.1)
     want_normals, want_ok = slow_plane_fit(cloud, rows, idx, 5, 2, 0.1)
     np.testing.assert_array_equal(ok, want_ok)
     np.testing.assert_allclose(normals[ok], want_normals[ok], atol=1e-8)
@@ -595,7 +597,7 @@ def test_fit_edge_directions_matches_slow_and_finds_the_line():
     cloud = np.vstack([line, blob])
     _, idx = cKDTree(cloud).query(cloud, k=5, distance_upper_bound=1.0)
     idx = idx.astype(np.int64)
-    directions, _, ok = F.fit_edge_directions(cloud, idx, 3, 3.0)
+    directions, _, ok = fits.fit_edge_directions(cloud, idx, 3, 3.0)
     want_dirs, want_ok = slow_line_fit(cloud, idx, 3, 3.0)
     np.testing.assert_array_equal(ok, want_ok)
     np.testing.assert_allclose(directions[ok], want_dirs[ok], atol=1e-6)
@@ -609,7 +611,7 @@ def test_fit_edge_directions_matches_slow_and_finds_the_line():
 
 @pytest.mark.parametrize(
     "name, curvature",
-    [("campus_handheld_os1_64", c) for c in F.CURVATURES] + [("forest_trail_atv_vlp16", "loam")],
+    [("campus_handheld_os1_64", c) for c in curvature_kernels.CURVATURES] + [("forest_trail_atv_vlp16", "loam")],
 )
 def test_extract_features_equals_the_reference_path(name, curvature):
     seq, scan, _, _ = simulated(name)
@@ -671,12 +673,12 @@ def test_campus_edges_are_on_objects_not_on_the_ground():
     assert np.mean(kinds == KIND_CYLINDER) > 0.15  # poles and trunks
 
 
-@pytest.mark.parametrize("curvature", F.CURVATURES)
+@pytest.mark.parametrize("curvature", curvature_kernels.CURVATURES)
 def test_sector_caps_and_suppression_hold_on_a_real_scan(curvature):
     seq, scan, _, _ = simulated("campus_handheld_os1_64")
     caps = dict(max_edge=2, max_planar=4, max_point=3, sectors=6)
     f = F.extract_features(scan, curvature, fit=None, **caps)
-    starts, ends = F.line_segments(scan.row, scan.col, F.NO_GAP_LIMIT)
+    starts, ends = scan_lines.line_segments(scan.row, scan.col, scan_lines.NO_GAP_LIMIT)
     sector_of = np.empty(len(scan), dtype=np.int64)
     for line, (s0, s1) in enumerate(zip(starts, ends)):
         bounds = ((s1 - s0) * np.arange(7)) // 6  # as select_features cuts them
@@ -696,16 +698,16 @@ def test_the_three_curvatures_can_be_tuned_to_similar_planar_counts():
     _, scan, _, _ = simulated("campus_handheld_os1_64")
     row, col = scan.row, scan.col
     lo, hi = segments(row, col)
-    starts, ends = F.line_segments(row, col, F.NO_GAP_LIMIT)
+    starts, ends = scan_lines.line_segments(row, col, scan_lines.NO_GAP_LIMIT)
     target = 2000
     counts = {}
-    for curvature in F.CURVATURES:
-        score = F.curvature_scores(scan.points, row, lo, hi, curvature)
-        valid = F.reject_unreliable(scan.points, lo, hi, N, 0.0, np.inf, 0.9, 0.01, curvature == "nn_eigen")
+    for curvature in curvature_kernels.CURVATURES:
+        score = curvature_kernels.curvature_scores(scan.points, row, lo, hi, curvature)
+        valid = preprocess.reject_unreliable(scan.points, lo, hi, N, 0.0, np.inf, 0.9, 0.01, curvature == "nn_eigen")
         finite = score[valid & np.isfinite(score)]
 
         def planar_count(threshold):
-            return len(F.select_features(score, valid, starts, ends, 6, N, 10, 50, 50, np.inf, threshold)[1])
+            return len(selection.select_features(score, valid, starts, ends, 6, N, 10, 50, 50, np.inf, threshold)[1])
 
         lo_q, hi_q = 0.0, 1.0  # bisect the threshold, as a quantile of the scores
         for _ in range(30):
@@ -714,14 +716,14 @@ def test_the_three_curvatures_can_be_tuned_to_similar_planar_counts():
             lo_q, hi_q = (q, hi_q) if count < target else (lo_q, q)
         counts[curvature] = count
     assert all(abs(c - target) < 0.05 * target for c in counts.values()), counts
-    defaults = {c: len(features_of("campus_handheld_os1_64", c).planar_idx) for c in F.CURVATURES}
+    defaults = {c: len(features_of("campus_handheld_os1_64", c).planar_idx) for c in curvature_kernels.CURVATURES}
     assert max(defaults.values()) < 2.0 * min(defaults.values()), defaults
 
 
 def test_extract_features_handles_edge_cases():
     none = np.zeros(0, np.int32)
     empty = Scan(0, np.zeros((0, 3)), np.zeros(0), none, none, np.zeros(0, np.float32))
-    for curvature in F.CURVATURES:
+    for curvature in curvature_kernels.CURVATURES:
         f = F.extract_features(empty, curvature)
         assert len(f.edge_idx) == len(f.planar_idx) == len(f.point_idx) == 0
     _, scan, _, _ = simulated("indoor_handheld_xt32")
@@ -739,10 +741,10 @@ def test_solve_3x3_lu_matches_numpys_solve_and_det():
         a, b = rng.normal(size=(3, 3)), rng.normal(size=3)
         if rng.random() < 0.3:  # ill-conditioned, as the normal equations of a small far patch are
             a = np.outer(a[0], a[0]) * 1e4 + np.diag(rng.uniform(1e-4, 1e-2, 3))
-        x, det = F.solve_3x3_lu(a, b)
+        x, det = fits.solve_3x3_lu(a, b)
         np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
         assert det == pytest.approx(np.linalg.det(a), rel=1e-9)
-    x, det = F.solve_3x3_lu(np.zeros((3, 3)), np.ones(3))
+    x, det = fits.solve_3x3_lu(np.zeros((3, 3)), np.ones(3))
     assert det == 0.0 and np.isnan(x).all()
 
 
@@ -768,7 +770,7 @@ def test_algebraic_plane_fit_matches_least_squares(through_nearest):
     cloud[:200, 2] = 0.3 * cloud[:200, 0] + 5.0 + rng.normal(0, 0.02, 200)  # a plane and some clutter
     rows = rng.integers(0, 4, 400)
     _, idx = cKDTree(cloud).query(cloud, k=5, distance_upper_bound=4.0)
-    got = F.fit_planes_algebraic(cloud, rows, idx.astype(np.int64), 4, 2, 0.1, through_nearest)
+    got = fits.fit_planes_algebraic(cloud, rows, idx.astype(np.int64), 4, 2, 0.1, through_nearest)
     want = slow_algebraic_planes(cloud, rows, idx, 4, 2, 0.1, through_nearest)
     np.testing.assert_array_equal(got[2], want[2])
     assert got[2][:200].mean() > 0.5 and 0 < got[2].sum() < 400  # it fits the plane and rejects some
