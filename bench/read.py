@@ -54,7 +54,8 @@ def _stages(seq, limit) -> dict:
     """Median ms per scan of each stage of reading, with the reader's own pieces."""
     import numpy as np
 
-    from lo_core.sources.rosbag import decode_cloud, open_reader
+    from lo_core.sources.bag_files import open_reader
+    from lo_core.sources.pointcloud2 import decode_cloud
 
     read, deserialise, decode, assemble = [], [], [], []
     with open_reader(seq.paths) as reader:
@@ -92,7 +93,8 @@ def run_benchmark(args) -> dict:
     import tempfile
 
     from lo_core.catalogue import open_sequence
-    from lo_core.sources.rosbag import RosbagSequence, write_bag
+    from lo_core.sources.bag_writer import write_bag
+    from lo_core.sources.rosbag import RosbagSequence
     from lo_core.sequence import Sequence
 
     source = open_sequence(args.sequence)

@@ -30,7 +30,7 @@ def source_errors() -> tuple[type[BaseException], ...]:
     from lo_core.datasets.evalio_adapter import EvalioNotInstalled, EvalioSequenceNotFound
     from lo_core.odometry import ScanOrderError
     from lo_core.sources.lobench_folder import FolderFormatError
-    from lo_core.sources.rosbag import BagFormatError
+    from lo_core.sources.bag_files import BagFormatError
     from lo_core.sources.scan_folder import ScanFolderError
     from lo_core.sources.scan_layout import ScanLayoutError
     from lo_core.trajectory_files import TrajectoryFileError
@@ -130,7 +130,8 @@ def open_source(
 
     path = Path(source).expanduser()
     if path.exists():
-        from lo_core.sources.rosbag import RosbagSequence, is_bag
+        from lo_core.sources.bag_files import is_bag
+        from lo_core.sources.rosbag import RosbagSequence
         from lo_core.sources.scan_folder import ScanFolderSequence, is_scan_folder
 
         if path.is_dir() and (path / "sequence.yaml").is_file():
@@ -168,7 +169,8 @@ def summarise_source(path: Path | str) -> dict:
     path = Path(path).expanduser()
     if not path.exists():
         raise SourceError(f"{path}: no such file or directory")
-    from lo_core.sources.rosbag import is_bag, summarise_bag
+    from lo_core.sources.bag_files import is_bag
+    from lo_core.sources.bag_summary import summarise_bag
     from lo_core.sources.scan_folder import is_scan_folder, summarise_folder
 
     if path.is_dir() and (path / "sequence.yaml").is_file():

@@ -26,15 +26,8 @@ from lo_core.datasets import (
 from lo_core.datasets.base import read_pose_columns
 from lo_core.datasets.evalio_adapter import evalio_sequence_names, evalio_status, open_evalio
 from lo_core.se3 import poses_to_tq, quat_from_rotation, se3_exp
-from lo_core.sources.rosbag import (
-    IMU,
-    POINTCLOUD2,
-    _BagWriter,
-    imu_message,
-    ouster_cloud,
-    pointcloud2_message,
-    write_bag,
-)
+from lo_core.sources.bag_files import IMU, POINTCLOUD2
+from lo_core.sources.bag_writer import _BagWriter, imu_message, ouster_cloud, pointcloud2_message, write_bag
 from lo_core.trajectory_files import TrajectoryFileError
 from lo_core.types import NS_PER_S, Trajectory
 

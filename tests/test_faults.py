@@ -26,7 +26,7 @@ from conftest import rendered
 from lo_core.datasets import DATASETS
 from lo_core.metrics import ATE_METRICS, RTE_METRICS, STANDARD_WINDOWS, metric_name, parse_window
 from lo_core.se3 import poses_to_tq
-from lo_core.sources.rosbag import OUSTER_CLOUD_TOPIC, write_bag
+from lo_core.sources.bag_writer import OUSTER_CLOUD_TOPIC, write_bag
 from lo_core.types import NS_PER_S
 from service import crud
 from service.ablation import expand, parse_spec

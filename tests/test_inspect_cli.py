@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from conftest import rendered
 from lo_core.cli import app
 from lo_core.sources.lobench_folder import write_folder
-from lo_core.sources.rosbag import write_bag
+from lo_core.sources.bag_writer import write_bag
 from lo_core.sources.scan_folder import write_scan_folder
 
 runner = CliRunner()

@@ -121,7 +121,8 @@ def _quantised_like_the_bag(seq):
 
 
 def test_odometry_on_a_simulated_bag_matches_the_in_memory_sequence(tmp_path):
-    from lo_core.sources.rosbag import RosbagSequence, write_bag
+    from lo_core.sources.bag_writer import write_bag
+    from lo_core.sources.rosbag import RosbagSequence
 
     seq = rendered(BAG_SOURCE, 20)
     bag = write_bag(seq, tmp_path / "bag", storage="mcap")
@@ -202,7 +203,7 @@ def test_a_bag_without_rings_runs_once_told_the_sensor(tmp_path, flag):
 
 
 def test_a_bag_without_ground_truth_runs_without_oracles_and_skips_the_metrics(tmp_path):
-    from lo_core.sources.rosbag import write_bag
+    from lo_core.sources.bag_writer import write_bag
     from lo_core.trajectory_files import read_trajectory
 
     bag = write_bag(rendered(BAG_SOURCE, 20), tmp_path / "bag", storage="ros1", limit=12)
@@ -219,7 +220,7 @@ def test_a_bag_without_ground_truth_runs_without_oracles_and_skips_the_metrics(t
 
 
 def test_truncated_bag_names_the_file(tmp_path):
-    from lo_core.sources.rosbag import write_bag
+    from lo_core.sources.bag_writer import write_bag
 
     bag = write_bag(rendered(BAG_SOURCE, 20), tmp_path / "bag", storage="ros1", limit=2)
     data = bag / "recording.bag"

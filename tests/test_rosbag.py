@@ -17,17 +17,11 @@ from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
 
 from conftest import rendered
 from lo_core.se3 import pose_from_tq, quat_from_rotation, rotation_from_euler_zyx, se3_from_rt
-from lo_core.sources.rosbag import (
-    GROUND_TRUTH_NAME,
-    OUSTER_CLOUD_TOPIC,
-    OUSTER_IMU_TOPIC,
-    BagFormatError,
-    RosbagSequence,
-    bag_typestore,
-    decode_cloud,
-    summarise_bag,
-    write_bag,
-)
+from lo_core.sources.bag_files import BagFormatError
+from lo_core.sources.bag_summary import summarise_bag
+from lo_core.sources.bag_writer import OUSTER_CLOUD_TOPIC, OUSTER_IMU_TOPIC, bag_typestore, write_bag
+from lo_core.sources.pointcloud2 import decode_cloud
+from lo_core.sources.rosbag import GROUND_TRUTH_NAME, RosbagSequence
 from lo_core.trajectory_files import write_trajectory
 from lo_core.types import NS_PER_S, LidarParams
 

@@ -28,7 +28,7 @@ def simulate(
     is OUT/ground_truth.csv, an evalio trajectory CSV.
     """
     from lo_core.sources.lobench_folder import write_folder
-    from lo_core.sources.rosbag import STORAGES, write_bag
+    from lo_core.sources.bag_writer import STORAGES, write_bag
 
     if format_ not in ("folder", "bag"):
         fail(f"--format must be 'folder' or 'bag', not {format_!r}")

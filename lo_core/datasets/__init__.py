@@ -41,7 +41,8 @@ from lo_core.datasets.base import (
     locate,
 )
 from lo_core.sequence import Sequence
-from lo_core.sources.rosbag import RosbagSequence, bag_paths, open_reader
+from lo_core.sources.bag_files import bag_paths, open_reader
+from lo_core.sources.rosbag import RosbagSequence
 from lo_core.types import NS_PER_S, Scan
 
 __all__ = [

@@ -8,7 +8,6 @@ from numba import njit
 
 #: Sentinel for "no column gap limit" when asking for whole scan lines.
 NO_GAP_LIMIT = np.iinfo(np.int32).max
-from numba import njit
 
 
 

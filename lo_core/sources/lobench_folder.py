@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lo_core.sequence import Sequence
 from lo_core.atomic import staged_directory
+from lo_core.sequence import Sequence
 from lo_core.trajectory_files import read_trajectory, write_trajectory
 from lo_core.types import ImuMeasurements, ImuNoise, LidarParams, Scan, Trajectory
 

@@ -59,8 +59,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lo_core.sequence import Sequence
 from lo_core.atomic import staged_directory
+from lo_core.sequence import Sequence
 from lo_core.sources.scan_layout import (
     INTENSITY_FIELDS,
     RING_FIELDS,
