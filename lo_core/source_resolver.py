@@ -31,7 +31,7 @@ def source_errors() -> tuple[type[BaseException], ...]:
     from lo_core.odometry import ScanOrderError
     from lo_core.sources.lobench_folder import FolderFormatError
     from lo_core.sources.bag_files import BagFormatError
-    from lo_core.sources.scan_folder import ScanFolderError
+    from lo_core.sources.scan_folder_files import ScanFolderError
     from lo_core.sources.scan_layout import ScanLayoutError
     from lo_core.trajectory_files import TrajectoryFileError
 
@@ -132,7 +132,8 @@ def open_source(
     if path.exists():
         from lo_core.sources.bag_files import is_bag
         from lo_core.sources.rosbag import RosbagSequence
-        from lo_core.sources.scan_folder import ScanFolderSequence, is_scan_folder
+        from lo_core.sources.scan_folder import ScanFolderSequence
+        from lo_core.sources.scan_folder_files import is_scan_folder
 
         if path.is_dir() and (path / "sequence.yaml").is_file():
             from lo_core.sources.lobench_folder import FolderSequence
@@ -171,7 +172,8 @@ def summarise_source(path: Path | str) -> dict:
         raise SourceError(f"{path}: no such file or directory")
     from lo_core.sources.bag_files import is_bag
     from lo_core.sources.bag_summary import summarise_bag
-    from lo_core.sources.scan_folder import is_scan_folder, summarise_folder
+    from lo_core.sources.scan_folder import summarise_folder
+    from lo_core.sources.scan_folder_files import is_scan_folder
 
     if path.is_dir() and (path / "sequence.yaml").is_file():
         return _summarise_lobench_folder(path)

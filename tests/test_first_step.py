@@ -13,7 +13,7 @@ from lo_core.first_step import (
 )
 from lo_core.neighbours import build_voxel_index
 from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
-from lo_core.sources.scan_folder import read_cloud
+from lo_core.sources.cloud_files import read_cloud
 
 DATA = Path(__file__).parent / "data" / "small_gicp"
 

@@ -11,7 +11,7 @@ from conftest import rendered
 from lo_core.cli import app
 from lo_core.sources.lobench_folder import write_folder
 from lo_core.sources.bag_writer import write_bag
-from lo_core.sources.scan_folder import write_scan_folder
+from lo_core.sources.scan_folder_writer import write_scan_folder
 
 runner = CliRunner()
 OS1 = "synthetic_short/campus_handheld_os1_64"

@@ -242,7 +242,7 @@ def test_options_that_do_not_apply_to_a_catalogue_name(tmp_path):
 @pytest.mark.parametrize("kind", ["lobench folder", "folder of scans"])
 def test_odometry_on_folders(tmp_path, kind):
     from lo_core.sources.lobench_folder import write_folder
-    from lo_core.sources.scan_folder import write_scan_folder
+    from lo_core.sources.scan_folder_writer import write_scan_folder
 
     seq = rendered(BAG_SOURCE, 20)
     folder = (write_folder(seq, tmp_path / "f", limit=3) if kind == "lobench folder"

@@ -11,7 +11,8 @@ from lo_core.config import PipelineConfig
 from lo_core.pipeline import LidarOdometry
 from lo_core.se3 import se3_log
 from lo_core.source_resolver import SourceError, open_source
-from lo_core.sources.scan_folder import ScanFolderError, ScanFolderSequence
+from lo_core.sources.scan_folder import ScanFolderSequence
+from lo_core.sources.scan_folder_files import ScanFolderError
 
 DATA = Path(__file__).parent / "data" / "small_gicp"
 

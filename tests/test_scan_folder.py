@@ -13,17 +13,11 @@ from typer.testing import CliRunner
 
 from conftest import rendered
 from lo_core.cli import app
-from lo_core.sources.scan_folder import (
-    ScanFolderError,
-    ScanFolderSequence,
-    count_beams,
-    is_scan_folder,
-    read_cloud,
-    sort_scan_files,
-    stamps_from_names,
-    summarise_folder,
-    write_scan_folder,
-)
+from lo_core.sources.cloud_files import read_cloud
+from lo_core.sources.scan_folder import ScanFolderSequence, summarise_folder
+from lo_core.sources.scan_folder_files import ScanFolderError, is_scan_folder, sort_scan_files, stamps_from_names
+from lo_core.sources.scan_folder_writer import write_scan_folder
+from lo_core.sources.scan_layout import count_beams
 from lo_core.trajectory_files import read_trajectory, write_trajectory
 from lo_core.types import NS_PER_S, Trajectory
 

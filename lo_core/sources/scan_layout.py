@@ -32,6 +32,12 @@ MAX_POINTS_AT_ONE_INSTANT = 512
 MIN_SPAN_FRACTION = 0.01
 #: Elevation histogram resolution used to find the gaps between beams.
 ELEVATION_BINS = 1 << 16
+#: gaps in sorted elevation this many times wider than the next narrower one separate beams
+BEAM_GAP_RATIO = 4.0
+#: gaps narrower than this (in elevation sine, ~0.0006 degrees) are rounding, not structure
+BEAM_GAP_FLOOR = 1e-5
+#: beams are counted from points at least this far (horizontally): near points smear the elevations
+BEAM_COUNT_MIN_RANGE = 1.0
 #: A gap between beams is at least this fraction of the median gap (Hesai's and Velodyne's
 #: densest beams are 0.125-0.33 deg apart where the median spacing is about the same).
 MIN_GAP_RATIO = 0.25
@@ -377,6 +383,47 @@ def recover_rings(points: np.ndarray, rows: int) -> np.ndarray:
         if more > beams:
             ring = everything
     return ring
+
+
+def count_beams(points: np.ndarray) -> int:
+    """How many beams (rings) a sweep's elevations show: 1 + the number of wide gaps.
+
+    Elevation sines of points beyond ``BEAM_COUNT_MIN_RANGE`` are sorted; the
+    gaps between beams are far wider than any gap inside a beam, so the beam
+    count is where the sorted gap widths drop the most (by at least
+    ``BEAM_GAP_RATIO``; gaps under ``BEAM_GAP_FLOOR`` count as that floor, so
+    float rounding inside a beam makes no drop). 0 when there is no such
+    drop (no rings: e.g. Livox). Beams without returns in this sweep are not
+    counted.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    horizontal = np.hypot(points[:, 0], points[:, 1])
+    far = horizontal >= BEAM_COUNT_MIN_RANGE
+    if far.sum() < 2:
+        far = horizontal > 0
+    sine = np.sort(points[far, 2] / np.linalg.norm(points[far], axis=1))
+    gaps = np.sort(np.diff(sine))[::-1]
+    gaps = gaps[: 1024 + 1]  # no sensor has more beams
+    if len(gaps) < 2 or gaps[0] <= 0:
+        return 1 if len(sine) else 0
+    drops = gaps[:-1] / np.maximum(gaps[1:], BEAM_GAP_FLOOR)
+    k = int(np.argmax(drops))
+    return k + 2 if drops[k] >= BEAM_GAP_RATIO else 0
+
+
+def count_columns(points: np.ndarray, row: np.ndarray) -> int:
+    """Columns of the sweep from the azimuth step between neighbouring points of a ring
+    (robust to missing returns, unlike the number of points per ring)."""
+    azimuth = np.arctan2(points[:, 1], points[:, 0])
+    steps = []
+    for r in np.unique(row):
+        a = np.sort(azimuth[row == r])
+        d = np.diff(a)
+        steps.append(d[d > 1e-9])
+    steps = np.concatenate(steps) if steps else np.zeros(0)
+    if len(steps) == 0:
+        return max(1, int(np.bincount(row).max()) if len(row) else 1)
+    return max(1, int(round(2 * np.pi / float(np.median(steps)))))
 
 
 # ------------------------------------------------------------------ azimuth
