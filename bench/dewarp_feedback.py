@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     from lo_core.config import PipelineConfig
     from lo_core.paths import cache_dir
     from lo_core.metrics import evaluate
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
     from lo_core.pipeline import LidarOdometry
     from lo_core.sources.scan_cache import CachedScans
 
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         seq = CachedScans(open_sequence(name), cache_dir())
         for label, overrides in VARIANTS.items():
             config = PipelineConfig.from_overrides({}, {**COMMON, **overrides})
-            run = run_odometry(seq, LidarOdometry(config, seq), limit=args.scans)
+            run = estimate_trajectory(seq, LidarOdometry(config, seq), limit=args.scans)
             m = evaluate(run.trajectory, seq.ground_truth(), window="10s")
             print(f"| {name.split('/')[-1]} | {label} | {m['rte_trans_m']:.3f} | {m['rte_rot_deg']:.2f} | "
                   f"{run.timing()['scan_median_ms']:.0f} |", flush=True)

@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     from lo_core.config import PipelineConfig
     from lo_core.paths import cache_dir
     from lo_core.metrics import evaluate
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
     from lo_core.pipeline import LidarOdometry
     from lo_core.sources.scan_cache import CachedScans
 
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
         cells = []
         for overrides in GUESSES.values():
             config = PipelineConfig.from_overrides({"initialization": {"method": "none"}}, overrides)
-            run = run_odometry(seq, LidarOdometry(config, seq), limit=args.scans)
+            run = estimate_trajectory(seq, LidarOdometry(config, seq), limit=args.scans)
             cells.append(evaluate(run.trajectory, gt, window="10s")["rte_trans_m"])
         print(f"| {name.split('/')[-1]} | {speed:.1f} | {rate:.0f} | " + " | ".join(f"{c:.3f}" for c in cells) + " |",
               flush=True)

@@ -33,7 +33,7 @@ EDGE = 25  # scans at each end of a run whose medians are compared
 def run_kiss(sequence, deskew: bool, scans: int) -> dict:
     from lo_core.kiss_icp_baseline import KissIcpConfig, KissIcpPipeline
     from lo_core.metrics import evaluate
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
 
     pipeline = KissIcpPipeline(sequence.lidar, KissIcpConfig(deskew=deskew), threads=1)
     kiss = pipeline._kiss
@@ -49,7 +49,7 @@ def run_kiss(sequence, deskew: bool, scans: int) -> dict:
         return out
 
     pipeline.process = recorded
-    run = run_odometry(sequence, pipeline, limit=scans)
+    run = estimate_trajectory(sequence, pipeline, limit=scans)
     ms = run.scan_seconds * 1000.0
     if one_s:  # the probe's 1-iteration ICP is not kiss-icp's time
         ms = ms - np.array(one_s) * 1000.0

@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     from lo_core.catalogue import open_sequence
     from lo_core.paths import cache_dir
     from lo_core.registry import get_pipeline, pipeline_names
-    from lo_core.run import RunSpec, run_and_write
+    from lo_core.run import RunSpec, compute_run
     from lo_core.sources.scan_cache import CachedScans
 
     sequence = CachedScans(open_sequence(args.sequence), cache_dir())
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         params = entry.load_preset("odometry") if "odometry" in entry.preset_names() else {}
         spec = RunSpec(name, entry.config(params), scans=args.scans)
         try:
-            run, metrics = run_and_write(sequence, spec)
+            run, metrics = compute_run(sequence, spec)
         except Exception as e:  # one pipeline's failure is a row, not the end of the table
             rows.append({"pipeline": name, "error": f"{type(e).__name__}: {e}"})
             print(f"{name}: failed: {e}", file=sys.stderr)

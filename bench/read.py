@@ -10,7 +10,7 @@ the BLAS variables before numba is imported):
 2. per storage, times ``RosbagSequence.scans()`` scan by scan after a warm-up
    pass (numba kernels loaded): reading the bytes, deserialising, decoding the
    PointCloud2 and assembling the Scan; then once more split into those stages;
-3. times lo_core's registration (default configuration, ``run_odometry``:
+3. times lo_core's registration (default configuration, ``estimate_trajectory``:
    processing only, loading excluded) on the scans of the first storage's
    bag, after a warm-up on a throw-away pipeline, as ``bench/registration.py``.
 
@@ -78,14 +78,14 @@ def _stages(seq, limit) -> dict:
 
 def _registration(seq, scans) -> dict:
     from lo_core.config import PipelineConfig
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
     from lo_core.pipeline import LidarOdometry
 
     warm = LidarOdometry(PipelineConfig(), seq)
     for scan in seq.scans(WARMUP_SCANS):
         warm.process(scan)
     del warm
-    run = run_odometry(seq, LidarOdometry(PipelineConfig(), seq), limit=scans)
+    run = estimate_trajectory(seq, LidarOdometry(PipelineConfig(), seq), limit=scans)
     return {**_stats(run.scan_seconds), "failed_scans": run.failed_scans}
 
 

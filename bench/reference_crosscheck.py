@@ -136,7 +136,7 @@ def run_one(task):
     from lo_core.evalio_pipeline import EvalioPipeline, evalio_kit
     from lo_core.paths import cache_dir
     from lo_core.metrics import evaluate
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
     from lo_core.pipeline import LidarOdometry
     from lo_core.sources.scan_cache import CachedScans
 
@@ -150,9 +150,9 @@ def run_one(task):
         make = lambda: KissIcpPipeline(sequence.lidar, KissIcpConfig(**params), threads=1)  # noqa: E731
     else:
         make = lambda: LidarOdometry(lo_core_config(kind, {**params, **settings}), sequence)  # noqa: E731
-    run_odometry(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
+    estimate_trajectory(sequence, make(), limit=3)  # warm-up: JIT loading, allocator
     started = time.perf_counter()
-    run = run_odometry(sequence, make(), limit=scans)
+    run = estimate_trajectory(sequence, make(), limit=scans)
     metrics = evaluate(run.trajectory, sequence.ground_truth(), window="10s")
     lidar = run.trajectory.poses @ sequence.imu_T_lidar
     truth = sequence.ground_truth_lidar().interpolate(run.trajectory.stamps_ns)

@@ -13,7 +13,7 @@ other, so that thread limits really apply:
 
 Each worker first warms up on a throw-away pipeline instance (JIT loading,
 allocator), then times every scan of a fresh instance: processing only,
-loading excluded (``lo_core.odometry.run_odometry``). Cold vs cached start is
+loading excluded (``lo_core.odometry.estimate_trajectory``). Cold vs cached start is
 measured in fresh subprocesses with an empty, then populated,
 ``NUMBA_CACHE_DIR``.
 
@@ -192,7 +192,7 @@ def _kiss_probe(sequence, params, threads, scans) -> dict:
 def worker_timed(spec: dict) -> dict:
     import numpy as np
 
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
     from lo_core.sources.lobench_folder import FolderSequence
 
     sequence = FolderSequence(Path(spec["folder"]))
@@ -216,7 +216,7 @@ def worker_timed(spec: dict) -> dict:
 
     pipeline.process = process_with_cpu_time
     load_before = os.getloadavg()[0]
-    run = run_odometry(sequence, pipeline, limit=spec["scans"])
+    run = estimate_trajectory(sequence, pipeline, limit=spec["scans"])
     result = {"timing": run.timing(), "failed_scans": run.failed_scans, "scans": len(run.reports),
               "params": pipeline.params(), "cpu_median_ms": 1000.0 * float(np.median(cpu_seconds)),
               "loadavg_1min": [load_before, os.getloadavg()[0]]}

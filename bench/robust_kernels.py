@@ -14,7 +14,7 @@ import argparse
 from lo_core.catalogue import open_sequence
 from lo_core.config import PipelineConfig
 from lo_core.metrics import evaluate
-from lo_core.odometry import run_odometry
+from lo_core.odometry import estimate_trajectory
 from lo_core.pipeline import LidarOdometry
 
 KERNELS = [("huber", 1.0), ("huber", 0.1), ("cauchy", 0.05), ("geman_mcclure", 0.05)]
@@ -43,7 +43,7 @@ def main() -> None:
                 overrides={**overrides, "registration.robust": kernel, "registration.robust_scale": scale}
             )
             replay = _Replay(seq, scans)
-            run = run_odometry(replay, LidarOdometry(cfg, seq))
+            run = estimate_trajectory(replay, LidarOdometry(cfg, seq))
             rte = evaluate(run.trajectory, seq.ground_truth(), window="10s")["rte_trans_m"]
             cells.append(f"{rte:.3f} m ({100 * rte / travelled:.2f} %)")
         setting = ", ".join(f"{k}={v}" for k, v in overrides.items())

@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     from lo_core.config import PipelineConfig
     from lo_core.paths import cache_dir
     from lo_core.metrics import evaluate
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
     from lo_core.pipeline import LidarOdometry
     from lo_core.presets import load_preset
     from lo_core.sources.scan_cache import CachedScans
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
 
         profiler = cProfile.Profile()
     started = time.perf_counter()
-    run = run_odometry(sequence, _Profiled(pipeline, profiler, args.warm), limit=args.scans)
+    run = estimate_trajectory(sequence, _Profiled(pipeline, profiler, args.warm), limit=args.scans)
     wall = time.perf_counter() - started
     reports = run.reports[args.warm:]
     seconds = np.array([r.seconds for r in reports])

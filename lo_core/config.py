@@ -2,13 +2,14 @@
 
 Defaults are the paper's base case (no dewarping, ground-truth initialization,
 planar + edge features, point-to-plane) with the reference implementation's
-parameters (``shared/reference/facts.md``). A configuration serialises to
-canonical JSON and has a stable content hash, used to deduplicate runs.
+parameters (rpl-cmu/lidar-evaluations and its LOAM fork; ``docs/reference-fidelity.md``
+says where each comes from). A configuration serialises to canonical JSON
+(:meth:`PipelineConfig.canonical_json`); runs are keyed by the service from it
+and everything else a result depends on (``service.ablation.run_key``).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from enum import Enum
@@ -310,9 +311,6 @@ class PipelineConfig(_Strict):
 
     def canonical_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
-
-    def content_hash(self) -> str:
-        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
 
     @classmethod
     def from_overrides(cls, base: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None) -> PipelineConfig:

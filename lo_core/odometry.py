@@ -1,6 +1,6 @@
 """Running an odometry pipeline over a sequence: the interface both pipelines share.
 
-A pipeline turns scans into LiDAR poses, one scan at a time; :func:`run_odometry`
+A pipeline turns scans into LiDAR poses, one scan at a time; :func:`estimate_trajectory`
 feeds it a sequence, times it, and returns the trajectory in the ground
 truth's body frame (the IMU frame) plus per-scan diagnostics. lo_core's
 pipeline and the kiss-icp baseline both go through here, so their outputs
@@ -54,7 +54,7 @@ class Pipeline(Protocol):
 
 
 @dataclass
-class OdometryRun:
+class OdometryResult:
     trajectory: Trajectory  # world_T_imu, aligned to ground truth at the first pose (if there is one)
     reports: list[ScanReport]
     wall_seconds: float  # including loading
@@ -90,13 +90,13 @@ class ScanOrderError(ValueError):
     """A sequence whose scans are not in strictly increasing time order."""
 
 
-def run_odometry(
+def estimate_trajectory(
     sequence: Sequence,
     pipeline: Pipeline,
     limit: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
-) -> OdometryRun:
+) -> OdometryResult:
     """Run ``pipeline`` over the first ``limit`` scans of ``sequence``."""
     total = sequence.scan_count() if limit is None else min(limit, sequence.scan_count())
     gt_lidar = sequence.ground_truth_lidar() if sequence.has_ground_truth else None
@@ -131,4 +131,4 @@ def run_odometry(
         if progress is not None:
             progress(k + 1, total)
     trajectory = Trajectory(np.array(stamps, dtype=np.int64), np.array(poses).reshape(-1, 4, 4))
-    return OdometryRun(trajectory, reports, time.perf_counter() - started)
+    return OdometryResult(trajectory, reports, time.perf_counter() - started)

@@ -12,7 +12,7 @@ from pydantic import BaseModel
 
 from lo_core import __version__
 from lo_core.metrics import evaluate
-from lo_core.odometry import OdometryRun, Pipeline, run_odometry
+from lo_core.odometry import OdometryResult, Pipeline, estimate_trajectory
 from lo_core.registry import SCAN_TIMEOUT_S, PipelineEntry, get_pipeline
 from lo_core.sequence import Sequence
 from lo_core.trajectory_files import experiment_header, write_trajectory
@@ -65,7 +65,7 @@ def create_pipeline(spec: RunSpec, sequence: Sequence) -> Pipeline:
     return spec.entry.build(spec.config, sequence, spec.threads, spec.scan_timeout_s)
 
 
-def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: OdometryRun) -> dict:
+def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: OdometryResult) -> dict:
     failures = [{"stamp_ns": r.stamp_ns, "reason": r.reason} for r in run.reports if not r.ok]
     timing = run.timing()
     return experiment_header(
@@ -95,14 +95,14 @@ def trajectory_header(sequence: Sequence, spec: RunSpec, pipeline, run: Odometry
     )
 
 
-def run_and_write(
+def compute_run(
     sequence: Sequence,
     spec: RunSpec,
     out: Path | None = None,
     progress: Callable[[int, int], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     summary: bool = True,
-) -> tuple[OdometryRun, dict | None]:
+) -> tuple[OdometryResult, dict | None]:
     """Run the pipeline, write the trajectory file (if ``out``), and return the run and, with ``summary``,
     its ATE and RTE over 10 s (:func:`~lo_core.metrics.evaluate`; None without ground truth). The service
     stores its own set of windows and asks for no summary."""
@@ -111,7 +111,7 @@ def run_and_write(
         Path(out).parent.mkdir(parents=True, exist_ok=True)  # fail before hours of work, not after
     pipeline = create_pipeline(spec, sequence)
     try:
-        run = run_odometry(sequence, pipeline, limit=spec.scans, progress=progress, should_stop=should_stop)
+        run = estimate_trajectory(sequence, pipeline, limit=spec.scans, progress=progress, should_stop=should_stop)
         run.trajectory.metadata = trajectory_header(sequence, spec, pipeline, run)
     finally:
         pipeline.close()

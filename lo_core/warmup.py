@@ -28,12 +28,12 @@ CONFIGS = (
 def warm_up() -> None:
     from lo_core.catalogue import open_sequence
     from lo_core.metrics import evaluate_metrics
-    from lo_core.run import RunSpec, run_and_write
+    from lo_core.run import RunSpec, compute_run
 
     sequence = open_sequence(SEQUENCE)
     for overrides in CONFIGS:
         spec = RunSpec(config=PipelineConfig.from_overrides({}, overrides), scans=SCANS)
-        run, _ = run_and_write(sequence, spec)
+        run, _ = compute_run(sequence, spec)
         evaluate_metrics(run.trajectory, sequence.ground_truth())
 
 

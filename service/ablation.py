@@ -140,7 +140,7 @@ class AblationSpec(BaseModel):
 
 
 @dataclass(frozen=True)
-class RunDefinition:
+class ConfiguredPipeline:
     """What one run computes, without the sequence."""
 
     pipeline: str
@@ -174,7 +174,7 @@ class PlannedRun:
     variant: str  # "axis=label,axis=label" ("base" for an empty grid)
     point: dict[str, str]
     sequence: SequenceIdentity
-    definition: RunDefinition
+    definition: ConfiguredPipeline
     scans: int
 
     @cached_property
@@ -182,7 +182,7 @@ class PlannedRun:
         return run_key(self.definition, self.sequence, self.scans)
 
 
-def run_key(definition: RunDefinition, sequence: SequenceIdentity, scans: int) -> str:
+def run_key(definition: ConfiguredPipeline, sequence: SequenceIdentity, scans: int) -> str:
     """Everything the result depends on: the pipeline, its version and parameters, the data, the
     harness (alignment, metrics: lo-bench's version)."""
     identity = "|".join((definition.pipeline, get_pipeline(definition.pipeline).version(), definition.params_json,
@@ -393,7 +393,7 @@ def _pipeline_variant(label: str, setting: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str]) -> RunDefinition:
+def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str]) -> ConfiguredPipeline:
     pipeline = overrides.get("pipeline", spec.pipeline)
     where = f"grid point {variant_label(point)}" if point else "base"
     try:
@@ -415,7 +415,7 @@ def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, 
     except ValueError as e:
         raise SpecError("grid", f"{e} ({where})") from None
     # pydantic serialises fields in their declared order: canonical for a given version of the pipeline
-    return RunDefinition(pipeline, config.model_dump(mode="json"), config.model_dump_json())
+    return ConfiguredPipeline(pipeline, config.model_dump(mode="json"), config.model_dump_json())
 
 
 def _sequence_names(spec: AblationSpec) -> list[str]:

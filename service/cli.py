@@ -42,13 +42,13 @@ def run(
     """
     from service.ablation import SpecError, expand
     from service.core.config import Settings
-    from service.local_runner import run_locally
+    from service.local_runner import run_spec_locally
 
     spec = load_spec_file(spec_file)
     settings = Settings(**({"database_url": database} if database else {}))
     try:
         expand(spec, settings.max_runs)  # refuse a bad spec before touching the database
-        result = run_locally(spec, settings, workers=workers, show_progress=not quiet)
+        result = run_spec_locally(spec, settings, workers=workers, show_progress=not quiet)
     except SpecError as e:
         fail(f"{spec_file}: {e}")
     console = Console()
@@ -223,7 +223,7 @@ def report(
     from lo_core.metrics import parse_metric
     from service.ablation import SpecError, expand
     from service.core.config import Settings
-    from service.local_runner import run_locally
+    from service.local_runner import run_spec_locally
     from service.report import ReportError, check_out, collect_from, write_report
 
     settings = Settings(**({"database_url": database} if database else {}))
@@ -247,7 +247,7 @@ def report(
             expand(spec, settings.max_runs)
         except SpecError as e:
             fail(f"{spec_file}: {e}")
-        experiment_id = run_locally(spec, settings, workers=workers).experiment_id
+        experiment_id = run_spec_locally(spec, settings, workers=workers).experiment_id
     elif experiment.isdigit():
         experiment_id = int(experiment)
     else:

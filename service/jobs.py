@@ -23,12 +23,12 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from lo_core.metrics import RTE_METRICS, STANDARD_WINDOWS, evaluate_metrics, metric_name
-from lo_core.odometry import OdometryRun
-from lo_core.run import run_and_write
+from lo_core.odometry import OdometryResult
+from lo_core.run import compute_run
 from lo_core.sequence import Sequence
 from lo_core.types import Trajectory
 from service import crud
-from service.ablation import RunDefinition
+from service.ablation import ConfiguredPipeline
 from service.core.config import Settings, get_settings
 from service.core.db import session_factory as default_session_factory
 from service.models import Metric, Run, RunArtifacts, RunState
@@ -66,9 +66,9 @@ def execute_run(
             sequence = prepared_sequence(run.sequence)
             if sequence.digest() != run.sequence_digest:
                 raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
-            spec = RunDefinition(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
+            spec = ConfiguredPipeline(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
                                                                     scan_timeout_s=settings.scan_timeout_s)
-            odometry, _ = run_and_write(sequence, spec, progress=beat, should_stop=beat.stopped, summary=False)
+            odometry, _ = compute_run(sequence, spec, progress=beat, should_stop=beat.stopped, summary=False)
             result = None if beat.stop else result_record(odometry, sequence, windows)
     except OperationalError:
         raise
@@ -86,7 +86,7 @@ def execute_run(
     return "done"
 
 
-def result_record(odometry: OdometryRun, sequence: Sequence, windows: tuple[str, ...] = STANDARD_WINDOWS) -> dict:
+def result_record(odometry: OdometryResult, sequence: Sequence, windows: tuple[str, ...] = STANDARD_WINDOWS) -> dict:
     timing = odometry.timing()
     return {
         # a sequence without ground truth gives a trajectory and no metrics: a run, not a failure
@@ -103,7 +103,7 @@ def result_record(odometry: OdometryRun, sequence: Sequence, windows: tuple[str,
     }
 
 
-def scan_columns(odometry: OdometryRun) -> dict[str, np.ndarray]:
+def scan_columns(odometry: OdometryResult) -> dict[str, np.ndarray]:
     reports = odometry.reports
     kinds = sorted({k for r in reports for k in r.correspondences})
     columns = {

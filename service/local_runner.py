@@ -36,7 +36,7 @@ class LocalResult:
     repeat: bool = False
 
 
-def run_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_progress: bool = True,
+def run_spec_locally(spec: AblationSpec, settings: Settings, workers: int = 1, show_progress: bool = True,
                 pool: Executor | None = None) -> LocalResult:
     """Submit the spec to the local database and compute its pending runs, on ``pool`` if given (so
     several experiments share one set of worker processes) or on ``workers`` new processes."""

@@ -108,14 +108,14 @@ def run_experiments(specs: dict[str, AblationSpec], settings, workers: int, show
 
     from service.analysis import ablation
     from service.core.db import session_factory
-    from service.local_runner import local_workers, run_locally
+    from service.local_runner import local_workers, run_spec_locally
     from service.models import Experiment, ExperimentRun, Run
 
     records = []
     with local_workers(settings, workers) as pool:  # one set of processes for every experiment
         for stem, spec in specs.items():
             started = time.perf_counter()
-            result = run_locally(spec, settings, show_progress=show_progress, pool=pool)
+            result = run_spec_locally(spec, settings, show_progress=show_progress, pool=pool)
             seconds = time.perf_counter() - started
             with session_factory(settings.database_url)() as session:
                 experiment = session.get(Experiment, result.experiment_id)

@@ -20,21 +20,20 @@ def test_defaults_are_the_papers_base_case():
     assert (c.registration.max_iterations, c.registration.min_associations) == (20, 100)
 
 
-def test_canonical_json_and_hash_are_stable_and_order_free():
+def test_canonical_json_is_stable_and_order_free():
     a = PipelineConfig.from_overrides({"registration": {"epsilon": 0.1, "planar_residual": "pseudo_point_to_plane"}})
     b = PipelineConfig.from_overrides(overrides={"registration.planar_residual": "pseudo_point_to_plane", "registration.epsilon": 0.1})
     assert a == b
     assert a.canonical_json() == b.canonical_json()
-    assert a.content_hash() == b.content_hash() != PipelineConfig().content_hash()
+    assert a.canonical_json() != PipelineConfig().canonical_json()
     assert PipelineConfig.model_validate(json.loads(a.canonical_json())) == a
     # feature order does not change the configuration
     c = PipelineConfig.from_overrides(overrides={"features.types": ["edge", "planar"]})
-    assert c.content_hash() == PipelineConfig().content_hash()
+    assert c.canonical_json() == PipelineConfig().canonical_json()
 
 
-def test_a_known_hash_does_not_drift():
-    # Run identities in the database depend on this: change it only on purpose.
-    assert len(PipelineConfig().content_hash()) == 64
+def test_the_canonical_json_does_not_drift():
+    # Run identities in the database depend on this (service.ablation.run_key): change it only on purpose.
     assert PipelineConfig().canonical_json().startswith('{"dewarp":{"imu_integration":"exact","imu_states":"ground_truth_graph","method":"none"')
 
 

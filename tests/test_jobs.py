@@ -12,7 +12,7 @@ from sqlalchemy import func, select
 
 from lo_core.catalogue import open_sequence
 from lo_core.metrics import evaluate_metrics
-from lo_core.run import run_and_write
+from lo_core.run import compute_run
 from service import crud
 from service.ablation import expand, parse_spec
 from service.core.config import Settings
@@ -55,7 +55,7 @@ def test_run_is_computed_stored_and_equal_to_a_direct_run(db):
         planned = next(p for p in expand(parse_spec(SPEC), 100) if p.key == run.key)
         definition_spec = planned.definition.run_spec(scans=6)
     sequence = open_sequence(SEQ)
-    direct, _ = run_and_write(sequence, definition_spec)
+    direct, _ = compute_run(sequence, definition_spec)
     expected = evaluate_metrics(direct.trajectory, sequence.ground_truth())
     assert stored.keys() == expected.keys()
     for name, value in expected.items():
@@ -198,7 +198,7 @@ def test_a_window_asked_of_finished_runs_is_added_from_their_trajectories(db):
         for run_id in runs:
             run = s.get(Run, run_id)
             assert run.attempts == 1
-            direct, _ = run_and_write(sequence, planned[run.key].definition.run_spec(6))
+            direct, _ = compute_run(sequence, planned[run.key].definition.run_spec(6))
             expected = evaluate_metrics(direct.trajectory, sequence.ground_truth(), ["4"])["rte_trans_m@4"]
             stored = s.get(Metric, (run_id, "rte_trans_m@4")).value
             assert stored == pytest.approx(expected, rel=1e-12)
@@ -304,9 +304,9 @@ def test_a_run_on_data_without_ground_truth_is_recorded_with_no_metrics(tmp_path
     (tmp_path / "times.txt").write_text("0.0\n0.1\n")
     sequence = ScanFolderSequence(tmp_path)
     with pytest.raises(NeedsGroundTruth, match="initialization.method = ground_truth"):
-        run_and_write(sequence, RunSpec())  # the default configuration's oracle, refused before any work
+        compute_run(sequence, RunSpec())  # the default configuration's oracle, refused before any work
     config = PipelineConfig.from_overrides(load_preset("odometry"), {"dewarp.method": "none"})
-    odometry, metrics = run_and_write(sequence, RunSpec(config=config))
+    odometry, metrics = compute_run(sequence, RunSpec(config=config))
     assert metrics is None
     record = result_record(odometry, sequence)
     assert record["metrics"] == {} and record["scans"] == 2 and record["failed_scans"] == 0

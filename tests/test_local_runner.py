@@ -12,7 +12,7 @@ from sqlalchemy import select
 
 from lo_core.catalogue import open_sequence
 from lo_core.metrics import evaluate_metrics
-from lo_core.run import run_and_write
+from lo_core.run import compute_run
 from service.ablation import expand, parse_spec
 from service.core.db import session_factory
 from service.models import Metric, Run, RunState
@@ -44,7 +44,7 @@ def test_run_spec_locally_then_resume(tmp_path):
         finished = [r.finished_at for r in runs]
     sequence = open_sequence(SPEC["sequences"][0])
     for planned in expand(parse_spec(SPEC), 10):
-        direct, _ = run_and_write(sequence, planned.definition.run_spec(scans=8))
+        direct, _ = compute_run(sequence, planned.definition.run_spec(scans=8))
         expected = evaluate_metrics(direct.trajectory, sequence.ground_truth())["ate_trans_m"]
         assert stored[planned.point["initialization.method"]] == pytest.approx(expected, rel=1e-9)
 

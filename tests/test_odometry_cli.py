@@ -14,7 +14,7 @@ from lo_core.cli import app
 from lo_core.config import PipelineConfig
 from lo_core.kiss_icp_baseline import KissIcpConfig, KissIcpPipeline
 from lo_core.metrics import evaluate
-from lo_core.odometry import run_odometry
+from lo_core.odometry import estimate_trajectory
 from lo_core.pipeline import LidarOdometry
 from lo_core.trajectory_files import read_trajectory
 
@@ -31,7 +31,7 @@ def test_cli_writes_the_same_trajectory_as_the_library(tmp_path):
     traj = read_trajectory(out)
     seq = rendered(SHORT, 110)
     cfg = PipelineConfig.from_overrides(overrides={"dewarp.method": "imu", "features.types": ["planar"]})
-    direct = run_odometry(seq, LidarOdometry(cfg, seq), limit=6).trajectory
+    direct = estimate_trajectory(seq, LidarOdometry(cfg, seq), limit=6).trajectory
     np.testing.assert_array_equal(traj.stamps_ns, direct.stamps_ns)
     np.testing.assert_allclose(traj.poses, direct.poses, atol=1e-9)
     header = traj.metadata
@@ -46,7 +46,7 @@ def test_cli_writes_the_same_trajectory_as_the_library(tmp_path):
 
 def test_kiss_icp_baseline_runs_on_the_same_sequence(tmp_path):
     seq = rendered(SHORT, 110)
-    run = run_odometry(seq, KissIcpPipeline(seq.lidar, KissIcpConfig(), threads=1), limit=20)
+    run = estimate_trajectory(seq, KissIcpPipeline(seq.lidar, KissIcpConfig(), threads=1), limit=20)
     assert run.failed_scans == 0 and len(run.trajectory) == 20
     metrics = evaluate(run.trajectory, seq.ground_truth(), window="1")
     assert metrics["matched_poses"] == 20
@@ -130,11 +130,11 @@ def test_odometry_on_a_simulated_bag_matches_the_in_memory_sequence(tmp_path):
     result = runner.invoke(app, ["odometry", str(bag), "--out", str(out)])
     assert result.exit_code == 0, result.output
     traj = read_trajectory(out)
-    direct = run_odometry(seq, LidarOdometry(PipelineConfig(), seq)).trajectory
+    direct = estimate_trajectory(seq, LidarOdometry(PipelineConfig(), seq)).trajectory
     np.testing.assert_array_equal(traj.stamps_ns, direct.stamps_ns)
     np.testing.assert_allclose(traj.poses, direct.poses, atol=1e-3)  # float32 points move poses by ~1e-4 m
     quantised = _quantised_like_the_bag(seq)
-    same_data = run_odometry(quantised, LidarOdometry(PipelineConfig(), quantised)).trajectory
+    same_data = estimate_trajectory(quantised, LidarOdometry(PipelineConfig(), quantised)).trajectory
     np.testing.assert_allclose(traj.poses, same_data.poses, atol=1e-8)  # nothing else is lost
     lobench = traj.metadata["pipeline_params"]["lobench"]
     assert lobench["sequence_digest"] == RosbagSequence(bag).digest()
@@ -275,5 +275,5 @@ def test_scans_out_of_time_order_fail_before_the_scan_is_computed(tmp_path):
     sequence = FolderSequence(folder)
     computed = []
     with pytest.raises(ScanOrderError):
-        run_odometry(sequence, LidarOdometry(PipelineConfig(), sequence), progress=lambda k, n: computed.append(k))
+        estimate_trajectory(sequence, LidarOdometry(PipelineConfig(), sequence), progress=lambda k, n: computed.append(k))
     assert computed == [1, 2, 3]

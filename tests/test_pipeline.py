@@ -11,7 +11,7 @@ from conftest import rendered
 from lo_core.catalogue import open_sequence
 from lo_core.config import PipelineConfig
 from lo_core.metrics import evaluate
-from lo_core.odometry import run_odometry
+from lo_core.odometry import estimate_trajectory
 from lo_core.pipeline import LidarOdometry
 from lo_core.se3 import rotation_angle, se3_inverse
 
@@ -28,7 +28,7 @@ def config(**overrides) -> PipelineConfig:
 
 
 def run(seq, limit=None, **overrides):
-    return run_odometry(seq, LidarOdometry(config(**overrides), seq), limit=limit)
+    return estimate_trajectory(seq, LidarOdometry(config(**overrides), seq), limit=limit)
 
 
 def test_structured_sequence_end_to_end_drifts_under_one_percent():
@@ -128,7 +128,7 @@ def test_a_recording_that_starts_at_speed_is_tracked_from_its_first_step():
     seq = SimulatedSequence(spec, "test")
     config = PipelineConfig.model_validate(load_preset("odometry"))
     assert config.initialization.first_step == "correlative_search"
-    trajectory = run_odometry(seq, LidarOdometry(config, seq)).trajectory
+    trajectory = estimate_trajectory(seq, LidarOdometry(config, seq)).trajectory
     poses, truth = trajectory.poses, seq.ground_truth_lidar().interpolate(trajectory.stamps_ns)
     steps = [np.linalg.norm((se3_inverse(a) @ b)[:3, 3]) for a, b in zip(poses, poses[1:])]
     true_steps = [np.linalg.norm((se3_inverse(a) @ b)[:3, 3]) for a, b in zip(truth, truth[1:])]
@@ -194,8 +194,8 @@ def test_scan_fits_are_skipped_only_where_registration_never_reads_them():
     assert skipping._fit is None
     fitting = LidarOdometry(reference, seq)
     fitting._fit = default_fit()  # what it did before: fit them anyway
-    np.testing.assert_array_equal(run_odometry(seq, skipping, limit=6).trajectory.poses,
-                                  run_odometry(seq, fitting, limit=6).trajectory.poses)
+    np.testing.assert_array_equal(estimate_trajectory(seq, skipping, limit=6).trajectory.poses,
+                                  estimate_trajectory(seq, fitting, limit=6).trajectory.poses)
     plane_to_plane = PipelineConfig.from_overrides(load_preset("reference_loam"),
                                                    {"registration.planar_residual": "plane_to_plane"})
     assert LidarOdometry(plane_to_plane, seq)._fit is not None
@@ -289,7 +289,7 @@ def _few(scan):
 def test_bad_scans_are_marked_failed_and_the_run_goes_on():
     seq = rendered(INDOOR, 110)
     bad = Corrupted(seq, {3: _empty, 5: _nan, 7: _few, 9: _garbage})
-    result = run_odometry(bad, LidarOdometry(config(initialization__method="constant_velocity",
+    result = estimate_trajectory(bad, LidarOdometry(config(initialization__method="constant_velocity",
                                                      initialization__velocity_source="estimate"), bad), limit=12)
     by_index = {k: r for k, r in enumerate(result.reports)}
     assert not by_index[3].ok and "finite points" in by_index[3].reason

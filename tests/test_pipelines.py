@@ -17,7 +17,7 @@ from conftest import rendered
 from lo_core.cli import app
 from lo_core.isolated import IsolatedPipeline, PipelineCrashed, PipelineTimedOut
 from lo_core.registry import UnknownPipelineError, get_pipeline, pipeline_names
-from lo_core.run import RunSpec, run_and_write
+from lo_core.run import RunSpec, compute_run
 from lo_core.trajectory_files import read_trajectory
 
 SHORT = "synthetic_short/forest_trail_atv_vlp16"
@@ -103,8 +103,8 @@ def test_evalio_kiss_with_kiss_icps_parameters_gives_kiss_icps_trajectory():
     seq = rendered(SHORT, 20)
     kiss = RunSpec("kiss_icp", get_pipeline("kiss_icp").config({"voxel_size": 1.0, "max_range": seq.lidar.max_range}))
     compiled = RunSpec("evalio/kiss", get_pipeline("evalio/kiss").config({"voxel_size": 1.0, "max_num_threads": 1}))
-    a, _ = run_and_write(seq, kiss)
-    b, _ = run_and_write(seq, compiled)
+    a, _ = compute_run(seq, kiss)
+    b, _ = compute_run(seq, compiled)
     np.testing.assert_array_equal(a.trajectory.stamps_ns, b.trajectory.stamps_ns)
     np.testing.assert_allclose(a.trajectory.poses, b.trajectory.poses, atol=1e-9)
     assert np.linalg.norm(a.trajectory.poses[-1, :3, 3] - a.trajectory.poses[0, :3, 3]) > 1.0  # it moved
@@ -175,9 +175,9 @@ def test_a_run_whose_pipeline_crashes_fails_and_writes_no_trajectory(importable_
     seq = rendered(SHORT, 4)
     out = tmp_path / "traj.csv"
     with pytest.raises(PipelineCrashed, match=r"test_faulty crashed on scan 3 .*signal SIGSEGV"):
-        run_and_write(seq, RunSpec("test_faulty"), out)
+        compute_run(seq, RunSpec("test_faulty"), out)
     assert not out.exists()
-    finished, _ = run_and_write(seq, RunSpec("test_faulty", FaultyConfig(at=10)), out)  # the next run is unaffected
+    finished, _ = compute_run(seq, RunSpec("test_faulty", FaultyConfig(at=10)), out)  # the next run is unaffected
     assert len(finished.reports) == 4 and out.exists()
 
 

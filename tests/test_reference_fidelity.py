@@ -95,13 +95,13 @@ def test_set_to_evalios_loam_lo_core_follows_its_trajectory():
     planes, no scan-line guard; the paper ran a fork that differs there) and constant velocity
     from its own estimate, scan-to-scan, on the same 50 scans as the compiled code (RTE over 2 s: 30 windows)."""
     from lo_core.metrics import evaluate
-    from lo_core.odometry import run_odometry
+    from lo_core.odometry import estimate_trajectory
 
     seq = rendered("synthetic_short/forest_trail_atv_vlp16", 50)
     loam = _evalio_loam(seq, PAPER_LOAM)
     config = PipelineConfig.from_overrides(load_preset("reference_loam"), {
         **CV_FROM_ESTIMATE, "registration.plane_anchor": "fit", "registration.plane_min_lines": 1})
-    runs = {name: run_odometry(seq, pipeline) for name, pipeline in
+    runs = {name: estimate_trajectory(seq, pipeline) for name, pipeline in
             (("loam", loam), ("lo_core", LidarOdometry(config, seq)))}
     steps = {name: np.linalg.inv(r.trajectory.poses[:-1]) @ r.trajectory.poses[1:] for name, r in runs.items()}
     gap = np.linalg.norm((np.linalg.inv(steps["loam"]) @ steps["lo_core"])[:, :3, 3], axis=1)

@@ -14,7 +14,7 @@ from sqlalchemy import func, select
 
 from lo_core.catalogue import open_sequence
 from lo_core.metrics import evaluate_metrics, percent_change
-from lo_core.run import run_and_write
+from lo_core.run import compute_run
 from lo_core.trajectory_files import read_trajectory
 from service.ablation import expand, parse_spec
 from service.core.db import session_factory
@@ -58,7 +58,7 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     sequence = open_sequence(SEQ)
     direct = {}
     for planned in expand(parse_spec(SPEC), 10):
-        run, _ = run_and_write(sequence, planned.definition.run_spec(scans=12))
+        run, _ = compute_run(sequence, planned.definition.run_spec(scans=12))
         direct[planned.point["method"]] = evaluate_metrics(run.trajectory, sequence.ground_truth(), windows=["5", "7"])
 
     ablation = httpx.get(f"{base}/experiments/{experiment['id']}/ablation", timeout=10).json()
@@ -135,7 +135,7 @@ def test_every_evalio_pipeline_through_a_celery_worker(service):
     assert run["params"]["voxel_size"] == 0.5 and run["scans_done"] == 6
 
     planned = next(p for p in expand(parse_spec(spec), 100) if p.definition.pipeline == "evalio/kiss")
-    direct, _ = run_and_write(open_sequence(SEQ), planned.definition.run_spec(scans=6))
+    direct, _ = compute_run(open_sequence(SEQ), planned.definition.run_spec(scans=6))
     ate = evaluate_metrics(direct.trajectory, open_sequence(SEQ).ground_truth(), windows=[])["ate_trans_m"]
     assert entries["evalio/kiss"]["value"] == pytest.approx(ate, rel=1e-9)
     board = httpx.get(f"{base}/leaderboard", params={"metric": "ate_trans_m"}, timeout=10).json()

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ValidationError
 from lo_core.cli import app, echo_json, fail, scan_progress
 from lo_core.presets import merged, preset_names
 from lo_core.registry import PipelineEntry, UnknownPipelineError, get_pipeline
-from lo_core.run import NeedsGroundTruth, RunSpec, check_oracles, run_and_write
+from lo_core.run import NeedsGroundTruth, RunSpec, check_oracles, compute_run
 from lo_core.sequence import Sequence
 from lo_core.simulator.sensors import LIDARS
 from lo_core.source_resolver import open_source, source_errors
@@ -107,7 +107,7 @@ def odometry(
     total = sequence.scan_count() if scans is None else min(scans, sequence.scan_count())
     with scan_progress(f"{pipeline} on {sequence.name}", total, disable=as_json) as advance:
         try:
-            run, metrics = run_and_write(sequence, spec, out, progress=advance)
+            run, metrics = compute_run(sequence, spec, out, progress=advance)
         except source_errors() as e:  # a bad scan deep in a recording: the trajectory file is not written
             fail(str(e))
     summary = {"out": str(out), **run.timing(), "failed_scans": run.failed_scans, **(metrics or {})}
