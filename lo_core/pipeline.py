@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
 from lo_core import __version__
 from lo_core.config import PipelineConfig
 from lo_core.dewarp import dewarp_constant_velocity, dewarp_with_poses, imu_lidar_motion, twist_of_step
-from lo_core.features import GeometryFit, ScanFeatures, extract_features, fit_geometry
+from lo_core.features import FeatureSettings, GeometryFit, ScanFeatures, extract_features, fit_geometry
 from lo_core.first_step import correlative_first_step
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.imu_window import ImuWindow
@@ -31,6 +33,16 @@ from lo_core.sequence import Sequence
 from lo_core.types import NS_PER_S, Scan
 
 MIN_POINTS = 100
+
+
+@contextmanager
+def timed(stage_seconds: dict[str, float], stage: str):
+    """Add the time the block takes to ``stage_seconds[stage]`` (a stage may run more than once a scan)."""
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        stage_seconds[stage] = stage_seconds.get(stage, 0.0) + time.perf_counter() - start
 
 
 class LidarOdometry:
@@ -55,6 +67,7 @@ class LidarOdometry:
             ImuWindow(self._imu, sequence.imu_noise) if any(s.imu_states == "odometry_window" for s in imu_users)
             else None
         )
+        self._feature_settings = FeatureSettings.of(config.features, config.preprocess, self.lidar)
         self.registration = get_registration(config.registration, tuple(config.features.types))
         reg = config.registration
         # the fits' settings are registration's, under the same names; none where registration never
@@ -164,18 +177,8 @@ class LidarOdometry:
         return self.feature_cloud(scan, points, self.scan_features(scan, points))
 
     def scan_features(self, scan: Scan, points: np.ndarray) -> ScanFeatures:
-        f, p = self.config.features, self.config.preprocess
-        feats = extract_features(
-            replace(scan, points=points), f.curvature, neighbours=f.neighbours, sectors=f.sectors,
-            max_edge=f.max_edge, max_planar=f.max_planar, max_point=f.max_point,
-            edge_threshold=f.edge_threshold, planar_threshold=f.planar_threshold,
-            occlusion_threshold=p.occlusion_threshold, parallel_threshold=p.parallel_threshold,
-            parallel_at_jumps=p.parallel_at_jumps, suppress=f.suppression, max_col_gap=f.max_column_gap,
-            min_range=self.lidar.min_range if p.min_range is None else p.min_range,
-            max_range=self.lidar.max_range if p.max_range is None else p.max_range,
-            fit=self._fit,
-        )
-        if f.all_points:
+        feats = extract_features(replace(scan, points=points), self._feature_settings, self._fit)
+        if self.config.features.all_points:
             feats = replace(feats, point_idx=np.flatnonzero(feats.valid))
         return feats
 
@@ -185,76 +188,75 @@ class LidarOdometry:
     # ------------------------------------------------------------------ one scan
 
     def process(self, scan: Scan) -> tuple[np.ndarray, ScanReport]:
+        """The paper's Fig. 1 for one scan: guess, dewarp, features, register (and refine)."""
         report = ScanReport(stamp_ns=scan.stamp_ns)
-        stages = report.stage_seconds
-        if self._anchor is None:
-            self._anchor = self._gt_at(scan.stamp_ns) if self._states is not None else np.eye(4)
-        init = self.config.initialization
-        t = time.perf_counter()
-        method = init.effective_method
-        guess = self.initialization(scan, method)
-        if not np.isfinite(guess).all():  # e.g. IMU integrated from a diverged estimate: do not spread NaN
-            guess = identity_guess()
-        previous = np.eye(4) if self._pose is None else self._pose
-        guess_pose = previous @ guess
-        stages["initialization"] = time.perf_counter() - t
-
-        finite = np.isfinite(scan.points).all(axis=1)
-        if init.method == "none":
+        stage = partial(timed, report.stage_seconds)
+        with stage("initialization"):
+            guess_pose = self._guess_pose(scan)
+        if self.config.initialization.method == "none":
             return self._advance(scan, guess_pose, None), report
-        if finite.sum() < MIN_POINTS:
-            return self._fail(scan, guess_pose, report, f"only {int(finite.sum())} finite points")
-        if not finite.all():
-            scan = replace(scan, points=scan.points[finite], t=scan.t[finite], row=scan.row[finite],
-                           col=scan.col[finite], intensity=scan.intensity[finite])
-
-        t = time.perf_counter()
-        points, with_own_step = self.dewarp(scan, guess_pose)
-        stages["dewarp"] = time.perf_counter() - t
-        t = time.perf_counter()
-        feats = self.scan_features(scan, points)
-        cloud = self.feature_cloud(scan, points, feats)
-        stages["features"] = time.perf_counter() - t
+        scan, too_few = self._finite_points(scan)
+        if too_few:
+            return self._fail(scan, guess_pose, report, too_few)
+        with stage("dewarp"):
+            points, with_own_step = self.dewarp(scan, guess_pose)
+        with stage("features"):
+            feats = self.scan_features(scan, points)
+            cloud = self.feature_cloud(scan, points, feats)
         if self._target is None:  # the first scan anchors the trajectory
             self._first_points = scan.points
             return self._advance(scan, guess_pose, cloud), report
-
-        t = time.perf_counter()
-        result = self.registration.register(np.linalg.inv(self._target_pose) @ guess_pose, cloud, self._target)
-        stages["registration"] = time.perf_counter() - t
+        with stage("registration"):
+            result = self.registration.register(np.linalg.inv(self._target_pose) @ guess_pose, cloud, self._target)
         report.iterations, report.cost, report.condition = result.iterations, result.cost, result.condition
         report.correspondences = result.correspondences
         if result.status not in (0, 1):  # converged or out of iterations: both give a usable pose
             return self._fail(scan, guess_pose, report, STATUS_NAMES[result.status])
         if with_own_step:
-            for _ in range(self.config.dewarp.refinements):
-                refined = self._refine_with_own_motion(scan, result, feats, stages)
-                if refined is None:
-                    break
-                result, feats, cloud = refined
+            result, cloud = self._refined_with_own_motion(scan, result, feats, cloud, stage)
         return self._advance(scan, self._target_pose @ result.pose, cloud), report
 
-    def _refine_with_own_motion(self, scan: Scan, result, feats: ScanFeatures, stages: dict):
-        """Dewarp again with the step just estimated for this scan, refit its features there, and
-        register again from it."""
-        t = time.perf_counter()
-        own_step = np.linalg.inv(self._pose) @ self._target_pose @ result.pose
+    def _guess_pose(self, scan: Scan) -> np.ndarray:
+        """Where the scan is expected: the previous pose moved by the initialization's guess."""
+        if self._anchor is None:
+            self._anchor = self._gt_at(scan.stamp_ns) if self._states is not None else np.eye(4)
+        guess = self.initialization(scan, self.config.initialization.effective_method)
+        if not np.isfinite(guess).all():  # e.g. IMU integrated from a diverged estimate: do not spread NaN
+            guess = identity_guess()
+        return (np.eye(4) if self._pose is None else self._pose) @ guess
+
+    @staticmethod
+    def _finite_points(scan: Scan) -> tuple[Scan, str | None]:
+        """The scan without its non-finite points, or why too few are left."""
+        finite = np.isfinite(scan.points).all(axis=1)
+        if finite.sum() < MIN_POINTS:
+            return scan, f"only {int(finite.sum())} finite points"
+        if finite.all():
+            return scan, None
+        return replace(scan, points=scan.points[finite], t=scan.t[finite], row=scan.row[finite],
+                       col=scan.col[finite], intensity=scan.intensity[finite]), None
+
+    def _refined_with_own_motion(self, scan: Scan, result, feats: ScanFeatures, cloud: FeatureCloud, stage):
+        """Up to ``dewarp.refinements`` times: dewarp again with the step just estimated for this scan,
+        refit its features there, and register again from it; a failed refinement keeps the last estimate."""
         dt = (scan.stamp_ns - self._stamp_ns) / NS_PER_S
-        points = dewarp_constant_velocity(scan.points, scan.t, twist_of_step(own_step, dt), self.lidar.sweep_seconds)
-        stages["dewarp"] = stages.get("dewarp", 0.0) + time.perf_counter() - t
-        t = time.perf_counter()
-        # The points moved by centimetres: the same features, fitted again on the same neighbours
-        # (choosing features and their neighbours is most of what features cost)
-        if self._fit is not None:
-            feats = fit_geometry(points, scan.row, feats, self._fit, same_neighbours=True)
-        cloud = self.feature_cloud(scan, points, feats)
-        stages["features"] = stages.get("features", 0.0) + time.perf_counter() - t
-        t = time.perf_counter()
-        refined = self.registration.register(result.pose, cloud, self._target, result.wide)
-        stages["registration"] = stages.get("registration", 0.0) + time.perf_counter() - t
-        if refined.status not in (0, 1):
-            return None  # keep the first estimate
-        return refined, feats, cloud
+        for _ in range(self.config.dewarp.refinements):
+            with stage("dewarp"):
+                own_step = np.linalg.inv(self._pose) @ self._target_pose @ result.pose
+                points = dewarp_constant_velocity(scan.points, scan.t, twist_of_step(own_step, dt),
+                                                  self.lidar.sweep_seconds)
+            with stage("features"):
+                # The points moved by centimetres: the same features, fitted again on the same neighbours
+                # (choosing features and their neighbours is most of what features cost)
+                if self._fit is not None:
+                    feats = fit_geometry(points, scan.row, feats, self._fit, same_neighbours=True)
+                refined_cloud = self.feature_cloud(scan, points, feats)
+            with stage("registration"):
+                refined = self.registration.register(result.pose, refined_cloud, self._target, result.wide)
+            if refined.status not in (0, 1):
+                break
+            result, cloud = refined, refined_cloud
+        return result, cloud
 
     def _fail(self, scan: Scan, guess_pose: np.ndarray, report: ScanReport, reason: str):
         """Keep going from the motion model; the next scan matches against the last good one."""

@@ -57,8 +57,8 @@ def simulated(name: str):
 @lru_cache(maxsize=None)
 def features_of(name: str, curvature: str = "loam"):
     seq, scan, _, _ = simulated(name)
-    return F.extract_features(scan, curvature, min_range=seq.lidar.min_range, max_range=seq.lidar.max_range,
-                              fit=F.default_fit())
+    settings = F.FeatureSettings(curvature, min_range=seq.lidar.min_range, max_range=seq.lidar.max_range)
+    return F.extract_features(scan, settings, F.default_fit())
 
 
 # --------------------------------------------------------------------------- slow references
@@ -677,7 +677,7 @@ def test_campus_edges_are_on_objects_not_on_the_ground():
 def test_sector_caps_and_suppression_hold_on_a_real_scan(curvature):
     seq, scan, _, _ = simulated("campus_handheld_os1_64")
     caps = dict(max_edge=2, max_planar=4, max_point=3, sectors=6)
-    f = F.extract_features(scan, curvature, fit=None, **caps)
+    f = F.extract_features(scan, F.FeatureSettings(curvature, **caps), fit=None)
     starts, ends = scan_lines.line_segments(scan.row, scan.col, scan_lines.NO_GAP_LIMIT)
     sector_of = np.empty(len(scan), dtype=np.int64)
     for line, (s0, s1) in enumerate(zip(starts, ends)):
@@ -724,14 +724,14 @@ def test_extract_features_handles_edge_cases():
     none = np.zeros(0, np.int32)
     empty = Scan(0, np.zeros((0, 3)), np.zeros(0), none, none, np.zeros(0, np.float32))
     for curvature in curvature_kernels.CURVATURES:
-        f = F.extract_features(empty, curvature)
+        f = F.extract_features(empty, F.FeatureSettings(curvature))
         assert len(f.edge_idx) == len(f.planar_idx) == len(f.point_idx) == 0
     _, scan, _, _ = simulated("indoor_handheld_xt32")
     with pytest.raises(ValueError, match="unknown curvature"):
-        F.extract_features(scan, "harris")
+        F.FeatureSettings("harris")
     # a larger nn_eigen neighbourhood reaches the next scan line on a 2000-column sensor
-    narrow = F.extract_features(scan, "nn_eigen", fit=None)
-    wide = F.extract_features(scan, "nn_eigen", nn_neighbours=8, fit=None)
+    narrow = F.extract_features(scan, F.FeatureSettings("nn_eigen"), fit=None)
+    wide = F.extract_features(scan, F.FeatureSettings("nn_eigen", nn_neighbours=8), fit=None)
     assert np.isfinite(wide.score).mean() > np.isfinite(narrow.score).mean()
 
 

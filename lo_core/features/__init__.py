@@ -115,63 +115,79 @@ def default_fit() -> GeometryFit:
     return GeometryFit.of(RegistrationConfig())
 
 
-def extract_features(
-    scan: Scan,
-    curvature: str = "loam",
-    *,
-    neighbours: int = 4,
-    sectors: int = 6,
-    max_edge: int = 10,
-    max_planar: int = 50,
-    max_point: int = 50,
-    edge_threshold: float | None = None,
-    planar_threshold: float | None = None,
-    occlusion_threshold: float = 0.9,
-    parallel_threshold: float = 0.01,
-    min_range: float = 0.0,
-    max_range: float = np.inf,
-    max_col_gap: int = 2,
-    suppress: int | None = None,
-    parallel_at_jumps: bool = True,
-    nn_neighbours: int | None = None,
-    nn_radius: float = 1.0,
-    nn_min_lines: int = 2,
-    fit: GeometryFit | None = None,
-) -> ScanFeatures:
-    """Edge, planar and point features of a scan, with plane normals and edge lines.
+@dataclass(frozen=True)
+class FeatureSettings:
+    """How features are chosen from a scan (paper Sec. III-C): the curvature, its neighbourhood and
+    thresholds (``None``: ``DEFAULT_THRESHOLDS[curvature]``), the per-sector caps, and LOAM's
+    preprocessing. Built once from a configuration by :meth:`of`; the defaults are the reference's."""
 
-    Thresholds left at ``None`` take ``DEFAULT_THRESHOLDS[curvature]``. Pass
-    the sensor's ``min_range``/``max_range``. A column gap of more than
-    ``max_col_gap`` columns (dropped returns) breaks a scan line.
-    ``nn_neighbours`` is the k of ``nn_eigen`` (2k+1 neighbours), by default
-    ``neighbours``; sensors with many more columns than rows need a larger k
-    to reach the next scan line.
+    curvature: str = "loam"
+    neighbours: int = 4
+    sectors: int = 6
+    max_edge: int = 10
+    max_planar: int = 50
+    max_point: int = 50
+    edge_threshold: float | None = None
+    planar_threshold: float | None = None
+    occlusion_threshold: float = 0.9
+    parallel_threshold: float = 0.01
+    min_range: float = 0.0
+    max_range: float = np.inf
+    #: a column gap of more than this many columns (dropped returns) breaks a scan line
+    max_col_gap: int = 2
+    suppress: int | None = None
+    parallel_at_jumps: bool = True
+    #: the k of ``nn_eigen`` (2k+1 neighbours), by default ``neighbours``; sensors with many more
+    #: columns than rows need a larger k to reach the next scan line
+    nn_neighbours: int | None = None
+    nn_radius: float = 1.0
+    nn_min_lines: int = 2
 
-    Planes and lines are fitted by :func:`fit_geometry` as ``fit`` says (``None``: not fitted).
-    """
-    if curvature not in CURVATURES:
-        raise ValueError(f"unknown curvature {curvature!r}; expected one of {CURVATURES}")
-    default_edge, default_planar = DEFAULT_THRESHOLDS[curvature]
-    edge_threshold = default_edge if edge_threshold is None else edge_threshold
-    planar_threshold = default_planar if planar_threshold is None else planar_threshold
+    def __post_init__(self) -> None:
+        if self.curvature not in CURVATURES:
+            raise ValueError(f"unknown curvature {self.curvature!r}; expected one of {CURVATURES}")
+
+    @classmethod
+    def of(cls, features, preprocess, lidar) -> FeatureSettings:
+        """From a pipeline's ``features`` and ``preprocess`` sections; ranges default to the sensor's."""
+        return cls(
+            curvature=features.curvature, neighbours=features.neighbours, sectors=features.sectors,
+            max_edge=features.max_edge, max_planar=features.max_planar, max_point=features.max_point,
+            edge_threshold=features.edge_threshold, planar_threshold=features.planar_threshold,
+            occlusion_threshold=preprocess.occlusion_threshold, parallel_threshold=preprocess.parallel_threshold,
+            parallel_at_jumps=preprocess.parallel_at_jumps, suppress=features.suppression,
+            max_col_gap=features.max_column_gap,
+            min_range=lidar.min_range if preprocess.min_range is None else preprocess.min_range,
+            max_range=lidar.max_range if preprocess.max_range is None else preprocess.max_range,
+        )
+
+
+def extract_features(scan: Scan, settings: FeatureSettings = FeatureSettings(),
+                     fit: GeometryFit | None = None) -> ScanFeatures:
+    """Edge, planar and point features of a scan as ``settings`` choose them, with plane normals and
+    edge lines fitted by :func:`fit_geometry` as ``fit`` says (``None``: not fitted)."""
+    s = settings
+    default_edge, default_planar = DEFAULT_THRESHOLDS[s.curvature]
+    edge_threshold = default_edge if s.edge_threshold is None else s.edge_threshold
+    planar_threshold = default_planar if s.planar_threshold is None else s.planar_threshold
 
     points = np.ascontiguousarray(scan.points, dtype=np.float64)
     row = np.ascontiguousarray(scan.row)
     col = np.ascontiguousarray(scan.col)
     line_starts, line_ends = line_segments(row, col, NO_GAP_LIMIT)
-    seg_lo, seg_hi = segment_of_each_point(*line_segments(row, col, max_col_gap))
+    seg_lo, seg_hi = segment_of_each_point(*line_segments(row, col, s.max_col_gap))
 
     valid = reject_unreliable(
-        points, seg_lo, seg_hi, neighbours, min_range, max_range, occlusion_threshold, parallel_threshold,
-        curvature == "nn_eigen", parallel_at_jumps,
+        points, seg_lo, seg_hi, s.neighbours, s.min_range, s.max_range, s.occlusion_threshold,
+        s.parallel_threshold, s.curvature == "nn_eigen", s.parallel_at_jumps,
     )
     score = curvature_scores(
-        points, row, seg_lo, seg_hi, curvature, neighbours,
-        neighbours if nn_neighbours is None else nn_neighbours, nn_radius, nn_min_lines,
+        points, row, seg_lo, seg_hi, s.curvature, s.neighbours,
+        s.neighbours if s.nn_neighbours is None else s.nn_neighbours, s.nn_radius, s.nn_min_lines,
     )
     edge_idx, planar_idx, point_idx = select_features(
-        score, valid, line_starts, line_ends, sectors, neighbours, max_edge, max_planar, max_point,
-        edge_threshold, planar_threshold, suppress,
+        score, valid, line_starts, line_ends, s.sectors, s.neighbours, s.max_edge, s.max_planar, s.max_point,
+        edge_threshold, planar_threshold, s.suppress,
     )
 
     features = ScanFeatures(valid, score, edge_idx, planar_idx, point_idx, *_no_geometry(len(planar_idx), len(edge_idx)))
