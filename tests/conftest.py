@@ -135,3 +135,33 @@ def redis_url():
     client.flushdb()
     yield REDIS_TEST_URL
     client.flushdb()
+
+
+# --------------------------------------------------------------------------- layers
+
+#: A test module's layer, read from what it imports, so it cannot drift from the code: ``browser`` drives
+#: Chromium, ``service`` imports the service, the workers or the helpers that start them, ``core`` only
+#: lo_core. ``pytest -m core`` runs lo_core's tests alone, ``-m "not browser"`` all but the pages.
+LAYERS = ("core", "service", "browser")
+_SERVICE_IMPORTS = ("from service", "import service", "from worker", "import worker", "from tests.service_processes",
+                    "from tests.faults", "from tests.inprocess_api", "from tests.test_report")
+
+
+@lru_cache(maxsize=None)
+def layer_of(path: Path) -> str:
+    text = Path(path).read_text()
+    if "playwright" in text:
+        return "browser"
+    if any(line.lstrip().startswith(_SERVICE_IMPORTS) for line in text.splitlines()):
+        return "service"
+    return "core"
+
+
+def pytest_configure(config):
+    for layer in LAYERS:
+        config.addinivalue_line("markers", f"{layer}: a test of the {layer} layer (tests/conftest.py::layer_of)")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(layer_of(Path(item.fspath)))
