@@ -109,6 +109,19 @@ def api_server(env: dict[str, str], log_path: Path, timeout_s: float = 90.0) -> 
             stop(server)
 
 
+@contextlib.contextmanager
+def scheduler(env: dict[str, str], log_path: Path) -> Iterator[subprocess.Popen]:
+    """A worker on the control queue only (``lobench worker --queues lobench.control``): it publishes the
+    submissions' runs onto the runs' queue."""
+    with open(log_path, "wb") as log_file:
+        worker = subprocess.Popen(["lobench", "worker", "--queues", "lobench.control", "--concurrency", "1"],
+                                  env=env, cwd=REPO, stdout=log_file, stderr=subprocess.STDOUT)
+        try:
+            yield worker
+        finally:
+            stop(worker)
+
+
 def stop(process: subprocess.Popen, timeout_s: float = 20.0) -> None:
     """SIGTERM (uvicorn and Celery shut down cleanly on it), SIGKILL if it does not exit in time."""
     if process.poll() is not None:

@@ -108,7 +108,7 @@ def fill(database_url: str, n_sequences: int, seed: int = 0) -> dict:
     from sqlalchemy import insert
 
     from lo_core import __version__
-    from service.ablation import ConfiguredPipeline
+    from service.configurations import ConfiguredPipeline
     from service.core.db import engine_for
     from service.models import Run, RunState, utcnow
 
@@ -117,7 +117,7 @@ def fill(database_url: str, n_sequences: int, seed: int = 0) -> dict:
     configs = configurations()
     seqs = sequences(n_sequences)
     metrics = metric_names_and_windows()
-    config_keys = [ConfiguredPipeline(p, params).config_key for p, params in configs]
+    config_keys = [ConfiguredPipeline.of(p, params).config_key for p, params in configs]
     quality = rng.lognormal(0.0, 0.3, len(configs))  # a configuration's error factor
     difficulty = rng.lognormal(0.0, 0.5, len(seqs))  # a sequence's
     #: a window longer than the sequence has no value, as in evaluate_metrics

@@ -1,25 +1,26 @@
 #!/usr/bin/env python
-"""Claim: submitting a 10,000-run spec answers in under 2 s.
+"""Claim: a 10,000-run spec is answered in under 0.5 s, a 100,000-run spec in under 2 s (issue 20).
 
-Starts the real API (``lobench serve``) on a throw-away PostgreSQL database and Redis db 13, creates a
+Starts the real API (``lobench serve``) on a throw-away PostgreSQL database and Redis db 13, and the
+scheduler (``lobench worker --queues lobench.control``, which publishes a submission's runs), creates a
 token, then POSTs, in one run:
 
 * a 1-run spec (the server's first request: imports, the sequence's digest; reported, not judged);
 * a 100-run spec (10 x 10 grid): the baseline, to see the per-run cost;
-* a 10,000-run spec (10 x 10 x 10 x 10 grid over real configuration fields, one synthetic_short sequence),
-  ``--repeats`` times with a different ``base`` each time so every repeat is 10,000 new runs;
-* the same 10,000-run spec again: every run already known, nothing new to queue.
+* a ``--runs``-run spec (a 10^k grid over real configuration fields, one synthetic_short sequence),
+  ``--repeats`` times with a different ``base`` each time so every repeat is all new runs;
+* the same spec again: every run already known, nothing new to queue.
 
-After each answer it waits for the background enqueue to drain (the broker's queue length reaching the
+After each answer it waits for the scheduler to publish the runs (the broker's queue length reaching the
 expected count), checks that the experiment's runs are all ``queued`` in the database and that the broker
-holds a message for every one of them. Finally, in-process on the same database, it splits a 10,000-run
-submission into its parts (expand, store, enqueue), on that PostgreSQL database (runs stored by COPY) and side
-by side on SQLite (the embedded default, runs stored by executemany).
+holds a message for every one of them. Finally, in-process on the same database, it splits a submission
+of the same size into its parts (expand, store, enqueue), on that PostgreSQL database (runs stored by
+COPY) and side by side on SQLite (the embedded default, runs stored by executemany).
 
-    python bench/service_submit.py              # ~1-2 min on 2 cores
-    python bench/service_submit.py --repeats 5
+    python bench/service_submit.py                  # 10,000 runs, ~1-2 min on 2 cores
+    python bench/service_submit.py --runs 100000 --repeats 1
 
-Exits 1 if the median 10,000-run answer takes 2 s or more, or a check fails.
+Exits 1 if the median answer misses the claim for its size, or a check fails.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import _service as svc
 
-CLAIM_S = 2.0
+#: runs -> the answer's claimed bound (s)
+CLAIMS_S = {10_000: 0.5, 100_000: 2.0}
 SEQUENCE = "synthetic_short/forest_trail_atv_vlp16"
 #: ten values each of four real configuration fields: 10^4 grid points
 AXES = {
@@ -45,6 +47,7 @@ AXES = {
     "registration.robust_scale": [round(0.01 * (i + 1), 2) for i in range(10)],
     "registration.max_iterations": [5 * (i + 1) for i in range(10)],
     "features.max_planar": [10 * (i + 1) for i in range(10)],
+    "features.max_edge": [2 * (i + 1) for i in range(10)],
 }
 
 
@@ -93,10 +96,11 @@ def check_queued(database_url: str, experiment_id: int, runs: int, broker_ids: s
         raise RuntimeError(f"experiment {experiment_id}: {len(missing)} runs have no broker message")
 
 
-def in_process_breakdown(database_url: str, sqlite_url: str) -> tuple[list[list[str]], list[str]]:
-    """Fresh 10,000-run submissions timed part by part in this process, on PostgreSQL (runs stored by COPY)
+def in_process_breakdown(database_url: str, sqlite_url: str, axes: int) -> tuple[list[list[str]], list[str]]:
+    """Fresh 10^axes-run submissions timed part by part in this process, on PostgreSQL (runs stored by COPY)
     and side by side on SQLite (the embedded default, stored by executemany): new runs, then again with all
     runs known (after a warm-up expansion, as a warm server has it)."""
+    runs = 10 ** axes
     from sqlalchemy import func, select
 
     from service import crud, queue
@@ -111,8 +115,8 @@ def in_process_breakdown(database_url: str, sqlite_url: str) -> tuple[list[list[
     for i, (label, url) in enumerate(databases.items()):
         sessions = session_factory(url)
         start = time.perf_counter()
-        parsed = parse_spec(spec(f"breakdown-{i}", 4, 900 + i))
-        planned = expand(parsed, 10_000)
+        parsed = parse_spec(spec(f"breakdown-{i}", axes, 900 + i))
+        planned = expand(parsed, runs)
         expand_s[label] = time.perf_counter() - start
         with sessions() as session:
             start = time.perf_counter()
@@ -120,7 +124,7 @@ def in_process_breakdown(database_url: str, sqlite_url: str) -> tuple[list[list[
             new_s[label] = time.perf_counter() - start
             members = session.scalar(select(func.count()).select_from(ExperimentRun)
                                      .where(ExperimentRun.experiment_id == r.experiment.id))
-        if (r.runs, r.already_known, len(r.to_enqueue), members) != (10_000, 0, 10_000, 10_000):
+        if (r.runs, r.already_known, len(r.to_enqueue), members) != (runs, 0, runs, runs):
             raise RuntimeError(f"{label}: {r.runs} runs, {r.already_known} known, {len(r.to_enqueue)} to enqueue, "
                                f"{members} members")
         if enqueue_s is None:
@@ -131,21 +135,25 @@ def in_process_breakdown(database_url: str, sqlite_url: str) -> tuple[list[list[
             start = time.perf_counter()
             r = crud.submit_experiment(session, parsed, planned)
             known_s[label] = time.perf_counter() - start
-        if (r.runs, r.already_known, len(r.to_enqueue)) != (10_000, 10_000, 0):
+        if (r.runs, r.already_known, len(r.to_enqueue)) != (runs, runs, 0):
             raise RuntimeError(f"{label} again: {r.runs} runs, {r.already_known} known, {len(r.to_enqueue)} to enqueue")
     return [
         ["parse + expand (`ablation.expand`)", *(f"{expand_s[k]:.2f}" for k in databases)],
-        ["store 10,000 new runs (`crud.submit_experiment`)", *(f"{new_s[k]:.2f}" for k in databases)],
+        [f"store {runs:,} new runs (`crud.submit_experiment`)", *(f"{new_s[k]:.2f}" for k in databases)],
         ["expand + store (the answer's work)", *(f"{expand_s[k] + new_s[k]:.2f}" for k in databases)],
-        ["store again, all 10,000 known", *(f"{known_s[k]:.2f}" for k in databases)],
-        ["enqueue 10,000 messages (after the answer)", f"{enqueue_s:.2f}", "(same)"],
+        [f"store again, all {runs:,} known", *(f"{known_s[k]:.2f}" for k in databases)],
+        [f"enqueue {runs:,} messages (the scheduler's work)", f"{enqueue_s:.2f}", "(same)"],
     ], list(databases)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=3, help="10,000-run submissions (each of new runs)")
+    parser.add_argument("--runs", type=int, default=10_000, choices=[10 ** k for k in range(2, len(AXES) + 1)],
+                        help="runs of the measured spec (a power of ten: one axis of ten values per zero)")
+    parser.add_argument("--repeats", type=int, default=3, help="submissions of that size (each of new runs)")
     args = parser.parse_args(argv)
+    axes = len(str(args.runs)) - 1
+    claim_s = CLAIMS_S.get(args.runs)
     import httpx
 
     with svc.redis_db() as broker_url, svc.postgres_database() as database_url, \
@@ -157,7 +165,8 @@ def main(argv=None) -> int:
         env = svc.service_env(database_url, broker_url)
         svc.log(f"database {database_url.rsplit('/', 1)[1]}, broker {broker_url}, load {svc.load_average()}")
         rows, answers, drains = [], [], []
-        with svc.api_server(env, Path(tmp) / "serve.log") as url, httpx.Client(timeout=120) as client:
+        with svc.api_server(env, Path(tmp) / "serve.log") as url, svc.scheduler(env, Path(tmp) / "scheduler.log"), \
+                httpx.Client(timeout=300) as client:
             token = svc.token_for(database_url)
             queued = 0
 
@@ -177,22 +186,27 @@ def main(argv=None) -> int:
             submit("first request (1 run, cold server)", spec("cold", 0, 100), 1, 0, 1)
             per100 = submit("100-run spec (baseline)", spec("hundred", 2, 101), 100, 0, 100)
             for i in range(args.repeats):
-                answers.append(submit(f"10,000-run spec #{i + 1}", spec(f"ten-thousand-{i}", 4, 200 + i),
-                                      10_000, 0, 10_000))
+                answers.append(submit(f"{args.runs:,}-run spec #{i + 1}", spec(f"measured-{i}", axes, 200 + i),
+                                      args.runs, 0, args.runs))
                 drains.append(float(rows[-1][-1]))
-            again = submit("same 10,000-run spec again (all known)", spec("ten-thousand-0", 4, 200), 10_000, 10_000, 0)
-        breakdown = in_process_breakdown(database_url, f"sqlite:///{Path(tmp) / 'breakdown.db'}")
+            again = submit(f"same {args.runs:,}-run spec again (all known)", spec("measured-0", axes, 200),
+                           args.runs, args.runs, 0)
+        breakdown = in_process_breakdown(database_url, f"sqlite:///{Path(tmp) / 'breakdown.db'}", axes)
         svc.dispose_engine(database_url)
 
     median = statistics.median(answers)
     print(f"\nsubmission over HTTP, lobench serve on PostgreSQL + Redis ({os.cpu_count()} cores, load {svc.load_average()})\n")
-    print(svc.table(["submission", "runs", "already known", "answer ms", "us per run", "queue drained after s"], rows))
-    print(f"\n10,000 runs: median answer {median * 1000:.0f} ms (each: {', '.join(f'{a * 1000:.0f}' for a in answers)}), "
-          f"{median / per100:.1f}x the 100-run answer; all-known resubmission {again * 1000:.0f} ms; "
-          f"background enqueue drains in {statistics.median(drains):.2f} s (median)")
-    print("\nwhere a 10,000-run submission spends its time (in-process; PostgreSQL is the server's database):\n")
+    print(svc.table(["submission", "runs", "already known", "answer ms", "us per run", "published after s"], rows))
+    print(f"\n{args.runs:,} runs: median answer {median * 1000:.0f} ms (each: "
+          f"{', '.join(f'{a * 1000:.0f}' for a in answers)}), {median / per100:.1f}x the 100-run answer; all-known "
+          f"resubmission {again * 1000:.0f} ms; the scheduler published them {statistics.median(drains):.2f} s "
+          "after the answer (median)")
+    print(f"\nwhere a {args.runs:,}-run submission spends its time (in-process; PostgreSQL is the server's database):\n")
     print(svc.table(["part", *(f"{v} s" for v in breakdown[1])], breakdown[0]))
-    return svc.verdict(f"a 10,000-run spec answers in under {CLAIM_S:.0f} s", median < CLAIM_S,
+    if claim_s is None:
+        print(f"\nno claim for {args.runs:,} runs (claims: {', '.join(f'{n:,}' for n in CLAIMS_S)})")
+        return 0
+    return svc.verdict(f"a {args.runs:,}-run spec answers in under {claim_s:g} s", median < claim_s,
                        f"median {median:.2f} s")
 
 

@@ -123,7 +123,8 @@ def split_pipeline_prefix(key: str) -> tuple[str | None, str]:
     """``("evalio/genz", "voxel_size")`` for ``evalio/genz.voxel_size``; ``(None, key)`` where no
     registered pipeline's name prefixes the key."""
     head, sep, rest = key.partition(".")
-    if sep and head in pipeline_names():
+    _register_evalio()
+    if sep and head in _ENTRIES:
         return head, rest
     return None, key
 
@@ -180,15 +181,17 @@ _evalio_registered = False
 
 
 def _register_evalio() -> None:
-    """Once per process, and only once however many threads ask at the same moment (the API's do)."""
+    """Once per process, and only once however many threads ask at the same moment (the API's do); after
+    that a flag read, with no lock (expanding a grid asks for every run)."""
     global _evalio_registered
+    if _evalio_registered:
+        return
     with _EVALIO_LOCK:
         if _evalio_registered:
             return
-        _evalio_registered = True
-        if evalio_missing():
-            return
-        _register_evalio_entries()
+        if not evalio_missing():
+            _register_evalio_entries()
+        _evalio_registered = True  # only once the entries are there: a thread that sees it may use them
 
 
 def _register_evalio_entries() -> None:

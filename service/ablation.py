@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-import json
 import math
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -37,9 +36,9 @@ from lo_core.catalogue import open_sequence
 from lo_core.datasets import DatasetFilesMissing
 from lo_core.metrics import metric_name, parse_metric
 from lo_core.presets import merged
-from lo_core.registry import (SCAN_TIMEOUT_S, UnknownPipelineError, get_pipeline, pipeline_names,
+from lo_core.registry import (UnknownPipelineError, get_pipeline, pipeline_names,
                               split_pipeline_prefix, value_label)
-from lo_core.run import RunSpec
+from service.configurations import Configurations, ConfiguredPipeline
 
 MAX_AXES = 12
 MAX_VALUES_PER_AXIS = 1000
@@ -140,28 +139,6 @@ class AblationSpec(BaseModel):
 
 
 @dataclass(frozen=True)
-class ConfiguredPipeline:
-    """What one run computes, without the sequence."""
-
-    pipeline: str
-    params: dict[str, Any]
-    #: canonical JSON of ``params``, serialised once: every run key of this definition hashes it
-    params_json: str = ""
-
-    def __post_init__(self) -> None:
-        if not self.params_json:
-            object.__setattr__(self, "params_json", json.dumps(self.params, sort_keys=True, separators=(",", ":")))
-
-    @property
-    def config_key(self) -> str:
-        return hashlib.sha256(f"{self.pipeline}|{self.params_json}".encode()).hexdigest()
-
-    def run_spec(self, scans: int, threads: int = 1, scan_timeout_s: float = SCAN_TIMEOUT_S) -> RunSpec:
-        config = get_pipeline(self.pipeline).config_model.model_validate(self.params)
-        return RunSpec(self.pipeline, config, scans=scans, threads=threads, scan_timeout_s=scan_timeout_s)
-
-
-@dataclass(frozen=True)
 class SequenceIdentity:
     name: str
     dataset: str
@@ -182,10 +159,20 @@ class PlannedRun:
         return run_key(self.definition, self.sequence, self.scans)
 
 
+def _version_of(pipeline: str) -> str:
+    """A pipeline's version (part of every run key), asked once per registered entry."""
+    return _entry_version(get_pipeline(pipeline))
+
+
+@lru_cache(maxsize=64)
+def _entry_version(entry) -> str:
+    return entry.version()
+
+
 def run_key(definition: ConfiguredPipeline, sequence: SequenceIdentity, scans: int) -> str:
     """Everything the result depends on: the pipeline, its version and parameters, the data, the
     harness (alignment, metrics: lo-bench's version)."""
-    identity = "|".join((definition.pipeline, get_pipeline(definition.pipeline).version(), definition.params_json,
+    identity = "|".join((definition.pipeline, _version_of(definition.pipeline), definition.params_json,
                          sequence.name, sequence.digest, str(scans), ALGORITHM_VERSION))
     return hashlib.sha256(identity.encode()).hexdigest()
 
@@ -222,13 +209,14 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
     axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]
+    builders: dict[str, Configurations] = {}
     definitions = []
     for combo in itertools.product(*(list(variants.items()) for _, variants in axes)):
         point = {axis: label for (axis, _), (label, _) in zip(axes, combo)}
         overrides: dict[str, Any] = {}
         for (axis, _), (_, setting) in zip(axes, combo):
             overrides.update(setting)
-        definitions.append((point, _definition(spec, overrides, point)))
+        definitions.append((point, _definition(spec, overrides, point, builders)))
     planned = []
     seen: dict[str, dict[str, str]] = {}
     for point, definition in definitions:
@@ -393,11 +381,11 @@ def _pipeline_variant(label: str, setting: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str]) -> ConfiguredPipeline:
+def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str],
+                builders: dict[str, Configurations]) -> ConfiguredPipeline:
     pipeline = overrides.get("pipeline", spec.pipeline)
-    where = f"grid point {variant_label(point)}" if point else "base"
     try:
-        entry = get_pipeline(pipeline)
+        get_pipeline(pipeline)
     except UnknownPipelineError as e:
         raise SpecError("grid.pipeline", str(e)) from None
     # the run's own fields: unprefixed ones if it is the spec's pipeline, and those its name prefixes
@@ -407,15 +395,19 @@ def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, 
         if key != "pipeline" and (prefix or spec.pipeline) == pipeline:
             own[path] = value
     try:
-        config = entry.config(spec.base_config(pipeline), own)
-    except ValidationError as e:
-        first = e.errors()[0]
-        path = ".".join(str(p) for p in first["loc"])
-        raise SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})") from None
+        if pipeline not in builders:
+            builders[pipeline] = Configurations(pipeline, spec.base_config(pipeline))
+        return builders[pipeline].build(own)
+    except SpecError:
+        raise
     except ValueError as e:
+        where = f"grid point {variant_label(point)}" if point else "base"
+        errors = getattr(e, "errors", None)
+        if callable(errors):  # pydantic's, or a section's located as pydantic would
+            first = errors()[0]
+            path = ".".join(str(p) for p in first["loc"])
+            raise SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})") from None
         raise SpecError("grid", f"{e} ({where})") from None
-    # pydantic serialises fields in their declared order: canonical for a given version of the pipeline
-    return ConfiguredPipeline(pipeline, config.model_dump(mode="json"), config.model_dump_json())
 
 
 def _sequence_names(spec: AblationSpec) -> list[str]:

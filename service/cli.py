@@ -191,9 +191,10 @@ def submit(
             if finished >= state["total"]:
                 break
             if not hinted and state["running"] == 0 and finished == 0 and time.monotonic() - started > WORKER_HINT_S:
-                progress.console.print(f"no worker has started a run in {WORKER_HINT_S:g} s: is one running on the "
-                                       "service's broker? Start one with 'lobench worker' (it reads "
-                                       "LOBENCH_BROKER_URL and LOBENCH_DATABASE_URL)")
+                progress.console.print(f"no worker has started a run in {WORKER_HINT_S:g} s: are they running on "
+                                       "the service's broker? Runs are computed by 'lobench worker' and put on "
+                                       "its queue by the scheduler, 'lobench worker --beat --queues "
+                                       "lobench.control' (both read LOBENCH_BROKER_URL and LOBENCH_DATABASE_URL)")
                 hinted = True
             time.sleep(2)
     console = Console()

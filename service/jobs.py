@@ -28,7 +28,7 @@ from lo_core.run import compute_run
 from lo_core.sequence import Sequence
 from lo_core.types import Trajectory
 from service import crud
-from service.ablation import ConfiguredPipeline
+from service.configurations import ConfiguredPipeline
 from service.core.config import Settings, get_settings
 from service.core.db import session_factory as default_session_factory
 from service.models import Metric, Run, RunArtifacts, RunState
@@ -66,7 +66,7 @@ def execute_run(
             sequence = prepared_sequence(run.sequence)
             if sequence.digest() != run.sequence_digest:
                 raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
-            spec = ConfiguredPipeline(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
+            spec = ConfiguredPipeline.of(run.pipeline, run.params).run_spec(scans=run.scans, threads=settings.threads,
                                                                     scan_timeout_s=settings.scan_timeout_s)
             odometry, _ = compute_run(sequence, spec, progress=beat, should_stop=beat.stopped, summary=False)
             result = None if beat.stop else result_record(odometry, sequence, windows)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import re
 
-from service.core.task_names import METRICS_TASK, QUEUE, RUN_TASK
+from service.core.task_names import METRICS_TASK, PUBLISH_TASK, QUEUE, RUN_TASK
 
 TASK_ID = re.compile(r"^run-(\d+)-(\d+)$")
 
@@ -27,6 +27,34 @@ def enqueue(runs: list[tuple[int, int]]) -> None:
     with celery_app.producer_or_acquire() as producer:
         for run_id, enqueues in runs:
             celery_app.send_task(RUN_TASK, args=[run_id], task_id=task_id(run_id, enqueues), producer=producer)
+
+
+def id_ranges(runs: list[tuple[int, int]]) -> list[list[int]]:
+    """(run id, enqueue number) pairs as ``[first id, last id, enqueue number]`` runs of consecutive ids:
+    a submission's new runs are created by one statement, so 100,000 of them are a handful of ranges."""
+    ranges: list[list[int]] = []
+    for run_id, enqueues in sorted(runs):
+        last = ranges[-1] if ranges else None
+        if last is not None and last[1] == run_id - 1 and last[2] == enqueues:
+            last[1] = run_id
+        else:
+            ranges.append([run_id, run_id, enqueues])
+    return ranges
+
+
+def runs_of(ranges: list[list[int]]) -> list[tuple[int, int]]:
+    return [(run_id, enqueues) for first, last, enqueues in ranges for run_id in range(first, last + 1)]
+
+
+def publish_later(runs: list[tuple[int, int]]) -> None:
+    """One message to the scheduler (``lobench.publish`` on the control queue), which puts the runs on
+    the runs' queue (:func:`enqueue`): the API answers without sending a message per run. If no scheduler
+    takes it, the reconciler's resend of queued runs the broker lacks is the same publication, later."""
+    if not runs:
+        return
+    from service.core.celery_app import celery_app
+
+    celery_app.send_task(PUBLISH_TASK, args=[id_ranges(runs)])
 
 
 def enqueue_metrics(run_ids: list[int]) -> None:

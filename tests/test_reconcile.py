@@ -88,3 +88,27 @@ def test_cancelled_runs_a_live_experiment_includes_are_queued_again(setup):
         assert {s.get(Run, rid).state for rid in ids} == {RunState.queued}
         assert s.get(Run, gone.to_enqueue[0][0]).state == RunState.cancelled  # nobody live needs it
     assert reconcile(sessions, settings)["requeued_cancelled"] == 0
+
+
+def test_runs_travel_to_the_scheduler_as_ranges():
+    runs = [(7, 1), (5, 1), (6, 1), (9, 1), (10, 2), (11, 2)]
+    assert queue.id_ranges(runs) == [[5, 7, 1], [9, 9, 1], [10, 11, 2]]
+    assert sorted(queue.runs_of(queue.id_ranges(runs))) == sorted(runs)
+    assert queue.id_ranges([(i, 1) for i in range(1, 100_001)]) == [[1, 100_000, 1]]  # a spec's new runs
+
+
+def test_a_submission_sends_the_scheduler_one_message_and_it_publishes_every_run(setup, redis_url, tmp_path):
+    """The API's interpreter sends one message however many runs; the scheduler's process sends the runs."""
+    import redis
+
+    from service.core.task_names import CONTROL_QUEUE, QUEUE
+    from tests.service_processes import process, service_env, wait_for
+
+    sessions, settings, ids = setup
+    queue.publish_later([(rid, 1) for rid in ids])
+    client = redis.Redis.from_url(redis_url)
+    assert client.llen(CONTROL_QUEUE) == 1 and client.llen(QUEUE) == 0
+    env = service_env(settings.database_url, redis_url, tmp_path / "cache")
+    with process(["worker", "--queues", "lobench.control", "--concurrency", "1"], env, tmp_path / "scheduler.log"):
+        wait_for(lambda: queue.broker_run_ids() == set(ids), 60, "the scheduler to publish the runs")
+    assert client.llen(QUEUE) == len(ids)  # each once

@@ -23,6 +23,9 @@ from test_pipelines import evalio_names, needs_evalio
 from tests.service_processes import api_server, lobench, process, service_env, wait_for
 
 SEQ = "synthetic_short/forest_trail_atv_vlp16"
+#: a worker that is also the scheduler's consumer (a small deployment): it publishes a submission's runs,
+#: then computes them
+WORKER = ["worker", "--queues", "lobench,lobench.control", "--concurrency", "1"]
 SPEC = {"name": "e2e", "sequences": [SEQ], "scans": 12, "metrics": ["ate_trans_m", "rte_trans_m@5"],
         "grid": {"method": {"base": {"dewarp.method": "none"}, "imu": {"dewarp.method": "imu"},
                             "kiss": {"pipeline": "kiss_icp"}}},
@@ -46,7 +49,7 @@ def test_spec_over_http_computed_by_a_celery_worker(service):
     experiment = response.json()
     assert experiment["runs"] == 3 and experiment["already_known"] == 0
 
-    with process(["worker", "--concurrency", "1"], service["env"], service["tmp"] / "worker.log"):
+    with process(WORKER, service["env"], service["tmp"] / "worker.log"):
         def finished():
             progress = httpx.get(f"{base}/experiments/{experiment['id']}", timeout=10).json()["progress"]
             return progress if progress["done"] + progress["failed"] == progress["total"] else None
@@ -121,7 +124,7 @@ def test_every_evalio_pipeline_through_a_celery_worker(service):
     response = httpx.post(f"{base}/experiments", json=spec, headers=auth, timeout=60)
     assert response.status_code == 201, response.text
     experiment = response.json()
-    with process(["worker", "--concurrency", "1"], service["env"], service["tmp"] / "worker.log"):
+    with process(WORKER, service["env"], service["tmp"] / "worker.log"):
         def finished():
             progress = httpx.get(f"{base}/experiments/{experiment['id']}", timeout=10).json()["progress"]
             return progress if progress["done"] + progress["failed"] == progress["total"] else None
@@ -159,7 +162,7 @@ def test_submit_wait_says_when_no_worker_comes_and_ends_with_the_table_and_the_d
                                       stderr=subprocess.STDOUT)
     try:
         wait_for(lambda: "no worker has started a run in 10 s" in log.read_text(), 60, "the no-worker hint")
-        with process(["worker", "--concurrency", "1"], service["env"], tmp_path / "worker.log"):
+        with process(WORKER, service["env"], tmp_path / "worker.log"):
             submitting.wait(timeout=300)
     finally:
         if submitting.poll() is None:

@@ -10,7 +10,8 @@ from service.core.celery_app import celery_app
 from service.core.config import get_settings
 from service.core.db import session_factory
 from service.jobs import add_missing_metrics, execute_run
-from service.core.task_names import METRICS_TASK, RECONCILE_TASK, RUN_TASK
+from service.queue import enqueue, runs_of
+from service.core.task_names import METRICS_TASK, PUBLISH_TASK, RECONCILE_TASK, RUN_TASK
 from service.reconcile import reconcile
 
 #: only trouble reaching the database or broker is worth retrying; a run's own failure is stored
@@ -32,3 +33,11 @@ def metrics_task(run_id: int) -> str:
 @celery_app.task(name=RECONCILE_TASK, autoretry_for=TRANSIENT, max_retries=0)
 def reconcile_task() -> dict:
     return reconcile(session_factory(), get_settings())
+
+
+@celery_app.task(name=PUBLISH_TASK, autoretry_for=TRANSIENT, retry_backoff=True, max_retries=10)
+def publish_task(ranges: list[list[int]]) -> int:
+    """A submission's runs onto the runs' queue (``service.queue.publish_later``)."""
+    runs = runs_of(ranges)
+    enqueue(runs)
+    return len(runs)

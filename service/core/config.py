@@ -20,7 +20,7 @@ class Settings(BaseSettings):
     database_url: str = f"sqlite:///{DEFAULT_HOME / 'lobench.db'}"
     broker_url: str = "redis://127.0.0.1:6379/0"
     #: a spec expanding to more runs than this is refused
-    max_runs: int = Field(10_000, ge=1)
+    max_runs: int = Field(100_000, ge=1)
     #: seconds between a running job's heartbeats
     heartbeat_s: float = Field(5.0, gt=0)
     #: a running run whose heartbeat is older than this is presumed lost

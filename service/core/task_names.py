@@ -10,3 +10,5 @@ RUN_TASK = "lobench.run"
 #: adds the metrics a later spec asks of a finished run (cheap: it reads the stored trajectory)
 METRICS_TASK = "lobench.metrics"
 RECONCILE_TASK = "lobench.reconcile"
+#: puts a submission's runs on the runs' queue, in the scheduler's process rather than the API's
+PUBLISH_TASK = "lobench.publish"

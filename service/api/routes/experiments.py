@@ -60,7 +60,7 @@ def _summary(session, experiment: Experiment) -> dict:
 def submit(request: Request, session: SessionDep, settings: SettingsDep, _token: WriteToken,
            background: BackgroundTasks, body: bytes = Depends(_raw_body)):
     """Validate, expand and deduplicate the spec (JSON, or YAML with a YAML content type); its new runs
-    are queued after the answer is sent."""
+    are put on the queue by the scheduler (one message to it after the answer is sent)."""
     media_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
     try:
         data = load_yaml(body) if media_type in YAML_MEDIA_TYPES else load_json(body)
@@ -69,8 +69,8 @@ def submit(request: Request, session: SessionDep, settings: SettingsDep, _token:
     parsed = parse_spec(data)
     planned = expand(parsed, settings.max_runs)
     submission = crud.submit_experiment(session, parsed, planned)
-    # a 10,000-run spec answers at once; the reconciler resends anything this misses
-    background.add_task(queue.enqueue, submission.to_enqueue)
+    # one message however many runs: the scheduler publishes them; the reconciler resends anything missed
+    background.add_task(queue.publish_later, submission.to_enqueue)
     background.add_task(queue.enqueue_metrics, submission.missing_metrics)
     return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known,
                          repeat=submission.repeat)

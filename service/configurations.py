@@ -1,0 +1,133 @@
+"""A pipeline's configurations, one per grid point, built fast and exactly as validating each would.
+
+Validating a whole lo_core configuration costs about 100 µs, and a 100,000-point grid cannot spend
+that per point. Most of it is the sections (``preprocess``, ``features``, ``registration``, ...),
+which a grid changes a few at a time. So :class:`Configurations` validates each top-level section once
+per distinct setting of its own fields (with that section's own checks), builds the configuration
+from those validated sections (pydantic takes a section's instance without validating it again, so
+only the checks across sections run per point), and joins its canonical JSON from each section's JSON,
+written once. A configuration without sections (kiss_icp's) is validated whole, which is cheap.
+``tests/test_configurations.py`` holds the fast path to the slow one on random grids.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+from pydantic import BaseModel
+
+from lo_core.config import config_from_overrides
+from lo_core.presets import merged
+from lo_core.registry import SCAN_TIMEOUT_S, get_pipeline
+from lo_core.run import RunSpec
+
+
+@dataclass(frozen=True)
+class ConfiguredPipeline:
+    """A pipeline with its parameters: what one run computes, without the sequence (what the
+    leaderboard ranks by :attr:`config_key`). ``params_json`` is the configuration's canonical JSON
+    (pydantic's, fields in declared order)."""
+
+    pipeline: str
+    params_json: str
+
+    @classmethod
+    def of(cls, pipeline: str, params: dict[str, Any]) -> ConfiguredPipeline:
+        """From parameters as stored (a run's ``params``), in their pipeline's canonical form."""
+        return cls(pipeline, get_pipeline(pipeline).config_model.model_validate(params).model_dump_json())
+
+    @cached_property
+    def params(self) -> dict[str, Any]:
+        return json.loads(self.params_json)
+
+    @cached_property
+    def config_key(self) -> str:
+        return hashlib.sha256(f"{self.pipeline}|{self.params_json}".encode()).hexdigest()
+
+    def run_spec(self, scans: int, threads: int = 1, scan_timeout_s: float = SCAN_TIMEOUT_S) -> RunSpec:
+        config = get_pipeline(self.pipeline).config_model.model_validate_json(self.params_json)
+        return RunSpec(self.pipeline, config, scans=scans, threads=threads, scan_timeout_s=scan_timeout_s)
+
+
+class SectionError(ValueError):
+    """A section's settings failed its checks: ``errors`` as pydantic's, located in the whole configuration."""
+
+    def __init__(self, errors: list[dict]):
+        self.located = errors
+        super().__init__(errors[0]["msg"])
+
+    def errors(self) -> list[dict]:
+        return self.located
+
+
+def _is_section(annotation: Any) -> bool:
+    return isinstance(annotation, type) and issubclass(annotation, BaseModel)
+
+
+def _frozen(value: Any) -> Any:
+    """A hashable stand-in for a setting's value (lists and dicts as tuples)."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, _frozen(v)) for k, v in value.items()))
+    if isinstance(value, list):
+        return ("__list__", *(_frozen(v) for v in value))
+    return (type(value).__name__, value)
+
+
+class Configurations:
+    """Builds ``pipeline``'s configuration for each grid point from ``base`` (a partial, nested dict, as
+    ``AblationSpec.base_config`` gives) and the point's dotted-key settings.
+
+    :meth:`build` raises what validating the whole configuration would raise: pydantic's
+    ``ValidationError`` (or :class:`SectionError`, with the same ``errors()``) or ``ValueError``."""
+
+    def __init__(self, pipeline: str, base: dict[str, Any]):
+        self.pipeline = pipeline
+        self.model = get_pipeline(pipeline).config_model
+        # the base over the defaults, not validated alone: a base may be valid only with what each point sets
+        self.base = merged(self.model().model_dump(mode="json"), base)
+        fields = self.model.model_fields
+        self.sections = {name: f.annotation for name, f in fields.items() if _is_section(f.annotation)}
+        self.fast = bool(self.sections) and len(self.sections) == len(fields)
+        self._sections: dict[tuple, tuple[BaseModel, str]] = {}
+        self._checked = False
+
+    def build(self, settings: dict[str, Any]) -> ConfiguredPipeline:
+        by_section: dict[str, dict[str, Any]] = {}
+        for path, value in settings.items():
+            head, _, rest = path.partition(".")
+            if not self.fast or head not in self.sections or not rest:
+                return self._slow(settings)
+            by_section.setdefault(head, {})[rest] = value
+        parts = {name: self._section(name, by_section.get(name, {})) for name in self.sections}
+        config = self.model(**{name: part[0] for name, part in parts.items()})  # the checks across sections
+        params_json = "{" + ",".join(f'"{name}":{part[1]}' for name, part in parts.items()) + "}"
+        if not self._checked:  # the joined JSON is pydantic's own: checked once per builder
+            if params_json != config.model_dump_json():
+                self.fast = False
+                return self._slow(settings)
+            self._checked = True
+        return ConfiguredPipeline(self.pipeline, params_json)
+
+    def _slow(self, settings: dict[str, Any]) -> ConfiguredPipeline:
+        config = config_from_overrides(self.model, self.base, settings)
+        return ConfiguredPipeline(self.pipeline, config.model_dump_json())
+
+    def _section(self, name: str, settings: dict[str, Any]) -> tuple[BaseModel, str]:
+        # in the order the grid's axes set them (the same for every point; another order only caches twice)
+        key = (name, tuple((path, _frozen(v)) for path, v in settings.items()))
+        found = self._sections.get(key)
+        if found is None:
+            model = self.sections[name]
+            try:
+                section = config_from_overrides(model, self.base[name], settings)
+            except ValueError as e:
+                errors = getattr(e, "errors", None)
+                if not callable(errors):
+                    raise
+                raise SectionError([{**err, "loc": (name, *err["loc"])} for err in errors()]) from None
+            found = self._sections[key] = (section, section.model_dump_json())
+        return found
