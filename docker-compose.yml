@@ -89,10 +89,10 @@ services:
 
   scheduler:
     <<: *lobench
-    # beat plus a worker on the control queue only: it schedules the reconciler every
-    # LOBENCH_RECONCILE_EVERY_S and runs it at once (never behind queued runs), and computes no
-    # runs, so `--scale worker=N` means N computing workers. One is enough: a second would only
-    # reconcile twice, which is harmless.
+    # beat plus a worker on the control queue only: it puts each submission's runs on the queue
+    # (the API sends it one message), schedules the reconciler every LOBENCH_RECONCILE_EVERY_S
+    # and runs it at once (never behind queued runs), and computes no runs, so `--scale worker=N`
+    # means N computing workers. One is enough: a second would only reconcile twice, harmlessly.
     command: ["lobench", "worker", "--beat", "--queues", "lobench.control", "--concurrency", "1"]
     deploy:
       replicas: 1
