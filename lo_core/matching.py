@@ -33,8 +33,10 @@ from lo_core.registration import (
     STATUS_DIVERGED,
     STATUS_MAX_ITERATIONS,
     STATUS_TOO_FEW_ASSOCIATIONS,
+    SolverSettings,
     registration_codes,
     solve_pose_damped,
+    solver_settings,
 )
 from lo_core.se3 import rotation_angle, transform_points
 
@@ -190,6 +192,13 @@ class Registration:
     line_fit: tuple[int, int, float]  # neighbours, min points, min linearity
 
     @property
+    def solver(self) -> SolverSettings:
+        """One round's solve: at most ``inner_iterations`` steps; a cost 1000x the start's diverged."""
+        return solver_settings(self.epsilon, self.robust_code, self.robust_scale, self.solver_code,
+                               self.inner_iterations, self.rotation_tolerance, self.translation_tolerance,
+                               self.min_associations, 1e3)
+
+    @property
     def needs_source_normals(self) -> bool:
         return self.planar_residual in (PLANE_TO_PLANE, PSEUDO_PLANE_TO_PLANE)
 
@@ -211,10 +220,7 @@ class Registration:
             wide = frozenset(kind for kind, hits in counts.items()
                              if hits < (1.0 - WIDE_VOXELS_MISS_FRACTION) * len(source.raw[kind]))
             new_pose, round_status, _, cost, condition, damping, accepted = solve_pose_damped(
-                pose, src, tgt, vec, nrm, types, self.epsilon, self.robust_code, self.robust_scale,
-                self.solver_code, self.inner_iterations, self.rotation_tolerance, self.translation_tolerance,
-                self.min_associations, 1e3, damping,
-            )
+                pose, src, tgt, vec, nrm, types, self.solver, damping)
             if round_status in (STATUS_TOO_FEW_ASSOCIATIONS, STATUS_DIVERGED):
                 return MatchResult(pose, round_status, iteration, cost, condition, counts, wide)
             if accepted == 0:

@@ -39,6 +39,8 @@ Codes, not strings, cross into Numba; :func:`registration_codes` maps names.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -473,6 +475,32 @@ def _all_finite(a):
     return True
 
 
+class SolverSettings(NamedTuple):
+    """How :func:`solve_pose` runs, as one argument (Numba takes a named tuple): the residuals' ``eps``,
+    the robust kernel and its scale, Gauss-Newton or Levenberg-Marquardt (``solver_code``), the linear
+    solves allowed, the convergence tolerances (rad, m), the fewest finite correspondences, and the cost
+    growth that counts as divergence. :func:`solver_settings` builds one with the field types fixed."""
+
+    eps: float
+    robust_code: int
+    robust_scale: float
+    solver_code: int
+    max_iterations: int
+    rotation_tolerance: float
+    translation_tolerance: float
+    min_associations: int
+    divergence_factor: float
+
+
+def solver_settings(eps, robust_code, robust_scale, solver_code, max_iterations, rotation_tolerance,
+                    translation_tolerance, min_associations, divergence_factor) -> SolverSettings:
+    """:class:`SolverSettings` with floats as floats and integers as integers, so every caller shares one
+    compiled solver."""
+    return SolverSettings(float(eps), int(robust_code), float(robust_scale), int(solver_code), int(max_iterations),
+                          float(rotation_tolerance), float(translation_tolerance), int(min_associations),
+                          float(divergence_factor))
+
+
 @njit(cache=True)
 def solve_pose(
     initial_pose,
@@ -481,17 +509,10 @@ def solve_pose(
     target_vectors,
     source_normals,
     residual_types,
-    eps,
-    robust_code,
-    robust_scale,
-    solver_code,
-    max_iterations,
-    rotation_tolerance,
-    translation_tolerance,
-    min_associations,
-    divergence_factor,
+    settings,
 ):
-    """Minimise ``sum rho(|p_i - X p_j|_Lambda)`` over ``X`` for fixed correspondences.
+    """Minimise ``sum rho(|p_i - X p_j|_Lambda)`` over ``X`` for fixed correspondences, as ``settings``
+    (:class:`SolverSettings`) say.
 
     Row k of the (N,3) ``source_points``/``target_points``/``target_vectors``/
     ``source_normals`` and the (N,) ``residual_types`` describe correspondence k
@@ -510,9 +531,8 @@ def solve_pose(
     from a fresh damping; :func:`solve_pose_damped` carries it across calls.
     """
     pose, status, iterations, cost, condition, _, _ = solve_pose_damped(
-        initial_pose, source_points, target_points, target_vectors, source_normals, residual_types,
-        eps, robust_code, robust_scale, solver_code, max_iterations, rotation_tolerance,
-        translation_tolerance, min_associations, divergence_factor, LM_INITIAL_DAMPING,
+        initial_pose, source_points, target_points, target_vectors, source_normals, residual_types, settings,
+        LM_INITIAL_DAMPING,
     )
     return pose, status, iterations, cost, condition
 
@@ -525,15 +545,7 @@ def solve_pose_damped(
     target_vectors,
     source_normals,
     residual_types,
-    eps,
-    robust_code,
-    robust_scale,
-    solver_code,
-    max_iterations,
-    rotation_tolerance,
-    translation_tolerance,
-    min_associations,
-    divergence_factor,
+    settings,
     damping,
 ):
     """:func:`solve_pose` from a given Levenberg-Marquardt ``damping``, for a caller
@@ -544,6 +556,8 @@ def solve_pose_damped(
     A rejected step is never read as convergence; STATUS_CONVERGED with no
     accepted step means no downhill step is left at any damping.
     """
+    eps, robust_code, robust_scale = settings.eps, settings.robust_code, settings.robust_scale
+    solver_code, min_associations = settings.solver_code, settings.min_associations
     pose = initial_pose.copy()
     H, g, cost, used = linearize(
         pose, source_points, target_points, target_vectors, source_normals,
@@ -557,7 +571,7 @@ def solve_pose_damped(
     status = STATUS_MAX_ITERATIONS
     iterations = 0
     accepted = 0
-    for _ in range(max_iterations):
+    for _ in range(settings.max_iterations):
         iterations += 1
         A = H.copy()
         if solver_code == LEVENBERG_MARQUARDT:
@@ -581,7 +595,7 @@ def solve_pose_damped(
                 break
             continue
         # The floor keeps an already perfect alignment (cost 0) from reading as divergence.
-        exploded = cost_new > divergence_factor * max(initial_cost, 1e-9)
+        exploded = cost_new > settings.divergence_factor * max(initial_cost, 1e-9)
         if not finite or used_new < min_associations or exploded:
             return initial_pose.copy(), STATUS_DIVERGED, iterations, cost_new, np.inf, damping, accepted
         pose = candidate
@@ -593,7 +607,7 @@ def solve_pose_damped(
             damping = max(damping * 0.1, 1e-12)
         rotation_step = np.sqrt(delta[3] ** 2 + delta[4] ** 2 + delta[5] ** 2)
         translation_step = np.sqrt(delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2)
-        if rotation_step < rotation_tolerance and translation_step < translation_tolerance:
+        if rotation_step < settings.rotation_tolerance and translation_step < settings.translation_tolerance:
             status = STATUS_CONVERGED
             break
     return pose, status, iterations, cost, condition_number(H), damping, accepted

@@ -289,8 +289,8 @@ def register_by_rounds(target, target_vectors, source, source_normals, name, sol
         ok = idx >= 0
         pose, status, iterations, cost, condition = reg.solve_pose(
             pose, source[ok], target[idx[ok]], target_vectors[idx[ok]], source_normals[ok],
-            np.full(ok.sum(), code, dtype=np.int64), eps, robust, 1.0, solver_code,
-            20, 1e-3, 1e-2, 100, 1e3,
+            np.full(ok.sum(), code, dtype=np.int64),
+            reg.solver_settings(eps, robust, 1.0, solver_code, 20, 1e-3, 1e-2, 100, 1e3),
         )
         assert status in (reg.STATUS_CONVERGED, reg.STATUS_MAX_ITERATIONS)
         assert 1 <= iterations <= 20 and np.isfinite(cost) and condition < 1e6
@@ -353,8 +353,8 @@ def test_planar_and_edge_correspondences_solve_together():
         vectors = np.concatenate([normals[plane_idx[p_ok]], directions[line_idx[l_ok]]])
         types = np.r_[codes("point_to_plane", p_ok.sum()), codes("point_to_line", l_ok.sum())]
         pose, status, *_ = reg.solve_pose(
-            pose, source, target, vectors, np.zeros_like(source), types, 0.0, reg.ROBUST_HUBER,
-            1.0, reg.GAUSS_NEWTON, 20, 1e-3, 1e-2, 100, 1e3,
+            pose, source, target, vectors, np.zeros_like(source), types,
+            reg.solver_settings(0.0, reg.ROBUST_HUBER, 1.0, reg.GAUSS_NEWTON, 20, 1e-3, 1e-2, 100, 1e3),
         )
         assert status in (reg.STATUS_CONVERGED, reg.STATUS_MAX_ITERATIONS)
     translation_error, rotation_error = pose_error(pose)
@@ -409,8 +409,9 @@ def solve(source, target, normals, source_normals, types, initial=None, solver=r
           min_associations=100, divergence_factor=1e3, max_iterations=20):
     initial = np.eye(4) if initial is None else initial
     return reg.solve_pose(
-        initial, source, target, normals, source_normals, types, 0.0, reg.ROBUST_HUBER, 1.0,
-        solver, max_iterations, 1e-3, 1e-2, min_associations, divergence_factor,
+        initial, source, target, normals, source_normals, types,
+        reg.solver_settings(0.0, reg.ROBUST_HUBER, 1.0, solver, max_iterations, 1e-3, 1e-2, min_associations,
+                            divergence_factor),
     )
 
 
@@ -492,8 +493,8 @@ def test_levenberg_marquardt_never_goes_uphill():
     initial_cost = reg.linearize(start, *args)[2]
     for max_iterations in (1, 3, 20):
         pose, status, _, cost, _ = reg.solve_pose(
-            start, *args, reg.LEVENBERG_MARQUARDT, max_iterations, 1e-3, 1e-2, 100, 1e3
-        )
+            start, *args[:5], reg.solver_settings(*args[5:], reg.LEVENBERG_MARQUARDT, max_iterations, 1e-3, 1e-2,
+                                                  100, 1e3))
         assert status in (reg.STATUS_CONVERGED, reg.STATUS_MAX_ITERATIONS)
         assert cost <= initial_cost
         assert cost == pytest.approx(reg.linearize(pose, *args)[2], rel=1e-12)
@@ -512,7 +513,8 @@ def test_damping_carried_across_rounds_gets_past_a_rejected_step():
     initial_cost = reg.linearize(start, *args)[2]
 
     def one_round(pose, damping):
-        return reg.solve_pose_damped(pose, *args, reg.LEVENBERG_MARQUARDT, 1, 1e-3, 1e-2, 100, 1e3, damping)
+        settings = reg.solver_settings(*args[5:], reg.LEVENBERG_MARQUARDT, 1, 1e-3, 1e-2, 100, 1e3)
+        return reg.solve_pose_damped(pose, *args[:5], settings, damping)
 
     pose, status, _, cost, _, damping, accepted = one_round(start, reg.LM_INITIAL_DAMPING)
     assert accepted == 0 and status == reg.STATUS_MAX_ITERATIONS  # rejected, and not called converged
