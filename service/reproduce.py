@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -224,129 +225,88 @@ def _verdict_cell(finding: Finding | None) -> str:
     return "-" if finding is None else f"**{finding.verdict}**"
 
 
+@lru_cache(maxsize=1)
+def _findings_template():
+    from jinja2 import Environment, FileSystemLoader, StrictUndefined
+
+    environment = Environment(loader=FileSystemLoader(Path(__file__).parent / "templates"), trim_blocks=True,
+                              lstrip_blocks=True, keep_trailing_newline=False, undefined=StrictUndefined,
+                              autoescape=False)
+    environment.filters["code"] = lambda text: f"`{text}`"
+    return environment.get_template("findings.md.j2")
+
+
+def _condition_line(condition) -> str:
+    answer = "yes" if condition.holds else "no" if condition.holds is False else "undecided"
+    return f"{answer}: {condition.text}"
+
+
 def findings_markdown(judged: dict[str, list[Finding]], records: list[ExperimentRecord], command: str,
                       total_seconds: float, window: str = "", reduced: bool = False,
                       cpu_seconds: float | None = None, figures: dict[str, str] | None = None) -> str:
-    """The findings page: a row per finding with its interval and a verdict per judged metric (the first
-    is the claims' translation metric), then how verdicts are reached, and the details of each."""
+    """The findings page (``service/templates/findings.md.j2``): a row per finding with its interval and a
+    verdict per judged metric (the first is the claims' translation metric), then how verdicts are
+    reached, and the details of each."""
     from lo_core import __version__
     from service.figure_data import grouped, variant_order
-    from service.report import markdown_table, summary_rows
+    from service.report import SUMMARY_COLUMNS, markdown_table, summary_rows
 
-    metric, *others = judged
+    figures = figures or {}
+    metric = next(iter(judged))
     findings = judged[metric]
     by_stem = {r.stem: r for r in records}
     sequences = sorted({e["sequence"] for r in records for t in r.tables.values() for e in t["entries"]})
     scans = sorted({n for r in records for n in r.scans})
-    scans_text = (f"{scans[0]}" if len(scans) == 1 else f"{scans[0]} to {scans[-1]}") if scans else "no"
-    computed = sum(r.runs - r.already_known for r in records)
     run_seconds = {run: seconds for r in records for run, seconds in r.run_seconds.items()}
-    lines = [
-        "# The paper's conclusions, reproduced",
-        "",
-        "```bash",
-        command,
-        "```",
-        "",
-        (f"lo-bench {__version__}, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; metrics "
-         f"{', '.join(f'`{m}`' for m in judged)}; "
-         f"{len(sequences)} sequences ({', '.join(f'`{s}`' for s in sequences) or 'none'}); "
-         f"{scans_text} scans per run; "
-         f"{total_seconds / 60:.1f} minutes in all"
-         + (f" ({cpu_seconds / 60:.1f} CPU-minutes: about {cpu_seconds / 120:.0f} minutes on 2 idle cores)"
-            if cpu_seconds else "")
-         + f"; {computed} runs computed, the rest shared between "
-         f"experiments or already in the database; the {len(run_seconds)} distinct runs took "
-         f"{sum(run_seconds.values()) / 60:.1f} minutes of run time in all, whenever they were computed."),
-        "",
-    ]
-    if scans and scans[-1] < PAPER_SCANS:
-        lines += [f"Shorter than the paper: it ran the first {PAPER_SCANS} scans of each trajectory (5 minutes), "
-                  f"these runs at most {scans[-1]}.", ""]
-    if reduced:
-        lines += [f"A reduced run: the default is `{DEFAULT_COMMAND}`, the synthetic catalogue at {DEFAULT_SCANS} "
-                  "scans per run.", ""]
-    headers = ["#", "claim", f"measured here (`{metric}`: median change [95% interval], sign count)",
-               *(f"`{m}`" for m in judged)]
-    lines += ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    for i, f in enumerate(findings):
-        cells = [f.label, f.claim, f.measured.replace("|", "/"),
-                 *(_verdict_cell(judged[m][i] if i < len(judged[m]) else None) for m in judged)]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "## How a verdict is reached",
-        "",
-        ("Percent change is `100 (a - b) / b` in the metric (an error: negative is better), paired per "
-         "sequence: the same sequence with one variant against another. Over the sequences a claim reads the "
-         f"median change and its {CONFIDENCE:.0%} percentile-bootstrap interval ({BOOTSTRAP_SAMPLES:,} resamples of "
-         "the sequences, seeded), and the sign count (sequences lower / higher). A condition \"a beats b\" is "
-         "true when the whole interval lies below 0, false when it lies above 0, and undecided when it "
-         f"straddles 0; \"similar\" and \"matters little\" mean within +-{SIMILAR_PP:g} percentage points "
-         f"(true when the interval lies inside, false when it lies outside), \"far more\" means by more than "
-         f"{FAR_PP:g} points. Fewer than {MIN_SEQUENCES} paired sequences decide nothing, and a run whose "
-         f"registration failed on more than {MAX_FAILED_SHARE:.0%} of its scans takes no part (a failed scan keeps "
-         "its initial guess, the ground-truth step under ground-truth initialization). A claim **held** when "
-         "every condition is true, **did not hold** when any is false, and is **inconclusive** otherwise. "
-         "Each claim is judged in translation and, on the same runs and window, in rotation (the paper shows "
-         "translation and says rotation follows similar trends). Twins are grouped by their simulated motion "
-         "(vehicle: ATV, car, trail ATV; handheld: handheld, aggressive, indoor walk, backpack) and world "
-         "(unstructured: forest, urban road; structured: campus, indoor), from "
-         "`lo_core/simulator/catalogue.py`; the rules are in `service/claims.py`."),
-        "",
-        "## Details",
-        "",
-    ]
+    details = []
     for i, f in enumerate(findings):
         record = by_stem.get(f.experiment)
-        lines += [f"### {f.label}. {f.claim}", "", f"Rule: {f.rule}.", ""]
-        for m in judged:
-            g = judged[m][i]
-            lines += [f"In `{m}`: **{g.verdict}**; {g.measured}.", ""]
-            lines += [f"- {'yes' if c.holds else 'no' if c.holds is False else 'undecided'}: {c.text}"
-                      for c in g.conditions]
-            lines.append("")
-        if f.details.get("along_track"):
-            lines += ["Along-track planar information per sequence (`lo_core/structure.py`, the median over "
-                      f"{STRUCTURE_SAMPLES} scans of the run): "
-                      + ", ".join(f"`{s}` {a:.3f}" for s, a in sorted(f.details["along_track"].items(),
-                                                                      key=lambda item: item[1])) + ".", ""]
-        if f.details.get("left_out"):
-            lines += [f"Left out, registration failed on more than {MAX_FAILED_SHARE:.0%} of the scans "
-                      f"(each would score its initial guess): {'; '.join(f.details['left_out'])}.", ""]
-        if record is None:
-            lines += ["Experiment not run.", ""]
-            continue
-        if f.variant and i > 0 and findings[i - 1].experiment == f.experiment:
-            continue  # the experiment's runs and figure are under its first finding
-        failed = record.states.get("failed", 0)
-        lines.append(f"Experiment {record.experiment_id} (`{record.stem}.yaml`, `{record.spec.name}`): "
-                     f"{record.runs} runs ({record.already_known} already known), "
-                     f"{record.seconds:.0f} s{f', {failed} failed' if failed else ''}. "
-                     f"All figures: `lobench report {record.experiment_id} --out DIR` on the same database.")
-        lines.append("")
-        if record.stem in (figures or {}):
-            lines += [f"![{record.spec.name}: percent change in {metric} per sequence]({figures[record.stem]})", ""]
-        table = grouped(record.tables[metric], variant_order(record.spec))
-        if table["summary"]:
-            from service.report import SUMMARY_COLUMNS
-
-            lines.append(markdown_table(SUMMARY_COLUMNS, summary_rows(table["summary"])))
-        else:
-            lines += ["No percent changes: no run has a value of the metric.", ""]
-    if window:
-        window_record = by_stem.get(WINDOW_EXPERIMENT)
-        lines += ["### RTE against window length", ""]
-        if window_record is not None:
-            lines.append(f"Experiment {window_record.experiment_id} (`8_window.yaml`), the paper's base case:")
-            lines.append("")
-        if WINDOW_EXPERIMENT in (figures or {}):
-            lines += [f"![RTE against window length]({figures[WINDOW_EXPERIMENT]})", ""]
-        lines.append(window)
-    lines += ["### Time per experiment", "",
-              markdown_table(["experiment", "runs", "already known", "seconds"],
-                             [[r.stem, str(r.runs), str(r.already_known), f"{r.seconds:.0f}"] for r in records])]
-    return "\n".join(lines)
+        along = f.details.get("along_track")
+        detail = {
+            "label": f.label, "claim": f.claim, "rule": f.rule,
+            "judgements": [{"metric": m, "verdict": judged[m][i].verdict, "measured": judged[m][i].measured,
+                            "conditions": [_condition_line(c) for c in judged[m][i].conditions]} for m in judged],
+            "along_track": ", ".join(f"`{s}` {a:.3f}" for s, a in sorted(along.items(), key=lambda item: item[1]))
+            if along else "",
+            "left_out": "; ".join(f.details.get("left_out") or []),
+            "experiment": None,
+        }
+        if record is not None:
+            detail["experiment"] = False  # the experiment's runs and figure are under its first finding
+            if not (f.variant and i > 0 and findings[i - 1].experiment == f.experiment):
+                failed = record.states.get("failed", 0)
+                table = grouped(record.tables[metric], variant_order(record.spec))
+                detail["experiment"] = {
+                    "id": record.experiment_id, "stem": record.stem, "name": record.spec.name, "runs": record.runs,
+                    "known": record.already_known, "seconds": f"{record.seconds:.0f}",
+                    "failed": f", {failed} failed" if failed else "", "figure": figures.get(record.stem),
+                    "summary": markdown_table(SUMMARY_COLUMNS, summary_rows(table["summary"]))
+                    if table["summary"] else "",
+                }
+        details.append(detail)
+    window_record = by_stem.get(WINDOW_EXPERIMENT)
+    return _findings_template().render(
+        command=command, version=__version__, written=f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M}",
+        metrics=list(judged), sequences=sequences,
+        scans_text=(f"{scans[0]}" if len(scans) == 1 else f"{scans[0]} to {scans[-1]}") if scans else "no",
+        total_minutes=total_seconds / 60, cpu_minutes=cpu_seconds / 60 if cpu_seconds else None,
+        computed=sum(r.runs - r.already_known for r in records), distinct_runs=len(run_seconds),
+        run_minutes=sum(run_seconds.values()) / 60,
+        shorter=bool(scans) and scans[-1] < PAPER_SCANS, paper_scans=PAPER_SCANS, longest=scans[-1] if scans else 0,
+        reduced=reduced, default_command=DEFAULT_COMMAND, default_scans=DEFAULT_SCANS,
+        headers=["#", "claim", f"measured here (`{metric}`: median change [95% interval], sign count)",
+                 *(f"`{m}`" for m in judged)],
+        rows=[[f.label, f.claim, f.measured.replace("|", "/"),
+               *(_verdict_cell(judged[m][i] if i < len(judged[m]) else None) for m in judged)]
+              for i, f in enumerate(findings)],
+        confidence=f"{CONFIDENCE:.0%}", bootstrap_samples=f"{BOOTSTRAP_SAMPLES:,}", similar_pp=f"{SIMILAR_PP:g}",
+        far_pp=f"{FAR_PP:g}", min_sequences=MIN_SEQUENCES, max_failed=f"{MAX_FAILED_SHARE:.0%}",
+        structure_samples=STRUCTURE_SAMPLES, details=details, metric=metric, window=window,
+        window_experiment=window_record.experiment_id if window and window_record is not None else None,
+        window_figure=figures.get(WINDOW_EXPERIMENT) if window else None,
+        times=markdown_table(["experiment", "runs", "already known", "seconds"],
+                             [[r.stem, str(r.runs), str(r.already_known), f"{r.seconds:.0f}"] for r in records]),
+    )
 
 
 def write_text_atomically(path: Path, text: str) -> None:
