@@ -20,7 +20,8 @@ import numpy as np
 from lo_core.config import RegistrationConfig
 from lo_core.features import ScanFeatures
 from lo_core.features.fits import fit_edge_directions, fit_plane_normals, fit_planes_algebraic
-from lo_core.neighbours import build_voxel_index, k_nearest, nearest_neighbour
+from lo_core.features.column_grid import column_grid, k_nearest_in_columns
+from lo_core.neighbours import build_voxel_index, nearest_neighbour
 from lo_core.registration import (
     LM_INITIAL_DAMPING,
     PLANE_TO_PLANE,
@@ -67,9 +68,12 @@ class FeatureCloud:
         voxel = self.wide_voxel[kind] if wide else self.voxel[kind]
         return self._index(("anchors", kind, wide), self.anchors[kind], voxel), voxel
 
-    def raw_index(self, kind: str) -> tuple[tuple, float]:
-        """The voxel index of ``raw[kind]`` (for fits around source points) and its voxel size."""
-        return self._index(("raw", kind), self.raw[kind], self.voxel[kind]), self.voxel[kind]
+    def raw_columns(self, kind: str, radius: float) -> tuple:
+        """``raw[kind]`` indexed for the k nearest within ``radius`` of any point (fits around source points)."""
+        key = ("raw columns", kind, radius)
+        if key not in self.derived:
+            self.derived[key] = column_grid(self.raw[kind], radius)
+        return self.derived[key]
 
     def _index(self, key: tuple, points: np.ndarray, voxel: float) -> tuple:
         if key not in self.derived:
@@ -293,12 +297,11 @@ class Registration:
         or directions) for the matched ones."""
         cloud = target.raw[kind]
         k = self.plane_fit[0] if kind == "planar" else self.line_fit[0]
-        index, voxel = target.raw_index(kind)
-        idx, _ = k_nearest(*index, voxel, moved, k, self.radius[kind])
-        table = np.where(idx < 0, len(cloud), idx)  # the fits read cKDTree's "not found"
+        radius = self.radius[kind]
+        table = k_nearest_in_columns(target.raw_columns(kind, radius), moved, k, radius)  # cKDTree's padding
         if kind == "planar":
             _, min_points, min_lines, max_mean = self.plane_fit
-            nearest = cloud[np.maximum(idx[:, 0], 0)]
+            nearest = cloud[np.where(table[:, 0] < len(cloud), table[:, 0], 0)]
             if self.algebraic_planes:
                 vectors, points, ok = fit_planes_algebraic(cloud, target.raw_rows[kind], table, min_points, min_lines,
                                                            max_mean, self.anchor_at_nearest_point)

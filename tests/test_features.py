@@ -454,6 +454,44 @@ def test_self_k_nearest_matches_ckdtree_without_ties():
     np.testing.assert_array_equal(column_grid.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
 
 
+def slow_k_nearest(cloud, queries, k, radius):
+    """Brute force: per query, the k smallest (squared distance, index) strictly within ``radius``
+    among the finite points of ``cloud``, padded with ``len(cloud)``; nothing for a query not finite."""
+    out = np.full((len(queries), k), len(cloud), dtype=np.int64)
+    finite = np.flatnonzero(np.isfinite(cloud).all(axis=1))
+    for q in np.flatnonzero(np.isfinite(queries).all(axis=1)):
+        d = cloud[finite] - queries[q]
+        d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+        inside = d_sq < radius * radius
+        ranked = np.lexsort((finite[inside], d_sq[inside]))[:k]
+        out[q, : len(ranked)] = finite[inside][ranked]
+    return out
+
+
+@pytest.mark.parametrize("k, radius", [(1, 2.0), (5, 2.0), (5, 0.5), (9, 1.0), (5, 100.0)])
+def test_k_nearest_in_columns_matches_slow_from_any_query(k, radius):
+    """Registration's search: the cloud's own points moved, points outside the cloud's footprint (the
+    nearest column then stands in for the query's), exact ties, and queries that are not finite."""
+    rng = np.random.default_rng(21)
+    cloud = neighbour_test_cloud(rng)
+    finite = cloud[np.isfinite(cloud).all(axis=1)]
+    queries = np.vstack([finite + rng.normal(0.0, 0.3, finite.shape),
+                         rng.uniform(-60, 60, (200, 3)),  # many outside the footprint, some far beyond the radius
+                         [[10.0, 12.0, 0.0], [11.0, 10.0, 0.0]],  # exactly 2 m from, and equidistant to, points
+                         [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0]]])
+    grid = column_grid.column_grid(cloud, radius)
+    got = column_grid.k_nearest_in_columns(grid, queries, k, radius)
+    np.testing.assert_array_equal(got, slow_k_nearest(cloud, queries, k, radius))
+    low, high = finite[:, :2].min(axis=0), finite[:, :2].max(axis=0)
+    outside = ((queries[:, :2] < low) | (queries[:, :2] > high)).any(axis=1) & np.isfinite(queries).all(axis=1)
+    assert outside.sum() > 50
+    if radius == 100.0:
+        assert (got[outside, 0] < len(cloud)).all()  # found from outside the footprint
+    # the cloud's own points as queries: the self search
+    np.testing.assert_array_equal(column_grid.k_nearest_in_columns(grid, cloud, k, radius),
+                                  column_grid.self_k_nearest(cloud, k, radius))
+
+
 def slow_self_k_nearest_other_lines(cloud, line, k, radius, queries):
     """Brute force, as slow_self_k_nearest among the finite points on other lines than the query's."""
     n = len(cloud)

@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
+from lo_core.features.column_grid import column_grid, k_nearest_in_columns
 from lo_core.neighbours import (
     build_voxel_index,
     hash_lookup,
-    k_nearest,
     nearest_neighbour,
     voxel_key,
 )
@@ -43,7 +43,7 @@ def lidar_like_cloud(rng, n):
     [(1.0, 1.0), (2.0, 0.7), (0.5, 0.5), (0.3, 1.0), (0.05, 0.4)],
 )
 @pytest.mark.parametrize("cloud", ["uniform", "lidar_like"])
-def test_nearest_and_k_nearest_match_kdtree(voxel_size, max_distance, cloud):
+def test_nearest_matches_kdtree(voxel_size, max_distance, cloud):
     rng = np.random.default_rng(7)
     if cloud == "uniform":
         points = rng.uniform(-10.0, 10.0, (4000, 3))
@@ -64,12 +64,6 @@ def test_nearest_and_k_nearest_match_kdtree(voxel_size, max_distance, cloud):
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-12)
     assert (idx == -1).any() and (idx >= 0).any()
 
-    k_idx, k_dist = k_nearest(*index, voxel_size, queries, 6, max_distance)
-    ref_k_idx, ref_k_dist = kdtree_nearest(points, queries, 6, max_distance)
-    np.testing.assert_array_equal(k_idx, ref_k_idx)
-    np.testing.assert_allclose(k_dist, ref_k_dist, rtol=1e-12)
-    np.testing.assert_array_equal(k_idx[:, 0], idx)
-
 
 @settings(deadline=None, max_examples=60)
 @given(
@@ -80,28 +74,28 @@ def test_nearest_and_k_nearest_match_kdtree(voxel_size, max_distance, cloud):
     k=st.integers(1, 8),
 )
 def test_integer_grid_ties_resolve_to_lowest_index(seed, n_points, voxel_size, max_distance, k):
-    """Points on an integer grid make many exact ties and points on voxel faces."""
+    """Points on an integer grid make many exact ties and points on voxel and column faces: the voxel
+    hash's nearest (within ``max_distance``, inclusive) and the column grid's k nearest (strictly within,
+    as cKDTree) against brute force."""
     rng = np.random.default_rng(seed)
     points = rng.integers(-3, 4, (n_points, 3)).astype(float)
     queries = rng.integers(-4, 5, (25, 3)).astype(float) * 0.5
     index = build_voxel_index(points, voxel_size)
     idx, dist = nearest_neighbour(*index, voxel_size, queries, max_distance)
-    k_idx, k_dist = k_nearest(*index, voxel_size, queries, k, max_distance)
+    k_idx = k_nearest_in_columns(column_grid(points, max_distance), queries, k, max_distance)
 
     # Brute force on squared distances, as the kernels compare them (the square
     # roots of two different squares can round to the same value).
     all_sq = ((queries[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
     for q in range(len(queries)):
         order = np.lexsort((np.arange(n_points), all_sq[q]))
-        in_range = [j for j in order if all_sq[q, j] <= max_distance**2][:k]
-        expected_idx = np.full(k, -1)
-        expected_idx[: len(in_range)] = in_range
-        expected_dist = np.full(k, np.inf)
-        expected_dist[: len(in_range)] = np.sqrt(all_sq[q, in_range])
-        np.testing.assert_array_equal(k_idx[q], expected_idx)
-        np.testing.assert_array_equal(k_dist[q], expected_dist)
-        assert idx[q] == expected_idx[0]
-        assert dist[q] == expected_dist[0]
+        within = [j for j in order if all_sq[q, j] <= max_distance**2]
+        assert idx[q] == (within[0] if within else -1)
+        assert dist[q] == (np.sqrt(all_sq[q, within[0]]) if within else np.inf)
+        strictly = [j for j in order if all_sq[q, j] < max_distance**2][:k]
+        expected = np.full(k, n_points)
+        expected[: len(strictly)] = strictly
+        np.testing.assert_array_equal(k_idx[q], expected)
 
 
 def test_index_groups_every_finite_point_once_by_voxel():
@@ -141,11 +135,6 @@ def test_degenerate_inputs():
     queries = np.array([[np.nan, 0.0, 0.0], [0.1, 0.0, 0.0], [1e15, 0.0, 0.0]])
     idx, dist = nearest_neighbour(*index, 1.0, queries, 2.0)
     np.testing.assert_array_equal(idx, [-1, 0, -1])
-    k_idx, k_dist = k_nearest(*index, 1.0, queries, 4, 2.0)
-    np.testing.assert_array_equal(k_idx[1], [0, 1, -1, -1])
-    np.testing.assert_allclose(k_dist[1], [0.1, 0.9, np.inf, np.inf])
-    assert (k_idx[[0, 2]] == -1).all()
-    assert k_nearest(*index, 1.0, queries, 0, 2.0)[0].shape == (3, 0)
 
 
 def test_scan_sized_build_and_queries_are_fast():

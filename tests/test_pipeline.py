@@ -166,8 +166,8 @@ def test_local_map_moves_each_scans_features_into_the_map_frame():
     k = len(a.vectors["planar"])
     np.testing.assert_allclose(merged.vectors["planar"][k:], b.vectors["planar"] @ T[:3, :3].T, atol=1e-12)
     assert merged.raw_rows["planar"][n:].min() > a.raw_rows["planar"].max()  # the second scan's lines are new lines
-    index, _ = merged.raw_index("planar")  # fits around source points search every scan's raw points
-    assert sorted(index[4]) == list(range(len(merged.raw["planar"])))
+    grid = merged.raw_columns("planar", 1.0)  # fits around source points search every scan's raw points
+    assert sorted(grid[10]) == list(range(len(merged.raw["planar"])))
 
 
 def test_epsilon_zero_gives_the_point_to_plane_trajectory_exactly():

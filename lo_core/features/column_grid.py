@@ -1,6 +1,8 @@
-"""The k nearest features of each feature: a grid search on square x-y columns giving exactly the
-table a cKDTree query gives, several times faster on feature clouds; and the nearest on other scan lines
-(LOAM's plane through a point of the next line)."""
+"""lo_core's one k-nearest search: a grid of square x-y columns giving exactly the table a cKDTree query
+gives, for the features' own points (:func:`self_k_nearest`: the neighbours a plane or a line is fitted
+to), for any points (:func:`k_nearest_in_columns`: registration's moved source points, fitted around),
+and among other scan lines only (LOAM's plane through a point of the next line). The single nearest
+neighbour of each source, registration's hot loop, is the voxel hash's (:mod:`lo_core.neighbours`)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,21 @@ import numpy as np
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from lo_core.neighbours import insert_k_best
+
+@njit(cache=True, inline="always")
+def insert_k_best(best_sq, best_id, found, d_sq, pid):
+    """Insert (``d_sq``, ``pid``) into the sorted k-best lists holding ``found`` entries, dropping
+    the last when they are full; (distance, id) order breaks ties. The caller has checked that it
+    belongs there. Returns the new count."""
+    k = best_sq.shape[0]
+    j = found if found < k else k - 1
+    while j > 0 and (best_sq[j - 1] > d_sq or (best_sq[j - 1] == d_sq and best_id[j - 1] > pid)):
+        best_sq[j] = best_sq[j - 1]
+        best_id[j] = best_id[j - 1]
+        j -= 1
+    best_sq[j] = d_sq
+    best_id[j] = pid
+    return found + 1 if found < k else found
 
 
 @njit(cache=True)
@@ -30,7 +46,9 @@ def _column_grid(cloud, radius):
     if not x_lo <= x_hi:  # no finite point: one empty column
         x_lo = x_hi = y_lo = y_hi = 0.0
     max_cells = 8 * n + 16384
-    cell = 0.25 * radius
+    # an eighth of the radius: on a 128-beam scan's 17,000 planar features 25% faster than a quarter, the
+    # same on 32- and 16-beam scans (the columns' points are read whole; narrower ones hold fewer)
+    cell = 0.125 * radius
     area = (x_hi - x_lo + cell) * (y_hi - y_lo + cell)
     if area > max_cells * cell * cell:
         cell = np.sqrt(area / max_cells)
@@ -66,15 +84,23 @@ def _column_grid(cloud, radius):
 
 
 @njit(cache=True)
-def _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id,
+def _query_column(qx, qy, x_lo, y_lo, cell, nx, ny):
+    """The column a query falls in, or the nearest one for a query outside the grid (whose stopping
+    distances, measured from that column, then only underestimate: the search stays exact)."""
+    cx = min(max(np.floor((qx - x_lo) / cell), 0.0), nx - 1.0)
+    cy = min(max(np.floor((qy - y_lo) / cell), 0.0), ny - 1.0)
+    return np.int64(cx), np.int64(cy)
+
+
+@njit(cache=True)
+def _column_k_nearest(q, queries, radius, x_lo, y_lo, cell, nx, ny, cx, cy, starts, sorted_xyz, sorted_id,
                       sorted_line, skip_line, out):
-    """Fill ``out[q]`` with the query's nearest points in the column grid, leaving out those whose
-    ``sorted_line`` equals ``skip_line``."""
+    """Fill ``out[q]`` with the nearest points in the column grid to ``queries[q]`` (in column ``cx, cy``),
+    leaving out those whose ``sorted_line`` equals ``skip_line``."""
     k = out.shape[1]
     best_sq = np.empty(k)
     best_id = np.empty(k, dtype=np.int64)
-    qx, qy, qz = cloud[q, 0], cloud[q, 1], cloud[q, 2]
-    cx, cy = col_x[q], col_y[q]
+    qx, qy, qz = queries[q, 0], queries[q, 1], queries[q, 2]
     left = x_lo + cx * cell
     bottom = y_lo + cy * cell
     margin = max(min(qx - left, left + cell - qx, qy - bottom, bottom + cell - qy), 0.0)
@@ -129,7 +155,7 @@ def self_k_nearest(cloud, k, radius):
     Like the tree's, the bound is strict, and points that are not finite are
     nobody's neighbour and have none. Needs a finite ``radius > 0``.
 
-    The search runs on a dense grid of square x-y columns, about a quarter
+    The search runs on a dense grid of square x-y columns, about an eighth
     of ``radius`` wide (wider if the cloud's footprint would need too many),
     visited in square rings of growing size around the query's column until
     no unseen column can hold a closer point -- feature clouds are dense
@@ -145,7 +171,7 @@ def self_k_nearest(cloud, k, radius):
     for q in prange(n):  # queries are independent: each fills only its own row
         if finite[q]:
             # point ids are never -1: nothing is left out
-            _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz,
+            _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x[q], col_y[q], starts, sorted_xyz,
                               sorted_id, sorted_id, -1, out)
     return out
 
@@ -164,8 +190,34 @@ def self_k_nearest_other_lines(cloud, line, k, radius, queries):
     sorted_line = line[sorted_id]
     for q in prange(n):
         if finite[q] and queries[q]:
-            _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz,
+            _column_k_nearest(q, cloud, radius, x_lo, y_lo, cell, nx, ny, col_x[q], col_y[q], starts, sorted_xyz,
                               sorted_id, sorted_line, line[q], out)
+    return out
+
+
+def column_grid(cloud: np.ndarray, radius: float) -> tuple:
+    """A cloud indexed for :func:`k_nearest_in_columns` (searches within ``radius`` of it), built once."""
+    return _column_grid(np.ascontiguousarray(cloud, dtype=np.float64), float(radius))
+
+
+@njit(cache=True, parallel=True)
+def k_nearest_in_columns(grid, queries, k, radius):
+    """``cKDTree(cloud).query(queries, k, distance_upper_bound=radius)[1]`` as a (Q, k) int64 table,
+    ``grid`` being :func:`column_grid` of ``cloud`` for this ``radius``: the search
+    :func:`self_k_nearest` makes, from any points (registration's moved source points). Rows are sorted
+    by distance, ties by index; the cloud's size pads missing neighbours; a query that is not finite
+    has none."""
+    finite, x_lo, y_lo, cell, nx, ny, col_x, col_y, starts, sorted_xyz, sorted_id = grid
+    n = finite.shape[0]
+    out = np.full((queries.shape[0], k), n, dtype=np.int64)
+    if k <= 0 or n == 0:
+        return out
+    for q in prange(queries.shape[0]):
+        qx, qy = queries[q, 0], queries[q, 1]
+        if np.isfinite(qx) and np.isfinite(qy) and np.isfinite(queries[q, 2]):
+            cx, cy = _query_column(qx, qy, x_lo, y_lo, cell, nx, ny)
+            _column_k_nearest(q, queries, radius, x_lo, y_lo, cell, nx, ny, cx, cy, starts, sorted_xyz, sorted_id,
+                              sorted_id, -1, out)
     return out
 
 
