@@ -76,12 +76,20 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
             .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys():
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
     experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
-    store = _store_by_copy if _is_postgresql(session) else _store_by_executemany
-    ids, known, to_enqueue = store(session, unique)
-    if earlier is None:
-        session.add(experiment)
-        session.flush()
-        _insert_members(session, [(experiment.id, p.variant, p.sequence.name, p.point, ids[key]) for key, p in keyed])
+    if _is_postgresql(session):
+        known, to_enqueue = _store_by_copy(session, unique)
+        if earlier is None:
+            session.add(experiment)
+            session.flush()
+            _copy_members(session, experiment.id, keyed)
+    else:
+        ids, known, to_enqueue = _store_by_executemany(session, unique)
+        if earlier is None:
+            session.add(experiment)
+            session.flush()
+            session.execute(_insert(session, ExperimentRun), [
+                dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
+                for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
     return Submission(experiment, len(unique), known, to_enqueue, missing, repeat=earlier is not None)
 
@@ -114,6 +122,7 @@ def _store_by_copy(session: Session, unique: dict[str, PlannedRun]):
     multi-row VALUES batch afresh, COPY parses nothing. The merge goes in key order, so concurrent
     submissions of one spec lock the same rows in the same order and cannot deadlock; ON CONFLICT makes
     the later one wait for the earlier and create nothing, and RETURNING names only the rows created here.
+    The run ids stay in the database: the members are joined to them there (:func:`_copy_members`).
     """
     cursor = session.connection().connection.driver_connection.cursor()
     cursor.execute(
@@ -138,8 +147,7 @@ def _store_by_copy(session: Session, unique: dict[str, PlannedRun]):
         "WHERE runs.key = incoming_runs.key AND runs.state IN ('failed', 'cancelled') "
         "RETURNING runs.id, runs.enqueues")
     to_enqueue += [tuple(r) for r in cursor.fetchall()]
-    cursor.execute("SELECT key, id FROM incoming_runs JOIN runs USING (key)")
-    return dict(cursor.fetchall()), known, to_enqueue
+    return known, to_enqueue
 
 
 def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):
@@ -165,14 +173,19 @@ def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):
     return _ids_by_key(session, list(unique)), known, [(i, 1) for i in new_ids] + [tuple(r) for r in retry]
 
 
-def _insert_members(session: Session, members: list[tuple]) -> None:
-    if _is_postgresql(session):
-        cursor = session.connection().connection.driver_connection.cursor()
-        with cursor.copy(f"COPY experiment_runs ({', '.join(_MEMBER_COLUMNS)}) FROM STDIN") as copy:
-            for experiment_id, variant, sequence, point, run_id in members:
-                copy.write_row((experiment_id, variant, sequence, json.dumps(point), run_id))
-    else:
-        session.execute(_insert(session, ExperimentRun), [dict(zip(_MEMBER_COLUMNS, m)) for m in members])
+def _copy_members(session: Session, experiment_id: int, keyed: list[tuple[str, PlannedRun]]) -> None:
+    """PostgreSQL: the experiment's (variant, sequence, point) rows reach a temporary table by COPY with
+    their run keys, and one INSERT .. SELECT joins them to the runs' ids, which never leave the database."""
+    cursor = session.connection().connection.driver_connection.cursor()
+    cursor.execute("CREATE TEMP TABLE incoming_members (key varchar(64), variant varchar(500), "
+                   "sequence varchar(200), point json) ON COMMIT DROP")
+    with cursor.copy("COPY incoming_members (key, variant, sequence, point) FROM STDIN") as copy:
+        for key, p in keyed:
+            copy.write_row((key, p.variant, p.sequence.name, json.dumps(p.point)))
+    cursor.execute(
+        f"INSERT INTO experiment_runs ({', '.join(_MEMBER_COLUMNS)}) "
+        "SELECT %s, m.variant, m.sequence, m.point, runs.id FROM incoming_members m JOIN runs USING (key)",
+        (experiment_id,))
 
 
 #: a PostgreSQL advisory lock: submissions hold it shared (side by side), a cancel exclusively, so a
