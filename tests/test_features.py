@@ -169,19 +169,24 @@ def slow_select(scores, valid, starts, ends, sectors, n, max_edge, max_planar, m
     return [np.array(sorted(x), dtype=np.int64) for x in (edges, planars, points)]
 
 
-def slow_self_k_nearest(cloud, k, radius):
-    """Brute force: per point, the k smallest (squared distance, index) strictly
-    within ``radius`` among the finite points, padded with ``len(cloud)``."""
-    n = len(cloud)
-    out = np.full((n, k), n, dtype=np.int64)
+def slow_k_nearest(cloud, queries, k, radius):
+    """Brute force: per query, the k smallest (squared distance, index) strictly within ``radius``
+    among the finite points of ``cloud``, padded with ``len(cloud)``; nothing for a query not finite."""
+    out = np.full((len(queries), k), len(cloud), dtype=np.int64)
     finite = np.flatnonzero(np.isfinite(cloud).all(axis=1))
-    for q in finite:
-        d = cloud[finite] - cloud[q]
-        d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]  # the kernel's rounding
+    for q in np.flatnonzero(np.isfinite(queries).all(axis=1)):
+        d = cloud[finite] - queries[q]
+        d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
         inside = d_sq < radius * radius
         ranked = np.lexsort((finite[inside], d_sq[inside]))[:k]
         out[q, : len(ranked)] = finite[inside][ranked]
     return out
+
+
+def slow_self_k_nearest(cloud, k, radius):
+    """Brute force: per point, the k smallest (squared distance, index) strictly
+    within ``radius`` among the finite points, padded with ``len(cloud)``."""
+    return slow_k_nearest(cloud, cloud, k, radius)
 
 
 def ckdtree_neighbours(cloud, k, radius):
@@ -452,20 +457,6 @@ def test_self_k_nearest_matches_ckdtree_without_ties():
     # a huge footprint for few points coarsens the grid instead of allocating it
     spread = np.vstack([cloud[:20], [[1e6, -1e6, 3.0], [-1e6, 1e6, -3.0]]])
     np.testing.assert_array_equal(column_grid.self_k_nearest(spread, 4, 1.5), ckdtree_neighbours(spread, 4, 1.5))
-
-
-def slow_k_nearest(cloud, queries, k, radius):
-    """Brute force: per query, the k smallest (squared distance, index) strictly within ``radius``
-    among the finite points of ``cloud``, padded with ``len(cloud)``; nothing for a query not finite."""
-    out = np.full((len(queries), k), len(cloud), dtype=np.int64)
-    finite = np.flatnonzero(np.isfinite(cloud).all(axis=1))
-    for q in np.flatnonzero(np.isfinite(queries).all(axis=1)):
-        d = cloud[finite] - queries[q]
-        d_sq = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
-        inside = d_sq < radius * radius
-        ranked = np.lexsort((finite[inside], d_sq[inside]))[:k]
-        out[q, : len(ranked)] = finite[inside][ranked]
-    return out
 
 
 @pytest.mark.parametrize("k, radius", [(1, 2.0), (5, 2.0), (5, 0.5), (9, 1.0), (5, 100.0)])
