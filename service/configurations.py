@@ -69,12 +69,14 @@ def _is_section(annotation: Any) -> bool:
 
 
 def _frozen(value: Any) -> Any:
-    """A hashable stand-in for a setting's value (lists and dicts as tuples)."""
+    """A hashable stand-in for a setting's value (lists and dicts as tuples) that two values share only
+    if they are written alike: the type is part of it (1 and True and 1.0 are equal in Python), and a
+    float is its repr (-0.0 equals 0.0, but is written "-0.0")."""
     if isinstance(value, dict):
         return tuple(sorted((k, _frozen(v)) for k, v in value.items()))
     if isinstance(value, list):
         return ("__list__", *(_frozen(v) for v in value))
-    return (type(value).__name__, value)
+    return (type(value).__name__, repr(value) if isinstance(value, float) else value)
 
 
 class Configurations:

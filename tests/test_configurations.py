@@ -14,11 +14,11 @@ from service.configurations import Configurations, ConfiguredPipeline
 
 #: values of fields in every section, some of which fail checks alone or together
 CHOICES = {
-    "registration.epsilon": [0.0, 0.3, 1.0, -1.0],
+    "registration.epsilon": [0.0, -0.0, 0.3, 1.0, -1.0],  # -0.0 equals 0.0 but is written "-0.0"
     "registration.plane_fit": ["eigen", "algebraic"],
     "registration.fit_at": ["target_feature", "source_point"],
     "registration.plane_other_lines": [0, 1, 9],
-    "features.max_planar": [10, 50],
+    "features.max_planar": [10, 50, 10.0, True],  # equal in Python to 10 and 1, not in a configuration
     "features.types": [["planar"], ["edge", "planar"], ["point"]],
     "dewarp.method": ["none", "constant_velocity", "imu"],
     "dewarp.imu_states": ["ground_truth_graph", "odometry_window"],
@@ -86,3 +86,13 @@ def test_a_stored_configuration_keeps_its_key():
     again = ConfiguredPipeline.of("lo_core", built.params)
     assert again == built and again.config_key == built.config_key
     assert again.run_spec(scans=5).config == PipelineConfig.from_overrides(overrides={"registration.epsilon": 0.1})
+
+
+def test_values_equal_in_python_but_written_apart_are_not_one_section():
+    """-0.0 == 0.0 and 10.0 == 10 in Python; a cache keyed on equality would give the second the first's JSON."""
+    builder = Configurations("lo_core", {})
+    for first, second in (({"registration.epsilon": 0.0}, {"registration.epsilon": -0.0}),
+                          ({"features.max_planar": 10}, {"features.max_planar": 10.0})):
+        assert fast(builder, first) == whole({}, first)
+        assert fast(builder, second) == whole({}, second)
+    assert fast(builder, {"registration.epsilon": -0.0}) != fast(builder, {"registration.epsilon": 0.0})
