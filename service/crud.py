@@ -76,17 +76,17 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
             .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys():
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
     experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
-    if _is_postgresql(session):
-        known, to_enqueue = _store_by_copy(session, unique)
-        if earlier is None:
-            session.add(experiment)
-            session.flush()
-            _copy_members(session, experiment.id, keyed)
+    postgresql = _is_postgresql(session)
+    if postgresql:  # the run ids stay in the database: the members are joined to them there
+        ids, (known, to_enqueue) = None, _store_by_copy(session, unique)
     else:
         ids, known, to_enqueue = _store_by_executemany(session, unique)
-        if earlier is None:
-            session.add(experiment)
-            session.flush()
+    if earlier is None:
+        session.add(experiment)
+        session.flush()
+        if postgresql:
+            _copy_members(session, experiment.id, keyed)
+        else:
             session.execute(_insert(session, ExperimentRun), [
                 dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
                 for key, p in keyed])
