@@ -14,6 +14,7 @@ in-plane directions the anchor is the whole difference.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -195,9 +196,10 @@ class Registration:
     plane_fit: tuple[int, int, int, float]  # neighbours, min points, min scan lines, max mean distance
     line_fit: tuple[int, int, float]  # neighbours, min points, min linearity
 
-    @property
+    @cached_property
     def solver(self) -> SolverSettings:
-        """One round's solve: at most ``inner_iterations`` steps; a cost 1000x the start's diverged."""
+        """One round's solve: at most ``inner_iterations`` steps; a cost 1000x the start's diverged
+        (worked out once: every round of every scan passes it)."""
         return solver_settings(self.epsilon, self.robust_code, self.robust_scale, self.solver_code,
                                self.inner_iterations, self.rotation_tolerance, self.translation_tolerance,
                                self.min_associations, 1e3)
