@@ -236,6 +236,15 @@ class RegistrationConfig(_Strict):
         return self
 
 
+def _window_needs_own_poses(section: M) -> M:
+    """A dewarping or initialization section's check (each reads only its own fields, so a grid validates
+    it once per distinct section: ``service.configurations``)."""
+    if section.imu_states == "odometry_window" and section.velocity_source != "estimate":
+        raise ValueError("imu_states 'odometry_window' integrates from the odometry's own poses: "
+                         "set velocity_source to 'estimate'")
+    return section
+
+
 class DewarpConfig(_Strict):
     method: DewarpMethod = DewarpMethod.none
     velocity_source: Motion = Motion.ground_truth
@@ -249,6 +258,8 @@ class DewarpConfig(_Strict):
     refinements: int = Field(1, ge=0, le=5, description="with constant velocity from the estimate (and while an "
                              "IMU window is not solved yet): dewarp again with this scan's own estimated step, and "
                              "register again, this many times")
+
+    _own_poses = model_validator(mode="after")(_window_needs_own_poses)
 
 
 class InitializationConfig(_Strict):
@@ -276,6 +287,8 @@ class InitializationConfig(_Strict):
         """The motion model that makes the guess (with method ``none``, ``guess``'s)."""
         return self.guess if self.method == "none" else self.method
 
+    _own_poses = model_validator(mode="after")(_window_needs_own_poses)
+
 
 class PipelineConfig(_Strict):
     preprocess: PreprocessConfig = PreprocessConfig()
@@ -283,14 +296,6 @@ class PipelineConfig(_Strict):
     registration: RegistrationConfig = RegistrationConfig()
     dewarp: DewarpConfig = DewarpConfig()
     initialization: InitializationConfig = InitializationConfig()
-
-    @model_validator(mode="after")
-    def _window_needs_own_poses(self) -> PipelineConfig:
-        for name, section in (("dewarp", self.dewarp), ("initialization", self.initialization)):
-            if section.imu_states == "odometry_window" and section.velocity_source != "estimate":
-                raise ValueError(f"{name}.imu_states 'odometry_window' integrates from the odometry's own poses: "
-                                 f"set {name}.velocity_source to 'estimate'")
-        return self
 
     def oracle_fields(self) -> list[str]:
         """``field = value`` for every choice that reads ground truth while the pipeline runs."""

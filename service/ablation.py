@@ -209,14 +209,7 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
     axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]
-    builders: dict[str, Configurations] = {}
-    definitions = []
-    for combo in itertools.product(*(list(variants.items()) for _, variants in axes)):
-        point = {axis: label for (axis, _), (label, _) in zip(axes, combo)}
-        overrides: dict[str, Any] = {}
-        for (axis, _), (_, setting) in zip(axes, combo):
-            overrides.update(setting)
-        definitions.append((point, _definition(spec, overrides, point, builders)))
+    definitions = list(_definitions(spec, axes))
     planned = []
     seen: dict[str, dict[str, str]] = {}
     for point, definition in definitions:
@@ -381,6 +374,46 @@ def _pipeline_variant(label: str, setting: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _definitions(spec: AblationSpec, axes: list[tuple[str, dict[str, dict[str, Any]]]]):
+    """(point, configured pipeline) for every grid point, in the product's order. Where no variant sets
+    ``pipeline`` every point is the spec's pipeline, and the whole grid is built at once
+    (:meth:`Configurations.build_grid`); with one, point by point."""
+    names = [axis for axis, _ in axes]
+    points = itertools.product(*(list(variants) for _, variants in axes))
+    if any("pipeline" in setting for _, variants in axes for setting in variants.values()):
+        builders: dict[str, Configurations] = {}
+        for combo in itertools.product(*(list(variants.values()) for _, variants in axes)):
+            point = dict(zip(names, next(points)))
+            overrides = {k: v for setting in combo for k, v in setting.items()}
+            yield point, _definition(spec, overrides, point, builders)
+        return
+    own = [[_own_settings(spec, setting, spec.pipeline) for setting in variants.values()] for _, variants in axes]
+    built = _configurations(spec, spec.pipeline).build_grid(own)
+    for labels in points:
+        point = dict(zip(names, labels))
+        try:
+            yield point, next(built)
+        except ValueError as e:
+            raise _spec_error(e, point) from None
+
+
+def _configurations(spec: AblationSpec, pipeline: str) -> Configurations:
+    try:
+        return Configurations(pipeline, spec.base_config(pipeline))
+    except ValueError as e:
+        raise _spec_error(e, {}) from None
+
+
+def _own_settings(spec: AblationSpec, overrides: dict[str, Any], pipeline: str) -> dict[str, Any]:
+    """A run's own fields of ``pipeline``: unprefixed ones if it is the spec's pipeline, and those its name prefixes."""
+    own = {}
+    for key, value in overrides.items():
+        prefix, path = split_pipeline_prefix(key)
+        if key != "pipeline" and (prefix or spec.pipeline) == pipeline:
+            own[path] = value
+    return own
+
+
 def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, str],
                 builders: dict[str, Configurations]) -> ConfiguredPipeline:
     pipeline = overrides.get("pipeline", spec.pipeline)
@@ -388,26 +421,25 @@ def _definition(spec: AblationSpec, overrides: dict[str, Any], point: dict[str, 
         get_pipeline(pipeline)
     except UnknownPipelineError as e:
         raise SpecError("grid.pipeline", str(e)) from None
-    # the run's own fields: unprefixed ones if it is the spec's pipeline, and those its name prefixes
-    own = {}
-    for key, value in overrides.items():
-        prefix, path = split_pipeline_prefix(key)
-        if key != "pipeline" and (prefix or spec.pipeline) == pipeline:
-            own[path] = value
+    if pipeline not in builders:
+        builders[pipeline] = _configurations(spec, pipeline)
     try:
-        if pipeline not in builders:
-            builders[pipeline] = Configurations(pipeline, spec.base_config(pipeline))
-        return builders[pipeline].build(own)
-    except SpecError:
-        raise
+        return builders[pipeline].build(_own_settings(spec, overrides, pipeline))
     except ValueError as e:
-        where = f"grid point {variant_label(point)}" if point else "base"
-        errors = getattr(e, "errors", None)
-        if callable(errors):  # pydantic's, or a section's located as pydantic would
-            first = errors()[0]
-            path = ".".join(str(p) for p in first["loc"])
-            raise SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})") from None
-        raise SpecError("grid", f"{e} ({where})") from None
+        raise _spec_error(e, point) from None
+
+
+def _spec_error(e: ValueError, point: dict[str, str]) -> SpecError:
+    """A configuration's error as the spec's: located at the field (``base.`` where no grid point sets it)."""
+    if isinstance(e, SpecError):
+        return e
+    where = f"grid point {variant_label(point)}" if point else "base"
+    errors = getattr(e, "errors", None)
+    if callable(errors):  # pydantic's, or a section's located as pydantic would
+        first = errors()[0]
+        path = ".".join(str(p) for p in first["loc"])
+        return SpecError(f"base.{path}" if not point else path, f"{first['msg']} ({where})")
+    return SpecError("grid", f"{e} ({where})")
 
 
 def _sequence_names(spec: AblationSpec) -> list[str]:

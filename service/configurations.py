@@ -5,7 +5,7 @@ that per point. Most of it is the sections (``preprocess``, ``features``, ``regi
 which a grid changes a few at a time. So :class:`Configurations` validates each top-level section once
 per distinct setting of its own fields (with that section's own checks), builds the configuration
 from those validated sections (pydantic takes a section's instance without validating it again, so
-only the checks across sections run per point), and joins its canonical JSON from each section's JSON,
+only the checks across sections run per point, and only if the configuration has any), and joins its canonical JSON from each section's JSON,
 written once. A configuration without sections (kiss_icp's) is validated whole, which is cheap.
 ``tests/test_configurations.py`` holds the fast path to the slow one on random grids.
 """
@@ -13,7 +13,9 @@ written once. A configuration without sections (kiss_icp's) is validated whole, 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -96,21 +98,64 @@ class Configurations:
         self.fast = bool(self.sections) and len(self.sections) == len(fields)
         self._sections: dict[tuple, tuple[BaseModel, str]] = {}
         self._checked = False
+        # checks of the whole configuration (a model validator of its own) run per point; section checks do not
+        self._checks_across_sections = bool(self.model.__pydantic_decorators__.model_validators)
 
     def build(self, settings: dict[str, Any]) -> ConfiguredPipeline:
-        by_section: dict[str, dict[str, Any]] = {}
+        by_section = self._split(settings) if self.fast else None
+        if by_section is None:
+            return self._slow(settings)
+        parts = [self._section(name, by_section.get(name, {})) for name in self.sections]
+        return self._joined(parts) or self._slow(settings)
+
+    def build_grid(self, axes: list[list[dict[str, Any]]]) -> Iterator[ConfiguredPipeline]:
+        """:meth:`build` for every point of the product of ``axes`` (each axis a list of its variants' dotted
+        settings; a point's settings are its variants' merged in axis order, later axes winning), in
+        ``itertools.product`` order. A section's part is found by the choices of the axes that set its
+        fields, so a point costs a few lookups and one join: nothing is validated twice."""
+        by_section = [[self._split(settings) for settings in axis] for axis in axes]
+        if not self.fast or any(split is None for axis in by_section for split in axis):
+            for combo in itertools.product(*axes):
+                yield self.build({k: v for settings in combo for k, v in settings.items()})
+            return
+        # for each section, the axes setting any of its fields: their choices name its part
+        setting = {name: [a for a, axis in enumerate(by_section) if any(name in split for split in axis)]
+                   for name in self.sections}
+        chosen: dict[tuple, tuple[BaseModel, str]] = {}
+        for point in itertools.product(*(range(len(axis)) for axis in axes)):
+            parts = []
+            for name, axes_of in setting.items():
+                key = (name, *(point[a] for a in axes_of))
+                part = chosen.get(key)
+                if part is None:
+                    merged: dict[str, Any] = {}
+                    for a in axes_of:
+                        merged.update(by_section[a][point[a]].get(name, {}))
+                    part = chosen[key] = self._section(name, merged)
+                parts.append(part)
+            joined = self._joined(parts)
+            yield joined or self._slow({k: v for a, i in enumerate(point) for k, v in axes[a][i].items()})
+
+    def _split(self, settings: dict[str, Any]) -> dict[str, dict[str, Any]] | None:
+        """Dotted settings by section (``{"registration": {"epsilon": 0.1}}``); None if one is not in a section."""
+        out: dict[str, dict[str, Any]] = {}
         for path, value in settings.items():
             head, _, rest = path.partition(".")
-            if not self.fast or head not in self.sections or not rest:
-                return self._slow(settings)
-            by_section.setdefault(head, {})[rest] = value
-        parts = {name: self._section(name, by_section.get(name, {})) for name in self.sections}
-        config = self.model(**{name: part[0] for name, part in parts.items()})  # the checks across sections
-        params_json = "{" + ",".join(f'"{name}":{part[1]}' for name, part in parts.items()) + "}"
-        if not self._checked:  # the joined JSON is pydantic's own: checked once per builder
+            if head not in self.sections or not rest:
+                return None
+            out.setdefault(head, {})[rest] = value
+        return out
+
+    def _joined(self, parts: list[tuple[BaseModel, str]]) -> ConfiguredPipeline | None:
+        """The configuration of validated sections, its JSON joined from theirs; None if the fast path turned
+        out not to write pydantic's JSON (checked once per builder)."""
+        if self._checks_across_sections or not self._checked:
+            config = self.model(**{name: part[0] for name, part in zip(self.sections, parts)})
+        params_json = "{" + ",".join(f'"{name}":{part[1]}' for name, part in zip(self.sections, parts)) + "}"
+        if not self._checked:
             if params_json != config.model_dump_json():
                 self.fast = False
-                return self._slow(settings)
+                return None
             self._checked = True
         return ConfiguredPipeline(self.pipeline, params_json)
 

@@ -78,19 +78,17 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
             .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys():
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
     experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
-    postgresql = _is_postgresql(session)
-    if postgresql:  # the run ids stay in the database: the members are joined to them there
-        ids, (known, to_enqueue) = None, _store_by_copy(session, unique)
-    else:
-        ids, known, to_enqueue = _store_by_executemany(session, unique)
     if earlier is None:
         session.add(experiment)
         session.flush()
-        if postgresql:
-            _copy_members(session, experiment.id, keyed)
-        else:
+    members_of = None if earlier is not None else experiment.id
+    if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
+        known, to_enqueue = _store_by_copy(session, unique, keyed, members_of)
+    else:
+        ids, known, to_enqueue = _store_by_executemany(session, unique)
+        if members_of is not None:
             session.execute(_insert(session, ExperimentRun), [
-                dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
+                dict(zip(_MEMBER_COLUMNS, (members_of, p.variant, p.sequence.name, p.point, ids[key])))
                 for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
     return Submission(experiment, len(unique), known, to_enqueue, missing, repeat=earlier is not None)
@@ -118,27 +116,46 @@ def _run_rows(unique: dict[str, PlannedRun]):
                p.sequence.digest, p.scans, p.sequence.scan_count)
 
 
-def _store_by_copy(session: Session, unique: dict[str, PlannedRun]):
-    """PostgreSQL: the runs reach a temporary table by COPY and are merged by one INSERT .. SELECT.
+#: a planned run as COPY sends it: its key, its grid point and, on the first row of each key, its run
+_INCOMING_COLUMNS = ("key", "variant", "point", *_RUN_COLUMNS[1:])
+
+
+def _incoming_rows(unique: dict[str, PlannedRun], keyed: list[tuple[str, PlannedRun]]):
+    """One tuple of ``_INCOMING_COLUMNS`` per planned run; a key met again carries only its member's part
+    (a grid point whose configuration another point already has)."""
+    runs = dict(zip(unique, _run_rows(unique)))
+    points: dict[int, str] = {}  # a point's JSON, written once for all its sequences
+    for key, p in keyed:
+        if id(p.point) not in points:
+            points[id(p.point)] = json.dumps(p.point)
+        run = runs.pop(key, None)
+        member = (key, p.variant, points[id(p.point)])
+        yield member + (run[1:] if run is not None else (None, None, None, p.sequence.name) + (None,) * 4)
+
+
+def _store_by_copy(session: Session, unique: dict[str, PlannedRun], keyed: list[tuple[str, PlannedRun]],
+                   experiment_id: int | None):
+    """PostgreSQL: the planned runs reach a temporary table by one COPY, and INSERT .. SELECT statements
+    merge the runs and, for a new experiment (``experiment_id``), join its members to the runs' ids,
+    which never leave the database.
 
     10,000 runs take ~1 s this way against ~5 s by executemany (docs/benchmarks.md): psycopg parses every
     multi-row VALUES batch afresh, COPY parses nothing. The merge goes in key order, so concurrent
     submissions of one spec lock the same rows in the same order and cannot deadlock; ON CONFLICT makes
     the later one wait for the earlier and create nothing, and RETURNING names only the rows created here.
-    The run ids stay in the database: the members are joined to them there (:func:`_copy_members`).
     """
     cursor = session.connection().connection.driver_connection.cursor()
     cursor.execute(
-        "CREATE TEMP TABLE incoming_runs (key varchar(64) PRIMARY KEY, pipeline varchar(32), params json, "
-        "config_key varchar(64), sequence varchar(200), dataset varchar(100), sequence_digest varchar(64), "
-        "scans int, sequence_scans int) ON COMMIT DROP")
-    columns = ", ".join(_RUN_COLUMNS)
-    with cursor.copy(f"COPY incoming_runs ({columns}) FROM STDIN") as copy:
-        for row in _run_rows(unique):
+        "CREATE TEMP TABLE incoming (key varchar(64), variant varchar(500), point json, pipeline varchar(32), "
+        "params json, config_key varchar(64), sequence varchar(200), dataset varchar(100), "
+        "sequence_digest varchar(64), scans int, sequence_scans int) ON COMMIT DROP")
+    with cursor.copy(f"COPY incoming ({', '.join(_INCOMING_COLUMNS)}) FROM STDIN") as copy:
+        for row in _incoming_rows(unique, keyed):
             copy.write_row(row)
+    columns = ", ".join(_RUN_COLUMNS)
     cursor.execute(
         f"INSERT INTO runs ({columns}, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
-        f"SELECT {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming_runs ORDER BY key "
+        f"SELECT {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming WHERE pipeline IS NOT NULL ORDER BY key "
         "ON CONFLICT (key) DO NOTHING RETURNING id, enqueues",
         (_version(), utcnow()))
     to_enqueue = [tuple(r) for r in cursor.fetchall()]
@@ -146,10 +163,15 @@ def _store_by_copy(session: Session, unique: dict[str, PlannedRun]):
     known = len(unique) - len(to_enqueue)
     cursor.execute(
         "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
-        "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming_runs "
-        "WHERE runs.key = incoming_runs.key AND runs.state IN ('failed', 'cancelled') "
+        "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming "
+        "WHERE runs.key = incoming.key AND incoming.pipeline IS NOT NULL AND runs.state IN ('failed', 'cancelled') "
         "RETURNING runs.id, runs.enqueues")
     to_enqueue += [tuple(r) for r in cursor.fetchall()]
+    if experiment_id is not None:
+        cursor.execute(
+            f"INSERT INTO experiment_runs ({', '.join(_MEMBER_COLUMNS)}) "
+            "SELECT %s, m.variant, m.sequence, m.point, runs.id FROM incoming m JOIN runs USING (key)",
+            (experiment_id,))
     return known, to_enqueue
 
 
@@ -174,21 +196,6 @@ def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):
     ).all() if existing else []
     known = len(unique) - len(new_ids)  # as for PostgreSQL: a concurrent submission's runs are known too
     return _ids_by_key(session, list(unique)), known, [(i, 1) for i in new_ids] + [tuple(r) for r in retry]
-
-
-def _copy_members(session: Session, experiment_id: int, keyed: list[tuple[str, PlannedRun]]) -> None:
-    """PostgreSQL: the experiment's (variant, sequence, point) rows reach a temporary table by COPY with
-    their run keys, and one INSERT .. SELECT joins them to the runs' ids, which never leave the database."""
-    cursor = session.connection().connection.driver_connection.cursor()
-    cursor.execute("CREATE TEMP TABLE incoming_members (key varchar(64), variant varchar(500), "
-                   "sequence varchar(200), point json) ON COMMIT DROP")
-    with cursor.copy("COPY incoming_members (key, variant, sequence, point) FROM STDIN") as copy:
-        for key, p in keyed:
-            copy.write_row((key, p.variant, p.sequence.name, json.dumps(p.point)))
-    cursor.execute(
-        f"INSERT INTO experiment_runs ({', '.join(_MEMBER_COLUMNS)}) "
-        "SELECT %s, m.variant, m.sequence, m.point, runs.id FROM incoming_members m JOIN runs USING (key)",
-        (experiment_id,))
 
 
 #: a PostgreSQL advisory lock: submissions hold it shared (side by side), a cancel exclusively, so a

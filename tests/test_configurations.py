@@ -96,3 +96,57 @@ def test_values_equal_in_python_but_written_apart_are_not_one_section():
         assert fast(builder, first) == whole({}, first)
         assert fast(builder, second) == whole({}, second)
     assert fast(builder, {"registration.epsilon": -0.0}) != fast(builder, {"registration.epsilon": 0.0})
+
+
+def grid_outcomes(builder: Configurations, axes: list[list[dict]]) -> list[str | tuple]:
+    """Every point's JSON, in order, up to the first error (location, message) if one is met."""
+    out = []
+    try:
+        for built in builder.build_grid(axes):
+            out.append(built.params_json)
+    except ValueError as e:
+        first = e.errors()[0]
+        out.append((tuple(first["loc"]), first["msg"]))
+    return out
+
+
+def test_a_grid_built_at_once_equals_each_point_validated_whole():
+    """Random grids: axes of one field, axes whose variants set fields of several sections, two axes setting
+    the same field (the later wins), and invalid points (the first one's error, as validating whole)."""
+    rng = random.Random(11)
+    fields = sorted(CHOICES)
+    kinds = set()
+    for _ in range(60):
+        axes = []
+        for _ in range(rng.randint(0, 4)):
+            variants = []
+            for _ in range(rng.randint(1, 3)):
+                chosen = rng.sample(fields, rng.randint(1, 3))
+                variants.append({f: rng.choice(CHOICES[f]) for f in chosen})
+            axes.append(variants)
+        want = []
+        for combo in itertools.product(*axes):
+            outcome = whole({}, {k: v for settings in combo for k, v in settings.items()})
+            want.append(outcome)
+            if not isinstance(outcome, str):
+                break
+        assert grid_outcomes(Configurations("lo_core", {}), axes) == want, axes
+        kinds.add(isinstance(want[-1], str))
+    assert kinds == {True, False}
+
+
+def test_a_grid_validates_each_section_once_per_choice_of_the_axes_setting_it():
+    builder = Configurations("lo_core", {})
+    axes = [[{"registration.epsilon": e} for e in (0.0, 0.1, 0.2)],
+            [{"features.max_planar": m} for m in (10, 20, 30, 40)],
+            [{"dewarp.method": d} for d in ("none", "imu")]]
+    built = list(builder.build_grid(axes))
+    assert len({c.params_json for c in built}) == 3 * 4 * 2
+    assert len(builder._sections) == 3 + 4 + 2 + 2  # and the untouched sections once each
+
+
+def test_a_grid_of_a_configuration_without_sections_is_built_point_by_point():
+    builder = Configurations("kiss_icp", {})
+    built = list(builder.build_grid([[{"voxel_size": 0.5}, {"voxel_size": 1.0}], [{"deskew": True}]]))
+    assert [c.params_json for c in built] == [KissIcpConfig(voxel_size=v, deskew=True).model_dump_json()
+                                              for v in (0.5, 1.0)]

@@ -231,6 +231,27 @@ def test_resubmission_shares_runs_and_requeues_failures(db):
     assert not after_cancel.repeat and after_cancel.experiment.id not in (first.experiment.id, renamed.experiment.id)
 
 
+def test_grid_points_of_one_configuration_are_two_members_of_one_run(db):
+    """Two labels for the same settings are one run per sequence, listed under both grid points; the
+    second sequence's runs stay apart."""
+    spec = {**SPEC, "sequences": [SEQ, "synthetic_short/indoor_handheld_xt32"],
+            "grid": {"curv": {"a": {"features.curvature": "nn_eigen"}, "b": {"features.curvature": "nn_eigen"},
+                              "c": {"features.curvature": "loam"}}}}
+    first = submit(db, spec)
+    assert (first.runs, first.already_known, len(first.to_enqueue)) == (4, 0, 4)
+    with session_factory(db)() as s:
+        members = s.execute(select(ExperimentRun.variant, ExperimentRun.sequence, ExperimentRun.point, Run.sequence,
+                                   Run.params).join(Run, Run.id == ExperimentRun.run_id)
+                            .where(ExperimentRun.experiment_id == first.experiment.id)).all()
+    assert sorted((v, seq) for v, seq, *_ in members) == sorted(
+        (f"curv={label}", seq) for label in "abc" for seq in spec["sequences"])
+    for variant, sequence, point, run_sequence, params in members:
+        assert point == {"curv": variant.removeprefix("curv=")} and run_sequence == sequence
+        assert params["features"]["curvature"] == ("loam" if variant == "curv=c" else "nn_eigen")
+    again = submit(db, {**spec, "name": "again"})
+    assert (again.runs, again.already_known, again.to_enqueue) == (4, 4, [])
+
+
 def test_a_cancel_racing_a_submission_of_the_same_runs_waits_and_leaves_them_queued(postgres_url):
     """The cancel's "needed elsewhere" check could not see a submission not yet committed, and
     cancelled the newcomer's runs for good. Now a cancel waits for the submissions in flight."""
