@@ -237,7 +237,7 @@ def requested_windows(session: Session, run_id: int) -> list[str]:
     A window this version cannot compute (stored by an older one that let it through) is left out:
     one experiment's metric never fails a run other experiments share."""
     specs = session.scalars(
-        select(Experiment.spec).join(ExperimentRun)
+        select(Experiment.spec).join(ExperimentRun, ExperimentRun.experiment_id == Experiment.id)
         .where(ExperimentRun.run_id == run_id, Experiment.cancelled.is_(False))
     ).all()
     return sorted(set().union(*(spec_windows(spec) for spec in specs)))
@@ -413,7 +413,7 @@ def cancel_experiment(session: Session, experiment: Experiment) -> int:
     experiment.cancelled = True
     session.flush()
     needed_elsewhere = (
-        select(ExperimentRun.run_id).join(Experiment)
+        select(ExperimentRun.run_id).join(Experiment, Experiment.id == ExperimentRun.experiment_id)
         .where(Experiment.id != experiment.id, Experiment.cancelled.is_(False))
     )
     count = session.execute(
@@ -428,7 +428,8 @@ def cancel_experiment(session: Session, experiment: Experiment) -> int:
 def requeue_cancelled_but_needed(session: Session) -> list[tuple[int, int]]:
     """Cancelled runs that a live experiment includes (a cancel that raced a submission, before the
     two took turns): queued again. Returns (id, enqueues) to send."""
-    live = select(ExperimentRun.run_id).join(Experiment).where(Experiment.cancelled.is_(False))
+    live = (select(ExperimentRun.run_id).join(Experiment, Experiment.id == ExperimentRun.experiment_id)
+            .where(Experiment.cancelled.is_(False)))
     rows = session.execute(
         update(Run).where(Run.state == RunState.cancelled, Run.id.in_(live))
         .values(state=RunState.queued, attempts=0, enqueues=Run.enqueues + 1, error=None, traceback=None,
@@ -510,7 +511,7 @@ def valued_metric_names(session: Session, experiment_id: int) -> list[str]:
 def experiments_of_run(session: Session, run_id: int) -> list[tuple[int, str, str]]:
     """(experiment id, name, variant) of every experiment a run belongs to."""
     return [tuple(r) for r in session.execute(
-        select(Experiment.id, Experiment.name, ExperimentRun.variant).join(ExperimentRun)
+        select(Experiment.id, Experiment.name, ExperimentRun.variant).join(ExperimentRun, ExperimentRun.experiment_id == Experiment.id)
         .where(ExperimentRun.run_id == run_id).order_by(Experiment.id)
     ).all()]
 

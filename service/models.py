@@ -55,8 +55,6 @@ class Experiment(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     cancelled: Mapped[bool] = mapped_column(default=False)
 
-    members: Mapped[list[ExperimentRun]] = relationship(back_populates="experiment", cascade="all, delete-orphan")
-
 
 class Run(Base):
     __tablename__ = "runs"
@@ -104,19 +102,22 @@ class Run(Base):
 
 
 class ExperimentRun(Base):
-    """One grid point of an experiment on one sequence, and the (possibly shared) run computing it."""
+    """One grid point of an experiment on one sequence, and the (possibly shared) run computing it.
+
+    ``experiment_id`` and ``run_id`` name an experiment and a run without foreign keys: PostgreSQL checks
+    those row by row, which took 70% of a large submission's member insert, and a member is only ever
+    written by the join to its run in the transaction creating its experiment (``crud.record_experiment``;
+    migration 0007). Nothing deletes runs or experiments.
+    """
 
     __tablename__ = "experiment_runs"
 
-    experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id", ondelete="CASCADE"), primary_key=True)
+    experiment_id: Mapped[int] = mapped_column(Integer, primary_key=True)
     variant: Mapped[str] = mapped_column(String(500), primary_key=True)  # ablation.MAX_VARIANT_CHARS
     sequence: Mapped[str] = mapped_column(String(200), primary_key=True)
     #: axis -> label of this grid point
     point: Mapped[dict] = mapped_column(JSON)
-    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), index=True)
-
-    experiment: Mapped[Experiment] = relationship(back_populates="members")
-    run: Mapped[Run] = relationship()
+    run_id: Mapped[int] = mapped_column(Integer, index=True)
 
 
 class Metric(Base):

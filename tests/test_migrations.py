@@ -154,3 +154,37 @@ def test_cells_are_rekeyed_by_scan_limit_and_count_each_sequence_once(dialect, r
         assert c.execute(text("SELECT scans, total, count FROM leaderboard_cells ORDER BY scans")).all() == [
             (50, 5.0, 1), (100, 8.0, 2), (300, 3.0, 1)]
         assert c.execute(text("SELECT count(*) FROM metrics")).scalar_one() == 4
+
+
+def test_members_lose_their_per_row_foreign_key_checks_and_keep_their_rows(database_url):
+    """Migration 0007 drops experiment_runs' two foreign keys (and only those), keeping every member;
+    its downgrade puts them back."""
+    from sqlalchemy import text
+
+    upgrade(database_url, "0006")
+    with engine_for(database_url).begin() as c:
+        c.execute(text("INSERT INTO experiments (id, name, spec, created_at, cancelled) VALUES "
+                       "(3, 'e', '{}', '2026-01-01', false)"))
+        c.execute(text("INSERT INTO runs (id, key, pipeline, params, config_key, sequence, dataset, sequence_digest, "
+                       "scans, sequence_scans, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
+                       "VALUES (5, 'k', 'lo_core', '{}', 'c', 's', 'd', 'g', 4, 4, 'v', 'queued', 0, 1, 0, '2026-01-01')"))
+        c.execute(text("INSERT INTO experiment_runs VALUES (3, 'base', 's', '{}', 5)"))
+
+    def foreign_keys() -> set[tuple[str, str]]:
+        found = inspect(engine_for(database_url)).get_foreign_keys("experiment_runs")
+        return {(fk["constrained_columns"][0], fk["referred_table"]) for fk in found}
+
+    def members() -> list[tuple]:
+        with engine_for(database_url).connect() as c:
+            return [tuple(r) for r in c.execute(text("SELECT experiment_id, variant, sequence, run_id "
+                                                     "FROM experiment_runs"))]
+
+    assert foreign_keys() == {("experiment_id", "experiments"), ("run_id", "runs")}
+    upgrade(database_url)
+    engine_for.cache_clear()  # a fresh inspector: SQLite's table was rebuilt
+    assert foreign_keys() == set() and members() == [(3, "base", "s", 5)]
+    assert inspect(engine_for(database_url)).get_indexes("experiment_runs")[0]["column_names"] == ["run_id"]
+    downgrade(database_url, "0006")
+    engine_for.cache_clear()
+    assert foreign_keys() == {("experiment_id", "experiments"), ("run_id", "runs")}
+    assert members() == [(3, "base", "s", 5)]
