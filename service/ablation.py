@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from typing import Any
@@ -196,6 +197,12 @@ def parse_spec(data: Any) -> AblationSpec:
 
 def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
     """Every (grid point, sequence) of the spec as a planned run, validated."""
+    return list(planned_runs(spec, max_runs))
+
+
+def planned_runs(spec: AblationSpec, max_runs: int) -> Iterator[PlannedRun]:
+    """:func:`expand`'s runs one grid point at a time, so a submission can store them as they come without
+    holding them all. The spec's size and sequences are checked here; each grid point as it comes."""
     names = _sequence_names(spec)
     bound = spec.run_count_bound(len(names))
     if bound > max_runs:
@@ -209,8 +216,10 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
     axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]
-    definitions = list(_definitions(spec, axes))
-    planned = []
+    return _runs_of_points(spec, _definitions(spec, axes), identities)
+
+
+def _runs_of_points(spec: AblationSpec, definitions, identities: list[SequenceIdentity]) -> Iterator[PlannedRun]:
     seen: dict[str, dict[str, str]] = {}
     for point, definition in definitions:
         variant = variant_label(point)
@@ -223,8 +232,7 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
         seen[variant] = point
         for seq in identities:
             scans = seq.scan_count if spec.scans is None else min(spec.scans, seq.scan_count)
-            planned.append(PlannedRun(variant, point, seq, definition, scans))
-    return planned
+            yield PlannedRun(variant, point, seq, definition, scans)
 
 
 def variant_label(point: dict[str, str]) -> str:

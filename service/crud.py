@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence as Seq
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
@@ -51,7 +51,7 @@ def _insert(session: Session, model):
     return postgresql.insert(model) if _is_postgresql(session) else sqlite.insert(model)
 
 
-def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
+def submit_experiment(session: Session, spec: AblationSpec, planned: Iterable[PlannedRun]) -> Submission:
     """Record the experiment and its runs, and commit; identical runs already stored are shared, not repeated.
 
     Runs that failed or were cancelled before are queued again: submitting is how a user retries.
@@ -61,37 +61,43 @@ def submit_experiment(session: Session, spec: AblationSpec, planned: Seq[Planned
     return submission
 
 
-def record_experiment(session: Session, spec: AblationSpec, planned: Seq[PlannedRun]) -> Submission:
+def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[PlannedRun]) -> Submission:
     """:func:`submit_experiment`'s work in the session's transaction, for the caller to commit.
 
-    A spec equal to a live experiment's is that experiment again (its failed or cancelled runs queued
+    On PostgreSQL the planned runs are streamed into the database as they come (``ablation.planned_runs``),
+    so a large grid is never held whole; an error in a later grid point leaves the transaction to be rolled
+    back. A spec equal to a live experiment's is that experiment again (its failed or cancelled runs queued
     again, as for any submission), not a second experiment with the same runs."""
     _hold_cancels_off(session)
     stored = spec.model_dump(mode="json")
     digest = spec_digest(stored)
-    keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
-    unique = dict(keyed)
     earlier = session.scalar(select(Experiment).where(Experiment.spec_digest == digest, Experiment.cancelled.is_(False))
                              .order_by(Experiment.id).limit(1))
+    if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
+        cursor = session.connection().connection.driver_connection.cursor()
+        keys = _copy_incoming(cursor, planned)
+        ids, (known, to_enqueue) = None, _merge_incoming_runs(cursor, len(keys))
+    else:
+        keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
+        unique = dict(keyed)
+        keys = unique.keys()
+        ids, known, to_enqueue = _store_by_executemany(session, unique)
     if earlier is not None and set(session.scalars(
             select(Run.key).join(ExperimentRun, ExperimentRun.run_id == Run.id)
-            .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys():
+            .where(ExperimentRun.experiment_id == earlier.id))) != keys:
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
     experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
     if earlier is None:
         session.add(experiment)
         session.flush()
-    members_of = None if earlier is not None else experiment.id
-    if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
-        known, to_enqueue = _store_by_copy(session, unique, keyed, members_of)
-    else:
-        ids, known, to_enqueue = _store_by_executemany(session, unique)
-        if members_of is not None:
+        if ids is None:
+            _join_incoming_members(cursor, experiment.id)
+        else:
             session.execute(_insert(session, ExperimentRun), [
-                dict(zip(_MEMBER_COLUMNS, (members_of, p.variant, p.sequence.name, p.point, ids[key])))
+                dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
                 for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
-    return Submission(experiment, len(unique), known, to_enqueue, missing, repeat=earlier is not None)
+    return Submission(experiment, len(keys), known, to_enqueue, missing, repeat=earlier is not None)
 
 
 def spec_digest(stored_spec: dict) -> str:
@@ -117,41 +123,46 @@ def _run_rows(unique: dict[str, PlannedRun]):
 
 
 #: a planned run as COPY sends it: its key, its grid point and, on the first row of each key, its run
-_INCOMING_COLUMNS = ("key", "variant", "point", *_RUN_COLUMNS[1:])
+_INCOMING_COLUMNS = ("key", "variant", "point", "sequence", "pipeline", "params", "config_key", "dataset",
+                     "sequence_digest", "scans", "sequence_scans")
 
 
-def _incoming_rows(unique: dict[str, PlannedRun], keyed: list[tuple[str, PlannedRun]]):
-    """One tuple of ``_INCOMING_COLUMNS`` per planned run; a key met again carries only its member's part
-    (a grid point whose configuration another point already has)."""
-    runs = dict(zip(unique, _run_rows(unique)))
-    points: dict[int, str] = {}  # a point's JSON, written once for all its sequences
-    for key, p in keyed:
-        if id(p.point) not in points:
-            points[id(p.point)] = json.dumps(p.point)
-        run = runs.pop(key, None)
-        member = (key, p.variant, points[id(p.point)])
-        yield member + (run[1:] if run is not None else (None, None, None, p.sequence.name) + (None,) * 4)
+def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> set[str]:
+    """PostgreSQL: the planned runs, as they come, into a temporary table by COPY (psycopg parses every
+    multi-row VALUES batch afresh, COPY parses nothing: ~5x faster for 10,000 runs). Returns their keys.
 
-
-def _store_by_copy(session: Session, unique: dict[str, PlannedRun], keyed: list[tuple[str, PlannedRun]],
-                   experiment_id: int | None):
-    """PostgreSQL: the planned runs reach a temporary table by one COPY, and INSERT .. SELECT statements
-    merge the runs and, for a new experiment (``experiment_id``), join its members to the runs' ids,
-    which never leave the database.
-
-    10,000 runs take ~1 s this way against ~5 s by executemany (docs/benchmarks.md): psycopg parses every
-    multi-row VALUES batch afresh, COPY parses nothing. The merge goes in key order, so concurrent
-    submissions of one spec lock the same rows in the same order and cannot deadlock; ON CONFLICT makes
-    the later one wait for the earlier and create nothing, and RETURNING names only the rows created here.
+    A key met again (a grid point whose configuration another point has) carries only its member's part.
+    A point's sequences come one after another: its configuration's key and its JSON are worked out once.
     """
-    cursor = session.connection().connection.driver_connection.cursor()
     cursor.execute(
-        "CREATE TEMP TABLE incoming (key varchar(64), variant varchar(500), point json, pipeline varchar(32), "
-        "params json, config_key varchar(64), sequence varchar(200), dataset varchar(100), "
+        "CREATE TEMP TABLE incoming (key varchar(64), variant varchar(500), point json, sequence varchar(200), "
+        "pipeline varchar(32), params json, config_key varchar(64), dataset varchar(100), "
         "sequence_digest varchar(64), scans int, sequence_scans int) ON COMMIT DROP")
+    keys: set[str] = set()
+    definition = point = None
     with cursor.copy(f"COPY incoming ({', '.join(_INCOMING_COLUMNS)}) FROM STDIN") as copy:
-        for row in _incoming_rows(unique, keyed):
-            copy.write_row(row)
+        for p in planned:
+            if p.definition is not definition:  # held, so identity cannot be a freed object's
+                definition, config_key = p.definition, p.definition.config_key
+            if p.point is not point:
+                point, point_json = p.point, json.dumps(p.point)
+            member = (p.key, p.variant, point_json, p.sequence.name)
+            if p.key in keys:
+                copy.write_row(member + (None,) * 7)
+                continue
+            keys.add(p.key)
+            copy.write_row(member + (definition.pipeline, definition.params_json, config_key, p.sequence.dataset,
+                                     p.sequence.digest, p.scans, p.sequence.scan_count))
+    return keys
+
+
+def _merge_incoming_runs(cursor, runs: int) -> tuple[int, list[tuple[int, int]]]:
+    """The incoming runs merged into ``runs`` by INSERT .. SELECT: (how many were known, (id, enqueues) to
+    queue: those created here, and failed or cancelled ones queued again).
+
+    The merge goes in key order, so concurrent submissions of one spec lock the same rows in the same order
+    and cannot deadlock; ON CONFLICT makes the later one wait for the earlier and create nothing, and
+    RETURNING names only the rows created here."""
     columns = ", ".join(_RUN_COLUMNS)
     cursor.execute(
         f"INSERT INTO runs ({columns}, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
@@ -160,19 +171,21 @@ def _store_by_copy(session: Session, unique: dict[str, PlannedRun], keyed: list[
         (_version(), utcnow()))
     to_enqueue = [tuple(r) for r in cursor.fetchall()]
     # known: whatever this submission did not create, also when a concurrent one created it meanwhile
-    known = len(unique) - len(to_enqueue)
+    known = runs - len(to_enqueue)
     cursor.execute(
         "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
         "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming "
         "WHERE runs.key = incoming.key AND incoming.pipeline IS NOT NULL AND runs.state IN ('failed', 'cancelled') "
         "RETURNING runs.id, runs.enqueues")
-    to_enqueue += [tuple(r) for r in cursor.fetchall()]
-    if experiment_id is not None:
-        cursor.execute(
-            f"INSERT INTO experiment_runs ({', '.join(_MEMBER_COLUMNS)}) "
-            "SELECT %s, m.variant, m.sequence, m.point, runs.id FROM incoming m JOIN runs USING (key)",
-            (experiment_id,))
-    return known, to_enqueue
+    return known, to_enqueue + [tuple(r) for r in cursor.fetchall()]
+
+
+def _join_incoming_members(cursor, experiment_id: int) -> None:
+    """The new experiment's members: every incoming row joined to its run's id, in the database."""
+    cursor.execute(
+        f"INSERT INTO experiment_runs ({', '.join(_MEMBER_COLUMNS)}) "
+        "SELECT %s, m.variant, m.sequence, m.point, runs.id FROM incoming m JOIN runs USING (key)",
+        (experiment_id,))
 
 
 def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):

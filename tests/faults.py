@@ -163,7 +163,8 @@ class Service:
     def runs(self, experiment_id: int) -> list[Run]:
         with self.sessions() as session:
             return list(session.scalars(
-                select(Run).join(ExperimentRun).where(ExperimentRun.experiment_id == experiment_id).order_by(Run.id)))
+                select(Run).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+                .where(ExperimentRun.experiment_id == experiment_id).order_by(Run.id)))
 
     def wait_until_finished(self, experiment_id: int, timeout: float) -> list[Run]:
         def finished():

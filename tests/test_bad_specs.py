@@ -68,6 +68,9 @@ CASES = [
     ("deeply-nested-mappings", spec_json(base={"x": "DEEP"}).replace('"DEEP"', '{"d": ' * 500 + "1" + "}" * 500),
      422, "base.x" + ".d" * (MAX_DEPTH - 1), f"nested more than {MAX_DEPTH} levels deep"),
     # what the database cannot hold, or two grid points it would store under one label
+    # runs are stored as the grid is expanded: the first point's are already sent when the second fails
+    ("a-later-grid-point-invalid", spec_json(grid={"registration.plane_fit": ["pca", "algebraic"]}), 422,
+     "registration", "plane_fit 'algebraic' fits around source points"),
     ("variant-label-of-600", spec_json(grid={"features.curvature": {"x" * 600: "loam"}}), 422, "grid",
      "more than 500"),
     ("two-points-one-label", spec_json(grid={

@@ -91,7 +91,7 @@ def finish(sessions, run_id: int, result: dict | None) -> None:
 
 def experiment_runs(sessions, experiment_id: int) -> list[Run]:
     with sessions() as s:
-        return s.query(Run).join(ExperimentRun).filter(ExperimentRun.experiment_id == experiment_id).all()
+        return s.query(Run).join(ExperimentRun, ExperimentRun.run_id == Run.id).filter(ExperimentRun.experiment_id == experiment_id).all()
 
 
 @pytest.fixture(scope="module")

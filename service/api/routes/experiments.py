@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request
 
 from service import crud, queue
-from service.ablation import AblationSpec, SpecError, expand, parse_spec
+from service.ablation import AblationSpec, SpecError, parse_spec, planned_runs
 from service.analysis import ablation
 from service.api.deps import (
     PageLimit,
@@ -67,8 +67,8 @@ def submit(request: Request, session: SessionDep, settings: SettingsDep, _token:
     except SpecTextError as e:
         raise SpecError("body", str(e)) from None
     parsed = parse_spec(data)
-    planned = expand(parsed, settings.max_runs)
-    submission = crud.submit_experiment(session, parsed, planned)
+    # the runs are stored as the grid is expanded (a grid point's error rolls the submission back)
+    submission = crud.submit_experiment(session, parsed, planned_runs(parsed, settings.max_runs))
     # one message however many runs: the scheduler publishes them; the reconciler resends anything missed
     background.add_task(queue.publish_later, submission.to_enqueue)
     background.add_task(queue.enqueue_metrics, submission.missing_metrics)
