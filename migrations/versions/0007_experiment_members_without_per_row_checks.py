@@ -4,7 +4,7 @@ PostgreSQL checks a foreign key row by row, with a trigger that locks the refere
 10,000-run submission spent 70% of its member insert in those two triggers (0.19 of 0.26 s; 2.8 of
 4.3 s at 100,000 runs: docs/benchmarks.md, issue 20). Members are only ever written by one
 ``INSERT .. SELECT .. JOIN runs`` in the transaction that creates their experiment
-(``service.crud._store_by_copy``, and its SQLite twin with the ids it just read), so each names an
+(``service.crud._join_incoming_members``, and its SQLite twin with the ids it just read), so each names an
 existing run and experiment by construction, and nothing deletes runs or experiments.
 
 Revision ID: 0007
