@@ -299,8 +299,8 @@ def test_postgres_unreachable_the_api_answers_503_and_the_worker_stores_its_resu
         assert health.status_code == 503 and health.json() == {"status": "degraded", "database": False, "broker": True}
         time.sleep(max(0.0, cut_at + 3 - time.time()))  # the running run ends its scans meanwhile
     finally:
+        restored_at = time.time()  # before: the worker may store the moment the port listens again
         faults.database.restore()
-    restored_at = time.time()
     assert wait_for(lambda: httpx.get(f"{svc.base}/experiments/{experiment}", timeout=10).status_code == 200, 10,
                     "the API to recover by itself", interval=0.2)
 
