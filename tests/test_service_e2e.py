@@ -149,7 +149,6 @@ def test_every_evalio_pipeline_through_a_celery_worker(service):
 def test_submit_wait_says_when_no_worker_comes_and_ends_with_the_table_and_the_dashboard(service, tmp_path):
     import subprocess
     import sys
-    import time
 
     spec = tmp_path / "spec.yaml"
     spec.write_text(f"name: waited\nsequences: [{SEQ}]\nscans: 6\nmetrics: [ate_trans_m]\n")
