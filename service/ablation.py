@@ -216,20 +216,26 @@ def planned_runs(spec: AblationSpec, max_runs: int) -> Iterator[PlannedRun]:
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
     axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]
-    return _runs_of_points(spec, _definitions(spec, axes), identities)
+    # axis names and an axis' labels are distinct, so grid points' labels can only collide when a name or
+    # label holds ',' or '=': only then are the labels remembered (a large grid's would all be held)
+    ambiguous = any(mark in text for axis, variants in axes for text in (axis, *variants) for mark in ",=")
+    return _runs_of_points(spec, _definitions(spec, axes), identities, {} if ambiguous else None)
 
 
-def _runs_of_points(spec: AblationSpec, definitions, identities: list[SequenceIdentity]) -> Iterator[PlannedRun]:
-    seen: dict[str, dict[str, str]] = {}
+def _runs_of_points(spec: AblationSpec, definitions, identities: list[SequenceIdentity],
+                    seen: dict[str, dict[str, str]] | None) -> Iterator[PlannedRun]:
+    """The runs of each grid point on each sequence; ``seen`` (when labels may collide) is where the
+    labels met so far are kept."""
     for point, definition in definitions:
         variant = variant_label(point)
         if len(variant) > MAX_VARIANT_CHARS:
             raise SpecError("grid", f"the grid point {variant[:60]}... is labelled with {len(variant)} characters, "
                             f"more than {MAX_VARIANT_CHARS}: shorten its axis names or labels")
-        if variant in seen:
-            raise SpecError("grid", f"two grid points are labelled {variant!r} ({seen[variant]} and {point}): "
-                            "labels with ',' or '=' can read as other axes")
-        seen[variant] = point
+        if seen is not None:
+            if variant in seen:
+                raise SpecError("grid", f"two grid points are labelled {variant!r} ({seen[variant]} and {point}): "
+                                "labels with ',' or '=' can read as other axes")
+            seen[variant] = point
         for seq in identities:
             scans = seq.scan_count if spec.scans is None else min(spec.scans, seq.scan_count)
             yield PlannedRun(variant, point, seq, definition, scans)

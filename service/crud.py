@@ -75,16 +75,18 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[Pl
                              .order_by(Experiment.id).limit(1))
     if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
         cursor = session.connection().connection.driver_connection.cursor()
-        keys = _copy_incoming(cursor, planned)
-        ids, (known, to_enqueue) = None, _merge_incoming_runs(cursor, len(keys))
+        _copy_incoming(cursor, planned)
+        ids, (runs, known, to_enqueue) = None, _merge_incoming_runs(cursor)
+        names_other_runs = earlier is not None and _incoming_differs_from(cursor, earlier.id)
     else:
         keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
         unique = dict(keyed)
-        keys = unique.keys()
+        runs = len(unique)
         ids, known, to_enqueue = _store_by_executemany(session, unique)
-    if earlier is not None and set(session.scalars(
+        names_other_runs = earlier is not None and set(session.scalars(
             select(Run.key).join(ExperimentRun, ExperimentRun.run_id == Run.id)
-            .where(ExperimentRun.experiment_id == earlier.id))) != keys:
+            .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys()
+    if names_other_runs:
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
     experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
     if earlier is None:
@@ -97,7 +99,7 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[Pl
                 dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
                 for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
-    return Submission(experiment, len(keys), known, to_enqueue, missing, repeat=earlier is not None)
+    return Submission(experiment, runs, known, to_enqueue, missing, repeat=earlier is not None)
 
 
 def spec_digest(stored_spec: dict) -> str:
@@ -122,23 +124,23 @@ def _run_rows(unique: dict[str, PlannedRun]):
                p.sequence.digest, p.scans, p.sequence.scan_count)
 
 
-#: a planned run as COPY sends it: its key, its grid point and, on the first row of each key, its run
+#: a planned run as COPY sends it: its key, its grid point and its run
 _INCOMING_COLUMNS = ("key", "variant", "point", "sequence", "pipeline", "params", "config_key", "dataset",
                      "sequence_digest", "scans", "sequence_scans")
 
 
-def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> set[str]:
+def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> None:
     """PostgreSQL: the planned runs, as they come, into a temporary table by COPY (psycopg parses every
-    multi-row VALUES batch afresh, COPY parses nothing: ~5x faster for 10,000 runs). Returns their keys.
+    multi-row VALUES batch afresh, COPY parses nothing: ~5x faster for 10,000 runs).
 
-    A key met again (a grid point whose configuration another point has) carries only its member's part.
-    A point's sequences come one after another: its configuration's key and its JSON are worked out once.
+    Nothing per run stays in Python: a key met again (a grid point whose configuration another point
+    has) is sent again and merged once by the database. A point's sequences come one after another: its
+    configuration's key and its JSON are worked out once.
     """
     cursor.execute(
         "CREATE TEMP TABLE incoming (key varchar(64), variant varchar(500), point json, sequence varchar(200), "
         "pipeline varchar(32), params json, config_key varchar(64), dataset varchar(100), "
         "sequence_digest varchar(64), scans int, sequence_scans int) ON COMMIT DROP")
-    keys: set[str] = set()
     definition = point = None
     with cursor.copy(f"COPY incoming ({', '.join(_INCOMING_COLUMNS)}) FROM STDIN") as copy:
         for p in planned:
@@ -146,38 +148,41 @@ def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> set[str]:
                 definition, config_key = p.definition, p.definition.config_key
             if p.point is not point:
                 point, point_json = p.point, json.dumps(p.point)
-            member = (p.key, p.variant, point_json, p.sequence.name)
-            if p.key in keys:
-                copy.write_row(member + (None,) * 7)
-                continue
-            keys.add(p.key)
-            copy.write_row(member + (definition.pipeline, definition.params_json, config_key, p.sequence.dataset,
-                                     p.sequence.digest, p.scans, p.sequence.scan_count))
-    return keys
+            copy.write_row((p.key, p.variant, point_json, p.sequence.name, definition.pipeline, definition.params_json,
+                            config_key, p.sequence.dataset, p.sequence.digest, p.scans, p.sequence.scan_count))
 
 
-def _merge_incoming_runs(cursor, runs: int) -> tuple[int, list[tuple[int, int]]]:
-    """The incoming runs merged into ``runs`` by INSERT .. SELECT: (how many were known, (id, enqueues) to
-    queue: those created here, and failed or cancelled ones queued again).
+def _merge_incoming_runs(cursor) -> tuple[int, int, list[tuple[int, int]]]:
+    """The incoming runs merged into ``runs`` by INSERT .. SELECT: (how many distinct runs came, how many
+    were known, (id, enqueues) to queue: those created here, and failed or cancelled ones queued again).
 
     The merge goes in key order, so concurrent submissions of one spec lock the same rows in the same order
     and cannot deadlock; ON CONFLICT makes the later one wait for the earlier and create nothing, and
     RETURNING names only the rows created here."""
     columns = ", ".join(_RUN_COLUMNS)
+    cursor.execute("SELECT count(DISTINCT key) FROM incoming")
+    (runs,) = cursor.fetchone()
     cursor.execute(
         f"INSERT INTO runs ({columns}, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
-        f"SELECT {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming WHERE pipeline IS NOT NULL ORDER BY key "
+        f"SELECT DISTINCT ON (key) {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming ORDER BY key "
         "ON CONFLICT (key) DO NOTHING RETURNING id, enqueues",
         (_version(), utcnow()))
-    to_enqueue = [tuple(r) for r in cursor.fetchall()]
+    to_enqueue = cursor.fetchall()
     # known: whatever this submission did not create, also when a concurrent one created it meanwhile
     known = runs - len(to_enqueue)
     cursor.execute(
         "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
-        "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM incoming "
-        "WHERE runs.key = incoming.key AND incoming.pipeline IS NOT NULL AND runs.state IN ('failed', 'cancelled') "
-        "RETURNING runs.id, runs.enqueues")
-    return known, to_enqueue + [tuple(r) for r in cursor.fetchall()]
+        "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM (SELECT DISTINCT key FROM incoming) incoming "
+        "WHERE runs.key = incoming.key AND runs.state IN ('failed', 'cancelled') RETURNING runs.id, runs.enqueues")
+    return runs, known, to_enqueue + cursor.fetchall()
+
+
+def _incoming_differs_from(cursor, experiment_id: int) -> bool:
+    """Whether the incoming runs are other than the experiment's (compared by key, in the database)."""
+    members = "SELECT runs.key FROM experiment_runs m JOIN runs ON runs.id = m.run_id WHERE m.experiment_id = %s"
+    cursor.execute(f"SELECT EXISTS (SELECT key FROM incoming EXCEPT {members}) "
+                   f"OR EXISTS ({members} EXCEPT SELECT key FROM incoming)", (experiment_id, experiment_id))
+    return cursor.fetchone()[0]
 
 
 def _join_incoming_members(cursor, experiment_id: int) -> None:

@@ -231,6 +231,23 @@ def test_resubmission_shares_runs_and_requeues_failures(db):
     assert not after_cancel.repeat and after_cancel.experiment.id not in (first.experiment.id, renamed.experiment.id)
 
 
+def test_the_same_spec_naming_other_runs_is_a_new_experiment(db):
+    """A spec's text equal to a live experiment's, whose runs are not that experiment's any more (a new
+    algorithm version, a re-rendered twin: other run keys), starts a new experiment, and only the runs
+    that changed are new."""
+    first = submit(db)
+    sessions = session_factory(db)
+    with sessions() as s:
+        s.get(Run, first.to_enqueue[0][0]).key = "an earlier version's run"
+        s.commit()
+    again = submit(db)
+    assert not again.repeat and again.experiment.id != first.experiment.id
+    assert (again.runs, again.already_known, len(again.to_enqueue)) == (2, 1, 1)
+    with sessions() as s:
+        assert s.scalar(select(func.count()).select_from(ExperimentRun)
+                        .where(ExperimentRun.experiment_id == again.experiment.id)) == 2
+
+
 def test_grid_points_of_one_configuration_are_two_members_of_one_run(db):
     """Two labels for the same settings are one run per sequence, listed under both grid points; the
     second sequence's runs stay apart."""
