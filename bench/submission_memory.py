@@ -1,6 +1,7 @@
 #!/usr/bin/env python
-"""Claim: a submission's memory does not grow with its grid on PostgreSQL (issue 20: the planned runs
-stream into the COPY as they are expanded, ``ablation.planned_runs``).
+"""Claim: on PostgreSQL a submission's memory stays bounded (issue 20): streamed, a 100,000-run
+submission's peak grows by under a fifth of what holding its planned runs costs (the runs stream into
+the COPY as they are expanded, ``ablation.planned_runs``; what is left per run is the ids to publish).
 
 Each measurement is a fresh process on a throw-away PostgreSQL database: it parses a ``--runs``-run spec
 (the grid of ``bench/service_submit.py``) and stores it with ``crud.submit_experiment`` in one of two ways:
@@ -9,8 +10,9 @@ Each measurement is a fresh process on a throw-away PostgreSQL database: it pars
 * ``listed``: ``expand(spec)`` first, the whole list of planned runs held, then stored (the way
   before streaming; the SQLite path still does it).
 
-It reports the wall time and the growth of the process' peak resident memory (``ru_maxrss``) over the
-store, for 10,000 and ``--runs`` runs, so the growth per run shows.
+It reports the wall time and the growth of the process' peak resident memory over the store
+(``VmHWM``, reset to the resident size just before), for 10,000 and ``--runs`` runs, so the growth
+per run shows.
 
     python bench/submission_memory.py                   # 10,000 and 100,000 runs, ~2 min on 2 cores
 
@@ -22,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -48,15 +49,28 @@ def measure(database_url: str, runs: int, mode: str) -> dict:
     sessions = session_factory(database_url)
     expand(parse_spec(spec("warm", 1, 10)), 10)  # imports and the sequence's digest, outside the measurement
     with sessions() as session:
-        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        before = _reset_peak_kb()
         start = time.perf_counter()
         planned = planned_runs(parsed, runs) if mode == "streamed" else expand(parsed, runs)
         submission = crud.submit_experiment(session, parsed, planned)
         seconds = time.perf_counter() - start
-        after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        after = _status_kb("VmHWM")
     if (submission.runs, submission.already_known) != (runs, 0):
         raise RuntimeError(f"{mode} {runs}: {submission.runs} runs, {submission.already_known} known")
     return {"seconds": seconds, "peak_mb": (after - before) / 1024.0}
+
+
+def _status_kb(field: str) -> int:
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith(field + ":"))
+
+
+def _reset_peak_kb() -> int:
+    """The resident size now, with the peak (``VmHWM``) reset to it (Linux: ``clear_refs`` 5): a peak
+    reached earlier (imports, the warm-up) would otherwise hide growth below it."""
+    with open("/proc/self/clear_refs", "w") as refs:
+        refs.write("5")
+    return _status_kb("VmRSS")
 
 
 def main(argv=None) -> int:
@@ -88,7 +102,8 @@ def main(argv=None) -> int:
           f"load {svc.load_average()})\n")
     print(svc.table(["runs", "planned runs", "expand + store s", "peak RSS growth MB", "bytes per run"], rows))
     streamed, listed = results[sizes[-1], "streamed"]["peak_mb"], results[sizes[-1], "listed"]["peak_mb"]
-    return svc.verdict(f"a {sizes[-1]:,}-run submission's memory does not grow with its grid", streamed < listed / 5,
+    return svc.verdict(f"streamed, a {sizes[-1]:,}-run submission's peak grows by under a fifth of the listed one's",
+                       streamed < listed / 5,
                        f"peak +{streamed:.0f} MB streamed, +{listed:.0f} MB listed")
 
 
