@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Claim: on PostgreSQL a submission's memory stays bounded (issue 20): streamed, a 100,000-run
 submission's peak grows by under a fifth of what holding its planned runs costs (the runs stream into
-the COPY as they are expanded, ``ablation.planned_runs``; what is left per run is the ids to publish).
+the COPY as they are expanded, ``ablation.planned_runs``, and the keys and ids stay in the database).
 
 Each measurement is a fresh process on a throw-away PostgreSQL database: it parses a ``--runs``-run spec
 (the grid of ``bench/service_submit.py``) and stores it with ``crud.submit_experiment`` in one of two ways:

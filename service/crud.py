@@ -31,6 +31,7 @@ from service.models import (
     sequence_hash,
     utcnow,
 )
+from service.queue import id_ranges, runs_of
 
 
 @dataclass
@@ -38,13 +39,19 @@ class Submission:
     experiment: Experiment
     runs: int
     already_known: int
-    #: run ids (and their enqueue counter) the caller must put on the queue
-    to_enqueue: list[tuple[int, int]]
+    #: the runs the caller must put on the queue, as ``[first id, last id, enqueue number]`` ranges of
+    #: consecutive ids (``queue.id_ranges``): a spec's new runs are a few numbers however many they are
+    enqueue_ranges: list[list[int]]
     #: finished runs stored without a window this spec asks for: their metrics are added from the
     #: stored trajectories (``service.jobs.add_missing_metrics``)
     missing_metrics: list[int]
     #: the spec was submitted before: ``experiment`` is that earlier, live experiment
     repeat: bool = False
+
+    @property
+    def to_enqueue(self) -> list[tuple[int, int]]:
+        """(run id, enqueue number) of each run to queue: the new ones first, then those queued again."""
+        return runs_of(self.enqueue_ranges)
 
 
 def _insert(session: Session, model):
@@ -76,13 +83,13 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[Pl
     if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
         cursor = session.connection().connection.driver_connection.cursor()
         _copy_incoming(cursor, planned)
-        ids, (runs, known, to_enqueue) = None, _merge_incoming_runs(cursor)
+        ids, (runs, known, ranges) = None, _merge_incoming_runs(cursor)
         names_other_runs = earlier is not None and _incoming_differs_from(cursor, earlier.id)
     else:
         keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
         unique = dict(keyed)
         runs = len(unique)
-        ids, known, to_enqueue = _store_by_executemany(session, unique)
+        ids, known, ranges = _store_by_executemany(session, unique)
         names_other_runs = earlier is not None and set(session.scalars(
             select(Run.key).join(ExperimentRun, ExperimentRun.run_id == Run.id)
             .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys()
@@ -99,7 +106,7 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[Pl
                 dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
                 for key, p in keyed])
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
-    return Submission(experiment, runs, known, to_enqueue, missing, repeat=earlier is not None)
+    return Submission(experiment, runs, known, ranges, missing, repeat=earlier is not None)
 
 
 def spec_digest(stored_spec: dict) -> str:
@@ -152,29 +159,37 @@ def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> None:
                             config_key, p.sequence.dataset, p.sequence.digest, p.scans, p.sequence.scan_count))
 
 
-def _merge_incoming_runs(cursor) -> tuple[int, int, list[tuple[int, int]]]:
+def _merge_incoming_runs(cursor) -> tuple[int, int, list[list[int]]]:
     """The incoming runs merged into ``runs`` by INSERT .. SELECT: (how many distinct runs came, how many
-    were known, (id, enqueues) to queue: those created here, and failed or cancelled ones queued again).
+    were known, the ranges to queue: those created here, then failed or cancelled ones queued again).
 
     The merge goes in key order, so concurrent submissions of one spec lock the same rows in the same order
     and cannot deadlock; ON CONFLICT makes the later one wait for the earlier and create nothing, and
-    RETURNING names only the rows created here."""
+    RETURNING names only the rows created here. The ids become ranges in the database."""
     columns = ", ".join(_RUN_COLUMNS)
     cursor.execute("SELECT count(DISTINCT key) FROM incoming")
     (runs,) = cursor.fetchone()
-    cursor.execute(
+    cursor.execute(_ranges_of(
         f"INSERT INTO runs ({columns}, algorithm_version, state, attempts, enqueues, scans_done, created_at) "
         f"SELECT DISTINCT ON (key) {columns}, %s, 'queued', 0, 1, 0, %s FROM incoming ORDER BY key "
-        "ON CONFLICT (key) DO NOTHING RETURNING id, enqueues",
-        (_version(), utcnow()))
-    to_enqueue = cursor.fetchall()
+        "ON CONFLICT (key) DO NOTHING RETURNING id, enqueues"), (_version(), utcnow()))
+    created = [list(r) for r in cursor.fetchall()]
     # known: whatever this submission did not create, also when a concurrent one created it meanwhile
-    known = runs - len(to_enqueue)
-    cursor.execute(
+    known = runs - sum(last - first + 1 for first, last, _ in created)
+    cursor.execute(_ranges_of(
         "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
         "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM (SELECT DISTINCT key FROM incoming) incoming "
-        "WHERE runs.key = incoming.key AND runs.state IN ('failed', 'cancelled') RETURNING runs.id, runs.enqueues")
-    return runs, known, to_enqueue + cursor.fetchall()
+        "WHERE runs.key = incoming.key AND runs.state IN ('failed', 'cancelled') RETURNING runs.id, runs.enqueues"))
+    return runs, known, created + [list(r) for r in cursor.fetchall()]
+
+
+def _ranges_of(returning_id_and_enqueues: str) -> str:
+    """SQL of ``queue.id_ranges`` over the (id, enqueues) rows a statement returns: consecutive ids of one
+    enqueue number are one island (an id less its row number is constant along one)."""
+    return (f"WITH returned AS ({returning_id_and_enqueues}) "
+            "SELECT min(id), max(id), enqueues FROM (SELECT id, enqueues, "
+            "id - row_number() OVER (PARTITION BY enqueues ORDER BY id) AS island FROM returned) r "
+            "GROUP BY enqueues, island ORDER BY 1")
 
 
 def _incoming_differs_from(cursor, experiment_id: int) -> bool:
@@ -213,7 +228,8 @@ def _store_by_executemany(session: Session, unique: dict[str, PlannedRun]):
                 scans_done=0, heartbeat_at=None).returning(Run.id, Run.enqueues)
     ).all() if existing else []
     known = len(unique) - len(new_ids)  # as for PostgreSQL: a concurrent submission's runs are known too
-    return _ids_by_key(session, list(unique)), known, [(i, 1) for i in new_ids] + [tuple(r) for r in retry]
+    ranges = id_ranges([(i, 1) for i in new_ids]) + id_ranges([tuple(r) for r in retry])
+    return _ids_by_key(session, list(unique)), known, ranges
 
 
 #: a PostgreSQL advisory lock: submissions hold it shared (side by side), a cancel exclusively, so a

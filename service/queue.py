@@ -46,15 +46,16 @@ def runs_of(ranges: list[list[int]]) -> list[tuple[int, int]]:
     return [(run_id, enqueues) for first, last, enqueues in ranges for run_id in range(first, last + 1)]
 
 
-def publish_later(runs: list[tuple[int, int]]) -> None:
-    """One message to the scheduler (``lobench.publish`` on the control queue), which puts the runs on
-    the runs' queue (:func:`enqueue`): the API answers without sending a message per run. If no scheduler
-    takes it, the reconciler's resend of queued runs the broker lacks is the same publication, later."""
-    if not runs:
+def publish_later(ranges: list[list[int]]) -> None:
+    """One message to the scheduler (``lobench.publish`` on the control queue) with the runs as
+    :func:`id_ranges`; it puts them on the runs' queue (:func:`enqueue`): the API answers without sending
+    a message per run. If no scheduler takes it, the reconciler's resend of queued runs the broker lacks
+    is the same publication, later."""
+    if not ranges:
         return
     from service.core.celery_app import celery_app
 
-    celery_app.send_task(PUBLISH_TASK, args=[id_ranges(runs)])
+    celery_app.send_task(PUBLISH_TASK, args=[ranges])
 
 
 def enqueue_metrics(run_ids: list[int]) -> None:

@@ -231,6 +231,25 @@ def test_resubmission_shares_runs_and_requeues_failures(db):
     assert not after_cancel.repeat and after_cancel.experiment.id not in (first.experiment.id, renamed.experiment.id)
 
 
+def test_the_databases_id_ranges_are_queue_id_ranges(postgres_url):
+    """crud's SQL for ``queue.id_ranges`` (ids made ranges in PostgreSQL) against the Python one, on ids
+    with gaps and interleaved enqueue numbers."""
+    from sqlalchemy import create_engine, text
+
+    from service import queue
+    from service.crud import _ranges_of
+
+    rng = np.random.default_rng(20)
+    ids = np.unique(rng.integers(1, 400, 250))
+    pairs = [(int(i), int(e)) for i, e in zip(ids, rng.choice([1, 1, 1, 2, 3], len(ids)))]
+    values = ", ".join(f"({i}, {e})" for i, e in pairs)
+    engine = create_engine(postgres_url)
+    with engine.connect() as connection:
+        got = connection.execute(text(_ranges_of(f"SELECT * FROM (VALUES {values}) AS v (id, enqueues)"))).all()
+    engine.dispose()
+    assert [list(r) for r in got] == queue.id_ranges(pairs) and len(got) > 20
+
+
 def test_the_same_spec_naming_other_runs_is_a_new_experiment(db):
     """A spec's text equal to a live experiment's, whose runs are not that experiment's any more (a new
     algorithm version, a re-rendered twin: other run keys), starts a new experiment, and only the runs

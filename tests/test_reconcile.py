@@ -105,7 +105,7 @@ def test_a_submission_sends_the_scheduler_one_message_and_it_publishes_every_run
     from tests.service_processes import process, service_env, wait_for
 
     sessions, settings, ids = setup
-    queue.publish_later([(rid, 1) for rid in ids])
+    queue.publish_later(queue.id_ranges([(rid, 1) for rid in ids]))
     client = redis.Redis.from_url(redis_url)
     assert client.llen(CONTROL_QUEUE) == 1 and client.llen(QUEUE) == 0
     env = service_env(settings.database_url, redis_url, tmp_path / "cache")

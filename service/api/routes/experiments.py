@@ -70,7 +70,7 @@ def submit(request: Request, session: SessionDep, settings: SettingsDep, _token:
     # the runs are stored as the grid is expanded (a grid point's error rolls the submission back)
     submission = crud.submit_experiment(session, parsed, planned_runs(parsed, settings.max_runs))
     # one message however many runs: the scheduler publishes them; the reconciler resends anything missed
-    background.add_task(queue.publish_later, submission.to_enqueue)
+    background.add_task(queue.publish_later, submission.enqueue_ranges)
     background.add_task(queue.enqueue_metrics, submission.missing_metrics)
     return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known,
                          repeat=submission.repeat)
