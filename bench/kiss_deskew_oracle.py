@@ -53,11 +53,12 @@ EDGE = 25
 VARIANTS = ("off", "on", "oracle", "cv_truth", "mean_truth", "on_first_oracle", "static")
 
 
-class _Static:
-    """A simulated sequence whose scans are fired from the pose at the scan stamp."""
+class _Rendered:
+    """A simulated sequence rendered afresh, never from the scan cache (a counterfactual must not reach
+    it); with ``static``, every beam fired from the pose at the scan stamp."""
 
-    def __init__(self, sim):
-        self._sim = sim
+    def __init__(self, sim, static: bool = False):
+        self._sim, self._static = sim, static
 
     def __getattr__(self, name):
         return getattr(self._sim, name)
@@ -65,16 +66,7 @@ class _Static:
     def scans(self, limit=None):
         count = self._sim.scan_count() if limit is None else min(limit, self._sim.scan_count())
         for k in range(count):
-            yield self._sim.render(k, static=True)
-
-
-class _Uncached(_Static):
-    """A simulated sequence rendered afresh (a counterfactual must not reach the scan cache)."""
-
-    def scans(self, limit=None):
-        count = self._sim.scan_count() if limit is None else min(limit, self._sim.scan_count())
-        for k in range(count):
-            yield self._sim.render(k)
+            yield self._sim.render(k, static=self._static)
 
 
 def oracle_deskew(sim, scan):
@@ -145,7 +137,7 @@ def run(name, cached, sim, variant, scans, fixed_threshold=None):
     pipeline.process = recorded
     if variant in ("oracle", "cv_truth", "mean_truth"):
         pipeline.pose_offset_s = cached.lidar.sweep_seconds
-    source = _Static(sim) if variant == "static" else cached
+    source = _Rendered(sim, static=True) if variant == "static" else cached
     result = estimate_trajectory(source, pipeline, limit=scans)
     ms = (result.scan_seconds - np.array(one_s)) * 1000.0
     ratio = np.array(icp_s[1:]) / np.array(one_s[1:])
@@ -186,7 +178,7 @@ def main(argv=None) -> int:
             channels = sim.channels.copy()
             channels[CH_PITCH, 1, 0] = channels[CH_ROLL, 1, 0] = 0.0
             sim.__dict__["channels"] = channels  # the world is built from x and y only: unchanged
-            cached = _Uncached(sim)
+            cached = _Rendered(sim)
             name = f"{name} (no tilt harmonics)"
         else:
             cached = CachedScans(sim, cache_dir())

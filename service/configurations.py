@@ -5,8 +5,8 @@ that per point. Most of it is the sections (``preprocess``, ``features``, ``regi
 which a grid changes a few at a time. So :class:`Configurations` validates each top-level section once
 per distinct setting of its own fields (with that section's own checks), builds the configuration
 from those validated sections (pydantic takes a section's instance without validating it again, so
-only the checks across sections run per point, and only if the configuration has any), and joins its canonical JSON from each section's JSON,
-written once. A configuration without sections (kiss_icp's) is validated whole, which is cheap.
+only the checks across sections run per point, and only if the configuration has any), and joins its
+canonical JSON from each section's JSON, written once. A configuration without sections (kiss_icp's) is validated whole, which is cheap.
 ``tests/test_configurations.py`` holds the fast path to the slow one on random grids.
 """
 
