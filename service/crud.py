@@ -261,8 +261,9 @@ def claim_run(session: Session, run_id: int, worker: str) -> Run | None:
         .values(state=RunState.running, attempts=Run.attempts + 1, worker=worker, started_at=now,
                 heartbeat_at=now, scans_done=0)
     ).rowcount
-    session.commit()
-    return session.get(Run, run_id, populate_existing=True) if claimed else None
+    run = session.get(Run, run_id, populate_existing=True) if claimed else None
+    session.commit()  # the last word: if the database goes away before it, the run was never claimed
+    return run
 
 
 def requested_windows(session: Session, run_id: int) -> list[str]:

@@ -54,6 +54,9 @@ def execute_run(
     settings = settings or get_settings()
     worker = worker_name()
     with sessions() as session:
+        # read before the claim commits: once claimed, the database going away costs no attempt (the beats
+        # and the result's write wait for it), so nothing after the claim may need it
+        windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id))
         run = crud.claim_run(session, run_id, worker)
     if run is None:
         return "skipped"  # done, cancelled, or claimed by another worker: a duplicate delivery
@@ -61,8 +64,6 @@ def execute_run(
     try:  # from the claim on, whatever goes wrong is the run's failure, recorded; never the task's
         # beats from the claim to the result, setup and every scan however slow included
         with _Heartbeat(sessions, run_id, worker, settings.heartbeat_s, on_progress) as beat:
-            with sessions() as session:
-                windows = STANDARD_WINDOWS + tuple(crud.requested_windows(session, run_id))
             sequence = prepared_sequence(run.sequence)
             if sequence.digest() != run.sequence_digest:
                 raise RuntimeError(f"{run.sequence}: its data changed since the run was submitted (digest differs)")
@@ -159,6 +160,21 @@ def add_missing_metrics(run_id: int, sessions: sessionmaker[Session] | None = No
     with sessions() as session:
         crud.add_metrics(session, run_id, {k: v for k, v in metrics.items() if k not in have})
     return "done"
+
+
+def store_experiment(experiment_id: int, sessions: sessionmaker[Session] | None = None) -> str:
+    """The scheduler's job for an accepted experiment (``crud.accept_experiment``): store its runs, then put
+    them on the queue. Only trouble reaching the database or broker escapes, for Celery to retry; a
+    message for an experiment stored already, or being stored by another scheduler, changes nothing."""
+    from service import queue
+
+    with (sessions or default_session_factory())() as session:
+        submission = crud.store_accepted(session, experiment_id, get_settings().max_runs)
+    if submission is None:
+        return "nothing to store"
+    queue.enqueue(submission.to_enqueue)
+    queue.enqueue_metrics(submission.missing_metrics)
+    return f"stored {submission.runs} runs ({submission.already_known} known)"
 
 
 def prepared_sequence(name: str) -> Sequence:

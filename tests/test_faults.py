@@ -307,7 +307,8 @@ def test_postgres_unreachable_the_api_answers_503_and_the_worker_stores_its_resu
     runs = {r.id: r for r in svc.wait_until_finished(experiment, FINISH_S)}
     assert [r.state for r in runs.values()] == [RunState.done, RunState.done], svc.worker_log()[-3000:]
     held = runs[running.id]
-    assert held.attempts == 1 and held.started_at.timestamp() < cut_at and held.finished_at.timestamp() >= restored_at
+    assert held.attempts == 1 and held.started_at.timestamp() < cut_at and held.finished_at.timestamp() >= restored_at, (
+        f"attempts {held.attempts}, the outage lasted {restored_at - cut_at:.1f} s: {svc.worker_log()[-3000:]}")
     assert f"run {held.id}: not stored yet, the database is unreachable" in svc.worker_log()
     for run in runs.values():
         assert run.attempts == 1
