@@ -111,8 +111,8 @@ def api_server(env: dict[str, str], log_path: Path, timeout_s: float = 90.0) -> 
 
 @contextlib.contextmanager
 def scheduler(env: dict[str, str], log_path: Path) -> Iterator[subprocess.Popen]:
-    """A worker on the control queue only (``lobench worker --queues lobench.control``): it publishes the
-    submissions' runs onto the runs' queue."""
+    """A worker on the control queue only (``lobench worker --queues lobench.control``): it stores accepted
+    specs' runs and publishes the submissions' runs onto the runs' queue."""
     with open(log_path, "wb") as log_file:
         worker = subprocess.Popen(["lobench", "worker", "--queues", "lobench.control", "--concurrency", "1"],
                                   env=env, cwd=REPO, stdout=log_file, stderr=subprocess.STDOUT)
@@ -143,11 +143,12 @@ def token_for(database_url: str) -> str:
 
 
 def submit_spec(client, url: str, token: str, body: dict) -> tuple[float, dict]:
-    """POST /experiments; (seconds to the answer, the answer)."""
+    """POST /experiments; (seconds to the answer, the answer): 201 stored, or 202 accepted, its runs stored
+    by the scheduler."""
     start = time.perf_counter()
     response = client.post(f"{url}/api/v1/experiments", json=body, headers={"Authorization": f"Bearer {token}"})
     elapsed = time.perf_counter() - start
-    if response.status_code != 201:
+    if response.status_code not in (201, 202):
         raise RuntimeError(f"submission refused ({response.status_code}): {response.text}")
     return elapsed, response.json()
 

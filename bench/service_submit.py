@@ -2,8 +2,8 @@
 """Claim: a 10,000-run spec is answered in under 0.5 s, a 100,000-run spec in under 2 s (issue 20).
 
 Starts the real API (``lobench serve``) on a throw-away PostgreSQL database and Redis db 13, and the
-scheduler (``lobench worker --queues lobench.control``, which publishes a submission's runs), creates a
-token, then POSTs, in one run:
+scheduler (``lobench worker --queues lobench.control``, which stores an accepted spec's runs and publishes
+a submission's runs), creates a token, then POSTs, in one run:
 
 * a 1-run spec (the server's first request: imports, the sequence's digest; reported, not judged);
 * a 100-run spec (10 x 10 grid): the baseline, to see the per-run cost;
@@ -11,8 +11,9 @@ token, then POSTs, in one run:
   ``--repeats`` times with a different ``base`` each time so every repeat is all new runs;
 * the same spec again: every run already known, nothing new to queue.
 
-After each answer it waits for the scheduler to publish the runs (the broker's queue length reaching the
-expected count), checks that the experiment's runs are all ``queued`` in the database and that the broker
+Specs above ``LOBENCH_STORE_INLINE_RUNS`` (2,000) are answered once every grid point is checked (202);
+after each such answer it waits for the scheduler to store the runs (the experiment ``stored``). After
+each answer it waits for the runs to be published (the broker's queue length reaching the expected count), checks that the experiment's runs are all ``queued`` in the database and that the broker
 holds a message for every one of them. Finally, in-process on the same database, it splits a submission
 of the same size into its parts (expand, store, enqueue), on that PostgreSQL database (runs stored by
 COPY) and side by side on SQLite (the embedded default, runs stored by executemany).
@@ -96,6 +97,18 @@ def check_queued(database_url: str, experiment_id: int, runs: int, broker_ids: s
         raise RuntimeError(f"experiment {experiment_id}: {len(missing)} runs have no broker message")
 
 
+def wait_for_stored(client, url: str, experiment_id: int, timeout_s: float = 600.0) -> float:
+    """Seconds until the experiment's runs are stored (at once for one stored before the answer)."""
+    start = time.perf_counter()
+    while True:
+        state = client.get(f"{url}/api/v1/experiments/{experiment_id}").json()["state"]
+        if state == "stored":
+            return time.perf_counter() - start
+        if state != "storing" or time.perf_counter() - start > timeout_s:
+            raise RuntimeError(f"experiment {experiment_id} is {state} after {time.perf_counter() - start:.0f} s")
+        time.sleep(0.05)
+
+
 def in_process_breakdown(database_url: str, sqlite_url: str, axes: int) -> tuple[list[list[str]], list[str]]:
     """Fresh 10^axes-run submissions timed part by part in this process, on PostgreSQL (runs stored by COPY)
     and side by side on SQLite (the embedded default, stored by executemany): new runs, then again with all
@@ -104,7 +117,7 @@ def in_process_breakdown(database_url: str, sqlite_url: str, axes: int) -> tuple
     from sqlalchemy import func, select
 
     from service import crud, queue
-    from service.ablation import expand, parse_spec
+    from service.ablation import expand, parse_spec, prepare_grid
     from service.core.db import session_factory, upgrade
     from service.models import ExperimentRun
 
@@ -112,6 +125,9 @@ def in_process_breakdown(database_url: str, sqlite_url: str, axes: int) -> tuple
     expand(parse_spec(spec("warm", 1, 10)), 10_000)
     databases = {"PostgreSQL (COPY)": database_url, "SQLite (executemany)": sqlite_url}
     expand_s, new_s, known_s, enqueue_s = {}, {}, {}, None
+    start = time.perf_counter()
+    prepare_grid(parse_spec(spec("check", axes, 899)), runs).check()
+    check_s = time.perf_counter() - start
     for i, (label, url) in enumerate(databases.items()):
         sessions = session_factory(url)
         start = time.perf_counter()
@@ -138,9 +154,11 @@ def in_process_breakdown(database_url: str, sqlite_url: str, axes: int) -> tuple
         if (r.runs, r.already_known, len(r.to_enqueue)) != (runs, runs, 0):
             raise RuntimeError(f"{label} again: {r.runs} runs, {r.already_known} known, {len(r.to_enqueue)} to enqueue")
     return [
+        ["parse + check every grid point (`Grid.check`: the answer's work above the inline limit)",
+         f"{check_s:.2f}", "(same)"],
         ["parse + expand (`ablation.expand`)", *(f"{expand_s[k]:.2f}" for k in databases)],
         [f"store {runs:,} new runs (`crud.submit_experiment`)", *(f"{new_s[k]:.2f}" for k in databases)],
-        ["expand + store (the answer's work)", *(f"{expand_s[k] + new_s[k]:.2f}" for k in databases)],
+        ["expand + store (the inline answer's work, or the scheduler's)", *(f"{expand_s[k] + new_s[k]:.2f}" for k in databases)],
         [f"store again, all {runs:,} known", *(f"{known_s[k]:.2f}" for k in databases)],
         [f"enqueue {runs:,} messages (the scheduler's work)", f"{enqueue_s:.2f}", "(same)"],
     ], list(databases)
@@ -164,7 +182,7 @@ def main(argv=None) -> int:
 
         env = svc.service_env(database_url, broker_url)
         svc.log(f"database {database_url.rsplit('/', 1)[1]}, broker {broker_url}, load {svc.load_average()}")
-        rows, answers, drains = [], [], []
+        rows, answers, drains, stores = [], [], [], []
         with svc.api_server(env, Path(tmp) / "serve.log") as url, svc.scheduler(env, Path(tmp) / "scheduler.log"), \
                 httpx.Client(timeout=300) as client:
             token = svc.token_for(database_url)
@@ -173,14 +191,18 @@ def main(argv=None) -> int:
             def submit(label: str, body: dict, expect_runs: int, expect_known: int, expect_new: int) -> float:
                 nonlocal queued
                 elapsed, answer = svc.submit_spec(client, url, token, body)
-                if (answer["runs"], answer["already_known"]) != (expect_runs, expect_known):
+                known = answer["already_known"] if answer["stored"] else expect_known  # told once stored
+                if (answer["runs"], known) != (expect_runs, expect_known):
                     raise RuntimeError(f"{label}: answered {answer}, expected {expect_runs} runs, {expect_known} known")
+                stored = wait_for_stored(client, url, answer["id"])
                 queued += expect_new
                 drain = wait_for_queue(broker_url, queued, settle_s=1.0 if expect_new == 0 else 0.0)
                 check_queued(database_url, answer["id"], expect_runs, queue.broker_run_ids())
                 rows.append([label, f"{expect_runs:,}", f"{expect_known:,}", f"{elapsed * 1000:.0f}",
-                             f"{elapsed / expect_runs * 1e6:.0f}", "-" if expect_new == 0 else f"{drain:.2f}"])
-                svc.log(f"{label}: {elapsed * 1000:.0f} ms, queue drained {drain:.2f} s later (load {svc.load_average()})")
+                             f"{elapsed / expect_runs * 1e6:.0f}", "-" if answer["stored"] else f"{stored:.2f}",
+                             "-" if expect_new == 0 else f"{stored + drain:.2f}"])
+                svc.log(f"{label}: {elapsed * 1000:.0f} ms, stored {stored:.2f} s and queue filled {stored + drain:.2f} s "
+                        f"later (load {svc.load_average()})")
                 return elapsed
 
             submit("first request (1 run, cold server)", spec("cold", 0, 100), 1, 0, 1)
@@ -189,6 +211,7 @@ def main(argv=None) -> int:
                 answers.append(submit(f"{args.runs:,}-run spec #{i + 1}", spec(f"measured-{i}", axes, 200 + i),
                                       args.runs, 0, args.runs))
                 drains.append(float(rows[-1][-1]))
+                stores.append(float(rows[-1][-2]) if rows[-1][-2] != "-" else 0.0)
             again = submit(f"same {args.runs:,}-run spec again (all known)", spec("measured-0", axes, 200),
                            args.runs, args.runs, 0)
         breakdown = in_process_breakdown(database_url, f"sqlite:///{Path(tmp) / 'breakdown.db'}", axes)
@@ -196,11 +219,12 @@ def main(argv=None) -> int:
 
     median = statistics.median(answers)
     print(f"\nsubmission over HTTP, lobench serve on PostgreSQL + Redis ({os.cpu_count()} cores, load {svc.load_average()})\n")
-    print(svc.table(["submission", "runs", "already known", "answer ms", "us per run", "published after s"], rows))
+    print(svc.table(["submission", "runs", "already known", "answer ms", "us per run", "stored after s",
+                     "published after s"], rows))
     print(f"\n{args.runs:,} runs: median answer {median * 1000:.0f} ms (each: "
           f"{', '.join(f'{a * 1000:.0f}' for a in answers)}), {median / per100:.1f}x the 100-run answer; all-known "
-          f"resubmission {again * 1000:.0f} ms; the scheduler published them {statistics.median(drains):.2f} s "
-          "after the answer (median)")
+          f"resubmission {again * 1000:.0f} ms; the scheduler stored them {statistics.median(stores):.2f} s and "
+          f"published them {statistics.median(drains):.2f} s after the answer (medians)")
     print(f"\nwhere a {args.runs:,}-run submission spends its time (in-process; PostgreSQL is the server's database):\n")
     print(svc.table(["part", *(f"{v} s" for v in breakdown[1])], breakdown[0]))
     if claim_s is None:

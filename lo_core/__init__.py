@@ -1,5 +1,6 @@
 """lo_core: the LiDAR odometry building blocks, data model and metrics of lo-bench."""
 
+import functools
 import hashlib
 import os
 import sys
@@ -12,6 +13,18 @@ except PackageNotFoundError:  # running from a source tree that was never instal
     __version__ = "0+unknown"
 
 
+@functools.cache
+def source_digest() -> str:
+    """sha256 over lo_core's source files (their paths and bytes): what a cached kernel or a stored
+    experiment's runs were made by."""
+    digest = hashlib.sha256()
+    package = Path(__file__).parent
+    for path in sorted(package.rglob("*.py")):
+        digest.update(path.relative_to(package).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 def numba_cache_dir() -> str:
     """Where Numba caches lo_core's kernels: a folder named after a digest of lo_core's source,
     under ``NUMBA_CACHE_DIR`` (default ``~/.cache/lobench/numba``).
@@ -20,12 +33,7 @@ def numba_cache_dir() -> str:
     another module (the simulator's scan kernels call its motion) would load machine code built
     from that module's old version: scans rendered with the old motion and new ground truth.
     """
-    digest = hashlib.sha256()
-    package = Path(__file__).parent
-    for path in sorted(package.rglob("*.py")):
-        digest.update(path.relative_to(package).as_posix().encode())
-        digest.update(path.read_bytes())
-    name = f"lo_core-{digest.hexdigest()[:16]}"
+    name = f"lo_core-{source_digest()[:16]}"
     root = os.environ.get("NUMBA_CACHE_DIR")
     if root and Path(root).name == name:  # set by a parent process running this same source
         return root

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator, model_validator
 
 from lo_core import __version__ as ALGORITHM_VERSION
+from lo_core import source_digest
 from lo_core.catalogue import expand as expand_sequences
 from lo_core.catalogue import open_sequence
 from lo_core.datasets import DatasetFilesMissing
@@ -203,6 +205,73 @@ def expand(spec: AblationSpec, max_runs: int) -> list[PlannedRun]:
 def planned_runs(spec: AblationSpec, max_runs: int) -> Iterator[PlannedRun]:
     """:func:`expand`'s runs one grid point at a time, so a submission can store them as they come without
     holding them all. The spec's size and sequences are checked here; each grid point as it comes."""
+    return prepare_grid(spec, max_runs).runs()
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A spec's grid over its sequences, its size and sequences checked: what expanding it into runs and
+    checking its points both start from."""
+
+    spec: AblationSpec
+    identities: list[SequenceIdentity]
+    #: (axis, label -> that variant's settings), in the grid's order
+    axes: list[tuple[str, dict[str, dict[str, Any]]]]
+
+    @property
+    def planned_runs(self) -> int:
+        """Grid points times sequences (points with equal configurations share their runs)."""
+        return self.spec.run_count_bound(len(self.identities))
+
+    @cached_property
+    def _ambiguous(self) -> bool:
+        # axis names and an axis' labels are distinct, so grid points' labels can only collide when a name
+        # or label holds ',' or '=': only then are the labels remembered (a large grid's would all be held)
+        return any(mark in text for axis, variants in self.axes for text in (axis, *variants) for mark in ",=")
+
+    def runs(self) -> Iterator[PlannedRun]:
+        return _runs_of_points(self.spec, _definitions(self.spec, self.axes), self.identities,
+                               {} if self._ambiguous else None)
+
+    def check(self) -> None:
+        """Raise the SpecError expanding every run would raise (the first failing grid point's), without
+        building every point where the grid allows: each section's distinct settings are validated once
+        (``Configurations.check_grid``). Grids it cannot judge that way, and failing ones (so that the
+        error names the first failing point, as expanding does), are expanded point by point."""
+        if not self._checked_by_sections():
+            for _ in self.runs():
+                pass
+
+    def _checked_by_sections(self) -> bool:
+        spec = self.spec
+        if self._ambiguous or any("pipeline" in setting for _, variants in self.axes for setting in variants.values()):
+            return False
+        longest = len(",".join(max((f"{axis}={label}" for label in variants), key=len) for axis, variants in self.axes))
+        if longest > MAX_VARIANT_CHARS:
+            return False
+        own = [[_own_settings(spec, setting, spec.pipeline) for setting in variants.values()] for _, variants in self.axes]
+        try:
+            return _configurations(spec, spec.pipeline).check_grid(own)
+        except SpecError:
+            return False  # the base itself: expanding names it as it would
+
+    @cached_property
+    def runs_digest(self) -> str:
+        """sha256 of everything the grid's run keys are made of, short of expanding it: the spec, lo-bench's
+        version and source, the versions of its pipelines and its sequences' identities. Equal digests, the
+        same runs: a spec submitted again is found by it without expanding the grid again."""
+        pipelines = sorted({self.spec.pipeline} | {setting["pipeline"] for _, variants in self.axes
+                                                   for setting in variants.values() if "pipeline" in setting})
+        identity = json.dumps({
+            "spec": self.spec.model_dump(mode="json"), "lobench": ALGORITHM_VERSION, "source": source_digest(),
+            "pipelines": {name: _version_of(name) for name in pipelines},
+            "sequences": [[s.name, s.dataset, s.digest, s.scan_count] for s in self.identities],
+        }, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(identity.encode()).hexdigest()
+
+
+def prepare_grid(spec: AblationSpec, max_runs: int) -> Grid:
+    """The spec's grid, its size checked against ``max_runs`` and its sequences opened (SpecError if not)."""
     names = _sequence_names(spec)
     bound = spec.run_count_bound(len(names))
     if bound > max_runs:
@@ -215,11 +284,7 @@ def planned_runs(spec: AblationSpec, max_runs: int) -> Iterator[PlannedRun]:
             raise SpecError("sequences", f"{name}: {e.without_paths()}") from None
         except (FileNotFoundError, LookupError, ValueError) as e:  # data missing or unreadable where the spec is expanded
             raise SpecError("sequences", f"{name}: {e}") from None
-    axes = [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()]
-    # axis names and an axis' labels are distinct, so grid points' labels can only collide when a name or
-    # label holds ',' or '=': only then are the labels remembered (a large grid's would all be held)
-    ambiguous = any(mark in text for axis, variants in axes for text in (axis, *variants) for mark in ",=")
-    return _runs_of_points(spec, _definitions(spec, axes), identities, {} if ambiguous else None)
+    return Grid(spec, identities, [(axis, axis_variants(axis, values, spec.pipeline)) for axis, values in spec.grid.items()])
 
 
 def _runs_of_points(spec: AblationSpec, definitions, identities: list[SequenceIdentity],

@@ -179,12 +179,16 @@ def submit(
         response = httpx.post(f"{base}/experiments", json=spec.model_dump(mode="json"), headers=headers, timeout=60)
     except httpx.HTTPError as e:
         fail(f"{url}: {e}")
-    if response.status_code != 201:
+    if response.status_code not in (201, 202):
         body = response.json() if response.headers.get("content-type", "").startswith("application/json") else {}
         fail(f"{url} refused the spec ({response.status_code}): {body.get('field') or ''} {body.get('message', response.text)}")
     created = response.json()
     again = ", the same spec as before" if created.get("repeat") else ""
-    typer.echo(f"experiment {created['id']}{again}: {created['runs']} runs ({created['already_known']} already known)")
+    if created.get("stored", True):
+        typer.echo(f"experiment {created['id']}{again}: {created['runs']} runs ({created['already_known']} already known)")
+    else:
+        typer.echo(f"experiment {created['id']}{again}: {created['runs']} runs checked and accepted; the scheduler is "
+                   "storing them")
     if not wait:
         return
     from rich.progress import Progress
@@ -194,10 +198,13 @@ def submit(
     with Progress() as progress:
         task = progress.add_task(f"experiment {created['id']}", total=created["runs"])
         while True:
-            state = httpx.get(experiment, headers=headers, timeout=30).json()["progress"]
+            body = httpx.get(experiment, headers=headers, timeout=30).json()
+            if body.get("state") == "failed":
+                fail(f"experiment {created['id']}: its runs could not be stored: {body.get('error')}")
+            state = body["progress"]
             finished = state["done"] + state["failed"] + state["cancelled"]
-            progress.update(task, completed=finished)
-            if finished >= state["total"]:
+            progress.update(task, completed=finished, total=state["total"] or created["runs"])
+            if finished >= state["total"] and body.get("state", "stored") == "stored":
                 break
             if not hinted and state["running"] == 0 and finished == 0 and time.monotonic() - started > WORKER_HINT_S:
                 progress.console.print(f"no worker has started a run in {WORKER_HINT_S:g} s: are they running on "

@@ -118,9 +118,7 @@ class Configurations:
             for combo in itertools.product(*axes):
                 yield self.build({k: v for settings in combo for k, v in settings.items()})
             return
-        # for each section, the axes setting any of its fields: their choices name its part
-        setting = {name: [a for a, axis in enumerate(by_section) if any(name in split for split in axis)]
-                   for name in self.sections}
+        setting = self._axes_setting(by_section)
         chosen: dict[tuple, tuple[BaseModel, str]] = {}
         for point in itertools.product(*(range(len(axis)) for axis in axes)):
             parts = []
@@ -135,6 +133,30 @@ class Configurations:
                 parts.append(part)
             joined = self._joined(parts)
             yield joined or self._slow({k: v for a, i in enumerate(point) for k, v in axes[a][i].items()})
+
+    def check_grid(self, axes: list[list[dict[str, Any]]]) -> bool:
+        """Whether every point of :meth:`build_grid`'s grid is valid, judged without building them: True
+        when each section's distinct settings (the choices of the axes that set its fields) pass its
+        checks, which is every point's validation where the configuration has no checks across sections;
+        False when a section fails, or the grid cannot be judged this way (then build the points)."""
+        by_section = [[self._split(settings) for settings in axis] for axis in axes]
+        if not self.fast or self._checks_across_sections or any(split is None for axis in by_section for split in axis):
+            return False
+        for name, axes_of in self._axes_setting(by_section).items():
+            for choice in itertools.product(*(range(len(axes[a])) for a in axes_of)):
+                merged: dict[str, Any] = {}
+                for a, i in zip(axes_of, choice):
+                    merged.update(by_section[a][i].get(name, {}))
+                try:
+                    self._section(name, merged)
+                except ValueError:
+                    return False
+        return True
+
+    def _axes_setting(self, by_section: list[list[dict[str, dict[str, Any]]]]) -> dict[str, list[int]]:
+        """For each section, the axes setting any of its fields: their choices name its part."""
+        return {name: [a for a, axis in enumerate(by_section) if any(name in split for split in axis)]
+                for name in self.sections}
 
     def _split(self, settings: dict[str, Any]) -> dict[str, dict[str, Any]] | None:
         """Dotted settings by section (``{"registration": {"epsilon": 0.1}}``); None if one is not in a section."""

@@ -9,18 +9,20 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from datetime import datetime, timedelta
 
 from sqlalchemy import delete, func, select, text, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from service.ablation import AblationSpec, PlannedRun
+from service.ablation import AblationSpec, Grid, PlannedRun, SpecError, parse_spec, prepare_grid
 from service.models import (
     Experiment,
     ExperimentRun,
+    ExperimentState,
     LeaderboardCell,
     LeaderboardRun,
     Metric,
@@ -37,8 +39,11 @@ from service.queue import id_ranges, runs_of
 @dataclass
 class Submission:
     experiment: Experiment
+    #: distinct runs the spec names; for one the scheduler stores (``stored`` False), its grid points times
+    #: sequences, before points with equal configurations are found to share runs
     runs: int
-    already_known: int
+    #: of those, stored before (None until the scheduler has stored them)
+    already_known: int | None
     #: the runs the caller must put on the queue, as ``[first id, last id, enqueue number]`` ranges of
     #: consecutive ids (``queue.id_ranges``): a spec's new runs are a few numbers however many they are
     enqueue_ranges: list[list[int]]
@@ -47,6 +52,8 @@ class Submission:
     missing_metrics: list[int]
     #: the spec was submitted before: ``experiment`` is that earlier, live experiment
     repeat: bool = False
+    #: False: the experiment was accepted and the scheduler stores its runs (``store_accepted``)
+    stored: bool = True
 
     @property
     def to_enqueue(self) -> list[tuple[int, int]]:
@@ -58,17 +65,20 @@ def _insert(session: Session, model):
     return postgresql.insert(model) if _is_postgresql(session) else sqlite.insert(model)
 
 
-def submit_experiment(session: Session, spec: AblationSpec, planned: Iterable[PlannedRun]) -> Submission:
+def submit_experiment(session: Session, spec: AblationSpec, planned: Iterable[PlannedRun],
+                      runs_digest: str | None = None) -> Submission:
     """Record the experiment and its runs, and commit; identical runs already stored are shared, not repeated.
 
     Runs that failed or were cancelled before are queued again: submitting is how a user retries.
+    ``runs_digest`` (``ablation.Grid.runs_digest``) is stored with a new experiment.
     """
-    submission = record_experiment(session, spec, planned)
+    submission = record_experiment(session, spec, planned, runs_digest)
     session.commit()
     return submission
 
 
-def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[PlannedRun]) -> Submission:
+def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[PlannedRun],
+                      runs_digest: str | None = None) -> Submission:
     """:func:`submit_experiment`'s work in the session's transaction, for the caller to commit.
 
     On PostgreSQL the planned runs are streamed into the database as they come (``ablation.planned_runs``),
@@ -78,35 +88,132 @@ def record_experiment(session: Session, spec: AblationSpec, planned: Iterable[Pl
     _hold_cancels_off(session)
     stored = spec.model_dump(mode="json")
     digest = spec_digest(stored)
-    earlier = session.scalar(select(Experiment).where(Experiment.spec_digest == digest, Experiment.cancelled.is_(False))
+    earlier = session.scalar(select(Experiment).where(Experiment.spec_digest == digest, Experiment.cancelled.is_(False),
+                                                      Experiment.state == ExperimentState.stored)
                              .order_by(Experiment.id).limit(1))
-    if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
-        cursor = session.connection().connection.driver_connection.cursor()
-        _copy_incoming(cursor, planned)
-        ids, (runs, known, ranges) = None, _merge_incoming_runs(cursor)
-        names_other_runs = earlier is not None and _incoming_differs_from(cursor, earlier.id)
-    else:
-        keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
-        unique = dict(keyed)
-        runs = len(unique)
-        ids, known, ranges = _store_by_executemany(session, unique)
-        names_other_runs = earlier is not None and set(session.scalars(
-            select(Run.key).join(ExperimentRun, ExperimentRun.run_id == Run.id)
-            .where(ExperimentRun.experiment_id == earlier.id))) != unique.keys()
-    if names_other_runs:
+    incoming = _merge_runs(session, planned)
+    if earlier is not None and incoming.differs_from(earlier.id):
         earlier = None  # the same text names other runs now (its data or a pipeline's version changed)
-    experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest)
+    experiment = earlier or Experiment(name=spec.name, spec=stored, spec_digest=digest, runs_digest=runs_digest)
     if earlier is None:
         session.add(experiment)
         session.flush()
-        if ids is None:
-            _join_incoming_members(cursor, experiment.id)
-        else:
-            session.execute(_insert(session, ExperimentRun), [
-                dict(zip(_MEMBER_COLUMNS, (experiment.id, p.variant, p.sequence.name, p.point, ids[key])))
-                for key, p in keyed])
+        incoming.add_members(experiment.id)
     missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
-    return Submission(experiment, runs, known, ranges, missing, repeat=earlier is not None)
+    return Submission(experiment, incoming.runs, incoming.known, incoming.ranges, missing, repeat=earlier is not None)
+
+
+def accept_experiment(session: Session, grid: Grid) -> Submission:
+    """A checked grid (``Grid.check``) as an experiment whose runs the scheduler stores (:func:`store_accepted`),
+    committed as ``storing``; or, if a live experiment has the same runs (``Grid.runs_digest``), that one,
+    its failed or cancelled runs queued again. Nothing per run is written or read here."""
+    _hold_cancels_off(session)
+    earlier = session.scalar(select(Experiment).where(Experiment.runs_digest == grid.runs_digest,
+                                                      Experiment.cancelled.is_(False),
+                                                      Experiment.state != ExperimentState.failed)
+                             .order_by(Experiment.id).limit(1))
+    if earlier is not None:
+        ranges = _requeue_failed_members(session, earlier.id)
+        runs = session.scalar(select(func.count(func.distinct(ExperimentRun.run_id)))
+                              .where(ExperimentRun.experiment_id == earlier.id))
+        missing = runs_missing_windows(session, earlier.id, spec_windows(earlier.spec))
+        session.commit()
+        stored = earlier.state == ExperimentState.stored
+        return Submission(earlier, runs if stored else grid.planned_runs, runs if stored else None, ranges, missing,
+                          repeat=True, stored=stored)
+    spec = grid.spec.model_dump(mode="json")
+    experiment = Experiment(name=grid.spec.name, spec=spec, spec_digest=spec_digest(spec), runs_digest=grid.runs_digest,
+                            state=ExperimentState.storing)
+    session.add(experiment)
+    session.commit()
+    return Submission(experiment, grid.planned_runs, None, [], [], stored=False)
+
+
+def store_accepted(session: Session, experiment_id: int, max_runs: int) -> Submission | None:
+    """The scheduler's half of :func:`accept_experiment`: expand the experiment's spec, store its runs and
+    members, make it ``stored`` and commit; what to queue is returned. None if it is not ``storing`` or
+    another scheduler is storing it (its row is locked). A spec that no longer expands (a sequence
+    removed since it was accepted) makes the experiment ``failed`` with the error, and stores nothing."""
+    _hold_cancels_off(session)  # before the row: a cancel takes this lock, then the row
+    experiment = session.scalar(select(Experiment).where(Experiment.id == experiment_id,
+                                                         Experiment.state == ExperimentState.storing)
+                                .with_for_update(skip_locked=True))
+    if experiment is None:
+        return None
+    if experiment.cancelled:  # before its runs were stored: it has none, and none are queued for it
+        experiment.state = ExperimentState.stored
+        session.commit()
+        return None
+    try:
+        grid = prepare_grid(parse_spec(experiment.spec), max_runs)
+        incoming = _merge_runs(session, grid.runs())
+        incoming.add_members(experiment.id)
+    except SpecError as e:
+        session.rollback()
+        session.execute(update(Experiment).where(Experiment.id == experiment_id,
+                                                 Experiment.state == ExperimentState.storing)
+                        .values(state=ExperimentState.failed, error=str(e)))
+        session.commit()
+        return None
+    experiment.state, experiment.runs_digest = ExperimentState.stored, grid.runs_digest
+    missing = runs_missing_windows(session, experiment.id, spec_windows(experiment.spec))
+    session.commit()
+    return Submission(experiment, incoming.runs, incoming.known, incoming.ranges, missing)
+
+
+def unstored_experiments(session: Session, older_than_s: float, now: datetime | None = None) -> list[int]:
+    """Experiments still ``storing`` a while after they were accepted and not being stored now (their rows
+    not locked): their store message was lost. Locked until the caller's transaction ends."""
+    cutoff = (now or utcnow()) - timedelta(seconds=older_than_s)
+    return list(session.scalars(select(Experiment.id).where(Experiment.state == ExperimentState.storing,
+                                                            Experiment.created_at < cutoff)
+                                .with_for_update(skip_locked=True)))
+
+
+@dataclass
+class _MergedRuns:
+    """Planned runs merged into ``runs``: how many distinct ones came and were known, the ranges to queue,
+    and, for the experiment that names them, its members and whether another's are the same."""
+
+    runs: int
+    known: int
+    ranges: list[list[int]]
+    add_members: Callable[[int], None]
+    differs_from: Callable[[int], bool]
+
+
+def _merge_runs(session: Session, planned: Iterable[PlannedRun]) -> _MergedRuns:
+    if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
+        cursor = session.connection().connection.driver_connection.cursor()
+        _copy_incoming(cursor, planned)
+        runs, known, ranges = _merge_incoming_runs(cursor)
+        return _MergedRuns(runs, known, ranges, partial(_join_incoming_members, cursor),
+                           partial(_incoming_differs_from, cursor))
+    keyed = [(p.key, p) for p in planned]  # a key hashes the whole configuration: compute it once
+    unique = dict(keyed)
+    ids, known, ranges = _store_by_executemany(session, unique)
+
+    def add_members(experiment_id: int) -> None:
+        session.execute(_insert(session, ExperimentRun), [
+            dict(zip(_MEMBER_COLUMNS, (experiment_id, p.variant, p.sequence.name, p.point, ids[key])))
+            for key, p in keyed])
+
+    def differs_from(experiment_id: int) -> bool:
+        return set(session.scalars(select(Run.key).join(ExperimentRun, ExperimentRun.run_id == Run.id)
+                                   .where(ExperimentRun.experiment_id == experiment_id))) != unique.keys()
+
+    return _MergedRuns(len(unique), known, ranges, add_members, differs_from)
+
+
+def _requeue_failed_members(session: Session, experiment_id: int) -> list[list[int]]:
+    """The experiment's failed or cancelled runs queued again, as ranges (PostgreSQL makes them itself)."""
+    requeue = ("UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
+               "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM experiment_runs m "
+               "WHERE m.experiment_id = :experiment AND runs.id = m.run_id AND runs.state IN ('failed', 'cancelled') "
+               "RETURNING runs.id, runs.enqueues")
+    if _is_postgresql(session):
+        return [list(r) for r in session.execute(text(_ranges_of(requeue)), {"experiment": experiment_id})]
+    return id_ranges([tuple(r) for r in session.execute(text(requeue), {"experiment": experiment_id})])
 
 
 def spec_digest(stored_spec: dict) -> str:
@@ -438,12 +545,13 @@ def finish_cancelled(session: Session, run_id: int, worker: str, scans_done: int
 
 def cancel_experiment(session: Session, experiment: Experiment) -> int:
     """Cancel the experiment's unfinished runs that no other live experiment still needs. A finished
-    experiment has nothing to cancel and stays as it is (not marked cancelled)."""
+    experiment has nothing to cancel and stays as it is (not marked cancelled); one whose runs are not stored
+    yet is marked, and the scheduler stores none (:func:`store_accepted`)."""
     _hold_submissions_off(session)
     mine = select(ExperimentRun.run_id).where(ExperimentRun.experiment_id == experiment.id)
     unfinished = session.scalar(select(func.count()).select_from(Run).where(
         Run.id.in_(mine), Run.state.in_([RunState.queued, RunState.running])))
-    if not unfinished:
+    if not unfinished and experiment.state != ExperimentState.storing:
         return 0
     experiment.cancelled = True
     session.flush()

@@ -43,6 +43,13 @@ class RunState(str, enum.Enum):
     cancelled = "cancelled"
 
 
+class ExperimentState(str, enum.Enum):
+    #: accepted, its runs being stored by the scheduler (a spec above ``LOBENCH_STORE_INLINE_RUNS`` runs)
+    storing = "storing"
+    stored = "stored"
+    #: the scheduler could not store its runs (``Experiment.error`` says why); it has none
+    failed = "failed"
+
 
 class Experiment(Base):
     __tablename__ = "experiments"
@@ -52,8 +59,13 @@ class Experiment(Base):
     spec: Mapped[dict] = mapped_column(JSON)
     #: sha256 of the stored spec (service.crud.spec_digest): submitting it again finds this experiment
     spec_digest: Mapped[str | None] = mapped_column(String(64), index=True)
+    #: ``ablation.Grid.runs_digest``: what its runs' keys are made of (None: stored before migration 0008)
+    runs_digest: Mapped[str | None] = mapped_column(String(64), index=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     cancelled: Mapped[bool] = mapped_column(default=False)
+    state: Mapped[ExperimentState] = mapped_column(Enum(ExperimentState, name="experiment_state"),
+                                                   default=ExperimentState.stored, server_default="stored")
+    error: Mapped[str | None] = mapped_column(Text)
 
 
 class Run(Base):

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 
-from service.core.task_names import METRICS_TASK, PUBLISH_TASK, QUEUE, RUN_TASK
+from service.core.task_names import METRICS_TASK, PUBLISH_TASK, QUEUE, RUN_TASK, STORE_TASK
 
 TASK_ID = re.compile(r"^run-(\d+)-(\d+)$")
 
@@ -18,15 +19,26 @@ def task_id(run_id: int, enqueues: int) -> str:
     return f"run-{run_id}-{enqueues}"
 
 
-def enqueue(runs: list[tuple[int, int]]) -> None:
-    """Send one task per (run id, enqueue number), over one broker connection."""
-    if not runs:
-        return
+#: messages buffered per Redis pipeline (kombu's ``Producer.batch``): one round trip for each thousand, not
+#: each message (docs/benchmarks.md: 2x faster publishing on a loaded machine)
+PUBLISH_BATCH = 1000
+
+
+def _send(task: str, messages: Iterable[tuple[list, str | None]]) -> None:
+    """Each (args, task id or None) as a ``task`` message, over one connection, in pipelined batches. If the
+    broker goes away midway, the messages not flushed yet are dropped and the error raised, as before any
+    batching: the task sending them is retried, and the reconciler resends queued runs the broker lacks."""
     from service.core.celery_app import celery_app
 
-    with celery_app.producer_or_acquire() as producer:
-        for run_id, enqueues in runs:
-            celery_app.send_task(RUN_TASK, args=[run_id], task_id=task_id(run_id, enqueues), producer=producer)
+    with celery_app.producer_or_acquire() as producer, producer.batch(PUBLISH_BATCH):
+        for args, message_id in messages:
+            celery_app.send_task(task, args=args, task_id=message_id, producer=producer)
+
+
+def enqueue(runs: list[tuple[int, int]]) -> None:
+    """Send one task per (run id, enqueue number)."""
+    if runs:
+        _send(RUN_TASK, (([run_id], task_id(run_id, enqueues)) for run_id, enqueues in runs))
 
 
 def id_ranges(runs: list[tuple[int, int]]) -> list[list[int]]:
@@ -58,15 +70,17 @@ def publish_later(ranges: list[list[int]]) -> None:
     celery_app.send_task(PUBLISH_TASK, args=[ranges])
 
 
+def store_later(experiment_ids: list[int]) -> None:
+    """A message to the scheduler (``lobench.store`` on the control queue) per accepted experiment: it
+    stores the runs and publishes them. If none takes it, the reconciler sends it again."""
+    if experiment_ids:
+        _send(STORE_TASK, (([experiment_id], None) for experiment_id in experiment_ids))
+
+
 def enqueue_metrics(run_ids: list[int]) -> None:
     """Send one metrics task per finished run that lacks a window a spec asks for."""
-    if not run_ids:
-        return
-    from service.core.celery_app import celery_app
-
-    with celery_app.producer_or_acquire() as producer:
-        for run_id in run_ids:
-            celery_app.send_task(METRICS_TASK, args=[run_id], producer=producer)
+    if run_ids:
+        _send(METRICS_TASK, (([run_id], None) for run_id in run_ids))
 
 
 def broker_run_ids() -> set[int]:

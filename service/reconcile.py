@@ -4,7 +4,9 @@
   after ``max_attempts``;
 - a queued run the broker no longer holds (Redis restarted, a message was dropped)
   is sent again;
-- a cancelled run that a live experiment includes is queued again.
+- a cancelled run that a live experiment includes is queued again;
+- an experiment still ``storing`` a while after it was accepted, and not being stored, is sent to the
+  scheduler again (its store message was lost).
 
 Duplicate messages are harmless: only one claim of a queued run succeeds.
 """
@@ -37,6 +39,9 @@ def reconcile(sessions, settings: Settings) -> dict[str, int]:
         just_requeued = {rid for rid, _ in lost + repaired}
         forgotten = [rid for rid in queued if rid not in in_broker and rid not in just_requeued]
         resent = crud.bump_enqueues(session, forgotten)
+        unstored = crud.unstored_experiments(session, settings.enqueue_grace_s)
+        session.commit()
     queue.enqueue(lost + repaired + resent)
+    queue.store_later(unstored)
     return {"requeued_lost": len(lost), "failed_lost": failed, "resent_forgotten": len(resent),
-            "requeued_cancelled": len(repaired)}
+            "requeued_cancelled": len(repaired), "resent_unstored": len(unstored)}

@@ -14,10 +14,16 @@ class ErrorBody(BaseModel):
 
 class SubmissionOut(BaseModel):
     id: int
+    #: distinct runs the spec names; while the scheduler stores them (``stored`` false), grid points times
+    #: sequences (points with equal configurations share runs)
     runs: int
-    already_known: int
+    #: of those, stored before; null until the scheduler has stored them
+    already_known: int | None
     #: the same spec was submitted before: ``id`` is that experiment (its failed runs queued again)
     repeat: bool = False
+    #: false: the spec was checked and accepted, and the scheduler stores its runs (the experiment's
+    #: ``state`` is ``storing`` until then); specs above LOBENCH_STORE_INLINE_RUNS runs
+    stored: bool = True
 
 
 class Progress(BaseModel):
@@ -34,6 +40,9 @@ class ExperimentOut(BaseModel):
     name: str
     created_at: datetime
     cancelled: bool
+    #: storing (accepted; the scheduler is storing its runs), stored, or failed (``error`` says why; no runs)
+    state: str = "stored"
+    error: str | None = None
     progress: Progress
 
 

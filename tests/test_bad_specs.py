@@ -103,7 +103,8 @@ def count(db, model) -> int:
         return session.scalar(select(func.count()).select_from(model))
 
 
-def test_every_bad_body_is_a_4xx_naming_its_field_and_writes_nothing(api):
+def wrongly_answered(api) -> list[str]:
+    """The CASES not refused as they should be."""
     wrong = []
     for name, raw, status, field, words in CASES:
         assert len(raw) <= MAX_REQUEST_BYTES, name  # refused for what it holds, not for its size
@@ -111,8 +112,28 @@ def test_every_bad_body_is_a_4xx_naming_its_field_and_writes_nothing(api):
         body = response.json() if response.headers.get("content-type") == "application/json" else {}
         if (response.status_code, body.get("field")) != (status, field) or words not in body.get("message", ""):
             wrong.append(f"{name}: {response.status_code} {response.text[:200]}")
+    return wrong
+
+
+def test_every_bad_body_is_a_4xx_naming_its_field_and_writes_nothing(api):
+    wrong = wrongly_answered(api)
     assert not wrong, "\n".join(wrong)
     assert count(api["db"], Experiment) == 0 and count(api["db"], Run) == 0
+
+
+def test_a_spec_the_scheduler_would_store_is_refused_alike_before_it_is_accepted(postgres_url, redis_url):
+    """Above LOBENCH_STORE_INLINE_RUNS the answer comes once the grid is checked (``Grid.check``), before any
+    run is stored: every bad body gets the same answer, and no experiment is accepted."""
+    with api_app(postgres_url, max_runs=str(MAX_RUNS), max_request_bytes=str(MAX_REQUEST_BYTES),
+                 store_inline_runs="0") as (app, token), TestClient(app, raise_server_exceptions=False) as client:
+        api = {"client": client, "auth": {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}}
+        wrong = wrongly_answered(api)
+        assert not wrong, "\n".join(wrong)
+        assert count(postgres_url, Experiment) == 0
+        accepted = client.post("/api/v1/experiments", content=spec_json(grid={"registration.epsilon": [0.0, 0.5]}),
+                               headers=api["auth"])
+        assert accepted.status_code == 202, accepted.text
+        assert accepted.json()["stored"] is False and count(postgres_url, Run) == 0
 
 
 def test_a_valid_spec_still_goes_through(api):

@@ -150,3 +150,32 @@ def test_a_grid_of_a_configuration_without_sections_is_built_point_by_point():
     built = list(builder.build_grid([[{"voxel_size": 0.5}, {"voxel_size": 1.0}], [{"deskew": True}]]))
     assert [c.params_json for c in built] == [KissIcpConfig(voxel_size=v, deskew=True).model_dump_json()
                                               for v in (0.5, 1.0)]
+
+
+def test_checking_a_grid_by_its_sections_agrees_with_building_every_point():
+    """``check_grid`` says True exactly when every point builds (random grids, as above); False for an
+    invalid one, and for grids it cannot judge by sections (then the caller builds the points)."""
+    rng = random.Random(13)
+    fields = sorted(CHOICES)
+    answers = set()
+    for _ in range(60):
+        axes = [[{f: rng.choice(CHOICES[f]) for f in rng.sample(fields, rng.randint(1, 3))}
+                 for _ in range(rng.randint(1, 3))] for _ in range(rng.randint(0, 4))]
+        every_point_builds = all(isinstance(o, str) for o in grid_outcomes(Configurations("lo_core", {}), axes))
+        assert Configurations("lo_core", {}).check_grid(axes) == every_point_builds, axes
+        answers.add(every_point_builds)
+    assert answers == {True, False}
+    # a failing section among valid ones: the same answer however many points share it
+    axes = [[{"registration.plane_fit": "algebraic"}, {"registration.plane_fit": "eigen"}],
+            [{"registration.fit_at": "source_point"}, {"registration.fit_at": "target_feature"}]]
+    assert not Configurations("lo_core", {}).check_grid(axes)
+    assert not Configurations("kiss_icp", {}).check_grid([[{"voxel_size": 0.5}]])  # no sections: cannot judge
+
+
+def test_checking_a_grid_validates_each_section_once_per_choice_and_builds_no_point():
+    builder = Configurations("lo_core", {})
+    axes = [[{"registration.epsilon": e} for e in (0.0, 0.1, 0.2)],
+            [{"registration.max_iterations": m} for m in (5, 10)],
+            [{"features.max_planar": m} for m in (10, 20, 30, 40)]]
+    assert builder.check_grid(axes)
+    assert len(builder._sections) == 3 * 2 + 4 + 3  # registration's pairs, features', the other sections once

@@ -3,14 +3,17 @@ N attempts), and queued runs the broker forgot are sent again."""
 
 from __future__ import annotations
 
+import json
 from datetime import timedelta
 
 import pytest
+import redis
 
 from service import crud, queue
 from service.ablation import expand, parse_spec
 from service.core.config import Settings
 from service.core.db import session_factory, upgrade
+from service.core.task_names import QUEUE
 from service.models import Run, RunState, utcnow
 from service.reconcile import reconcile
 
@@ -112,3 +115,12 @@ def test_a_submission_sends_the_scheduler_one_message_and_it_publishes_every_run
     with process(["worker", "--queues", "lobench.control", "--concurrency", "1"], env, tmp_path / "scheduler.log"):
         wait_for(lambda: queue.broker_run_ids() == set(ids), 60, "the scheduler to publish the runs")
     assert client.llen(QUEUE) == len(ids)  # each once
+
+
+def test_runs_published_in_pipelined_batches_all_reach_the_broker(redis_url):
+    """More messages than one batch holds (``queue.PUBLISH_BATCH``): every one arrives, once, with its task id."""
+    runs = [(run_id, 1 + run_id % 3) for run_id in range(1, 2 * queue.PUBLISH_BATCH + 502)]
+    queue.enqueue(runs)
+    assert queue.broker_run_ids() == {run_id for run_id, _ in runs}
+    raw = redis.Redis.from_url(redis_url).lrange(QUEUE, 0, -1)
+    assert sorted(json.loads(m)["headers"]["id"] for m in raw) == sorted(queue.task_id(*r) for r in runs)

@@ -9,9 +9,9 @@ from lo_core.warmup import warm_up_once
 from service.core.celery_app import celery_app
 from service.core.config import get_settings
 from service.core.db import session_factory
-from service.jobs import add_missing_metrics, execute_run
+from service.jobs import add_missing_metrics, execute_run, store_experiment
 from service.queue import enqueue, runs_of
-from service.core.task_names import METRICS_TASK, PUBLISH_TASK, RECONCILE_TASK, RUN_TASK
+from service.core.task_names import METRICS_TASK, PUBLISH_TASK, RECONCILE_TASK, RUN_TASK, STORE_TASK
 from service.reconcile import reconcile
 
 #: only trouble reaching the database or broker is worth retrying; a run's own failure is stored
@@ -41,3 +41,9 @@ def publish_task(ranges: list[list[int]]) -> int:
     runs = runs_of(ranges)
     enqueue(runs)
     return len(runs)
+
+
+@celery_app.task(name=STORE_TASK, autoretry_for=TRANSIENT, retry_backoff=True, max_retries=10)
+def store_task(experiment_id: int) -> str:
+    """An accepted experiment's runs stored and published (``service.queue.store_later``)."""
+    return store_experiment(experiment_id)

@@ -5,13 +5,13 @@ from __future__ import annotations
 from celery import Celery
 
 from service.core.config import get_settings
-from service.core.task_names import CONTROL_QUEUE, METRICS_TASK, PUBLISH_TASK, QUEUE, RECONCILE_TASK
+from service.core.task_names import CONTROL_QUEUE, CONTROL_TASKS, QUEUE, RECONCILE_TASK
 
 settings = get_settings()
 celery_app = Celery("lobench", broker=settings.broker_url, include=["worker.tasks"])
 celery_app.conf.update(
     task_default_queue=QUEUE,
-    task_routes={task: {"queue": CONTROL_QUEUE} for task in (RECONCILE_TASK, METRICS_TASK, PUBLISH_TASK)},
+    task_routes={task: {"queue": CONTROL_QUEUE} for task in CONTROL_TASKS},
     # a task is acknowledged when it finishes, and given back if its worker dies: runs survive crashes
     task_acks_late=True,
     task_reject_on_worker_lost=True,

@@ -21,6 +21,9 @@ class Settings(BaseSettings):
     broker_url: str = "redis://127.0.0.1:6379/0"
     #: a spec expanding to more runs than this is refused
     max_runs: int = Field(100_000, ge=1)
+    #: a spec of up to this many runs is stored before the API answers; a larger one is answered once every
+    #: grid point is checked, and the scheduler stores its runs (its experiment ``storing`` meanwhile)
+    store_inline_runs: int = Field(2_000, ge=0)
     #: seconds between a running job's heartbeats
     heartbeat_s: float = Field(5.0, gt=0)
     #: a running run whose heartbeat is older than this is presumed lost

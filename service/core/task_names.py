@@ -12,3 +12,7 @@ METRICS_TASK = "lobench.metrics"
 RECONCILE_TASK = "lobench.reconcile"
 #: puts a submission's runs on the runs' queue, in the scheduler's process rather than the API's
 PUBLISH_TASK = "lobench.publish"
+#: stores an accepted experiment's runs and publishes them (a spec above ``LOBENCH_STORE_INLINE_RUNS`` runs)
+STORE_TASK = "lobench.store"
+#: the tasks the scheduler's control queue carries; runs go to QUEUE
+CONTROL_TASKS = (RECONCILE_TASK, METRICS_TASK, PUBLISH_TASK, STORE_TASK)

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request
+from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
 
 from service import crud, queue
-from service.ablation import AblationSpec, SpecError, parse_spec, planned_runs
+from service.ablation import AblationSpec, SpecError, parse_spec, prepare_grid
 from service.analysis import ablation
 from service.api.deps import (
     PageLimit,
@@ -52,28 +52,41 @@ def _experiment_or_404(session, experiment_id: RowId) -> Experiment:
 
 def _summary(session, experiment: Experiment) -> dict:
     return {"id": experiment.id, "name": experiment.name, "created_at": experiment.created_at,
-            "cancelled": experiment.cancelled, "progress": crud.progress_counts(session, experiment.id)}
+            "cancelled": experiment.cancelled, "state": experiment.state.value, "error": experiment.error,
+            "progress": crud.progress_counts(session, experiment.id)}
 
 
 @router.post("", response_model=SubmissionOut, status_code=201, openapi_extra=SPEC_BODY,
-             responses={413: {"model": ErrorBody, "description": "body above LOBENCH_MAX_REQUEST_BYTES"}})
-def submit(request: Request, session: SessionDep, settings: SettingsDep, _token: WriteToken,
+             responses={202: {"model": SubmissionOut, "description": "checked and accepted: the scheduler stores "
+                              "its runs (above LOBENCH_STORE_INLINE_RUNS runs)"},
+                        413: {"model": ErrorBody, "description": "body above LOBENCH_MAX_REQUEST_BYTES"}})
+def submit(request: Request, response: Response, session: SessionDep, settings: SettingsDep, _token: WriteToken,
            background: BackgroundTasks, body: bytes = Depends(_raw_body)):
     """Validate, expand and deduplicate the spec (JSON, or YAML with a YAML content type); its new runs
-    are put on the queue by the scheduler (one message to it after the answer is sent)."""
+    are put on the queue by the scheduler (one message to it after the answer is sent). A spec above
+    ``LOBENCH_STORE_INLINE_RUNS`` runs is answered (202) once every grid point is checked, and the
+    scheduler stores its runs too."""
     media_type = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
     try:
         data = load_yaml(body) if media_type in YAML_MEDIA_TYPES else load_json(body)
     except SpecTextError as e:
         raise SpecError("body", str(e)) from None
     parsed = parse_spec(data)
-    # the runs are stored as the grid is expanded (a grid point's error rolls the submission back)
-    submission = crud.submit_experiment(session, parsed, planned_runs(parsed, settings.max_runs))
+    grid = prepare_grid(parsed, settings.max_runs)
+    if grid.planned_runs <= settings.store_inline_runs:
+        # the runs are stored as the grid is expanded (a grid point's error rolls the submission back)
+        submission = crud.submit_experiment(session, parsed, grid.runs(), grid.runs_digest)
+    else:
+        grid.check()  # every error expanding would meet, now: the scheduler's store cannot refuse the spec
+        submission = crud.accept_experiment(session, grid)
+        response.status_code = 202
+        if not submission.repeat:
+            background.add_task(queue.store_later, [submission.experiment.id])
     # one message however many runs: the scheduler publishes them; the reconciler resends anything missed
     background.add_task(queue.publish_later, submission.enqueue_ranges)
     background.add_task(queue.enqueue_metrics, submission.missing_metrics)
     return SubmissionOut(id=submission.experiment.id, runs=submission.runs, already_known=submission.already_known,
-                         repeat=submission.repeat)
+                         repeat=submission.repeat, stored=submission.stored)
 
 
 @router.get("", response_model=ExperimentPage, dependencies=[ReadAccess])
