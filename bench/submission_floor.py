@@ -20,7 +20,6 @@ import argparse
 import hashlib
 import sys
 import time
-import uuid
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -62,7 +61,6 @@ def one_submission(cur, rep: int) -> dict[str, float]:
         for a, name in enumerate(names):
             for i in range(10):
                 copy.write_row((a, i, f"{name}={i * 0.1 + rep:.1f}"))
-    first_part = {}
     with cur.copy("COPY config_parts (section, body, digest) FROM STDIN") as copy:
         for section, count in (("registration", 1000), ("features", 100), ("preprocess", 1), ("dewarp", 1),
                                ("initialization", 1)):
