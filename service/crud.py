@@ -11,8 +11,8 @@ import hashlib
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from functools import partial
 from datetime import datetime, timedelta
+from functools import partial
 
 from sqlalchemy import delete, func, select, text, update
 from sqlalchemy.dialects import postgresql, sqlite
@@ -207,10 +207,8 @@ def _merge_runs(session: Session, planned: Iterable[PlannedRun]) -> _MergedRuns:
 
 def _requeue_failed_members(session: Session, experiment_id: int) -> list[list[int]]:
     """The experiment's failed or cancelled runs queued again, as ranges (PostgreSQL makes them itself)."""
-    requeue = ("UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
-               "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM experiment_runs m "
-               "WHERE m.experiment_id = :experiment AND runs.id = m.run_id AND runs.state IN ('failed', 'cancelled') "
-               "RETURNING runs.id, runs.enqueues")
+    requeue = (f"UPDATE runs SET {_QUEUED_AGAIN} FROM experiment_runs m WHERE m.experiment_id = :experiment "
+               "AND runs.id = m.run_id AND runs.state IN ('failed', 'cancelled') RETURNING runs.id, runs.enqueues")
     if _is_postgresql(session):
         return [list(r) for r in session.execute(text(_ranges_of(requeue)), {"experiment": experiment_id})]
     return id_ranges([tuple(r) for r in session.execute(text(requeue), {"experiment": experiment_id})])
@@ -284,10 +282,14 @@ def _merge_incoming_runs(cursor) -> tuple[int, int, list[list[int]]]:
     # known: whatever this submission did not create, also when a concurrent one created it meanwhile
     known = runs - sum(last - first + 1 for first, last, _ in created)
     cursor.execute(_ranges_of(
-        "UPDATE runs SET state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, "
-        "traceback = NULL, scans_done = 0, heartbeat_at = NULL FROM (SELECT DISTINCT key FROM incoming) incoming "
+        f"UPDATE runs SET {_QUEUED_AGAIN} FROM (SELECT DISTINCT key FROM incoming) incoming "
         "WHERE runs.key = incoming.key AND runs.state IN ('failed', 'cancelled') RETURNING runs.id, runs.enqueues"))
     return runs, known, created + [list(r) for r in cursor.fetchall()]
+
+
+#: a failed or cancelled run queued again by a submission, as SQL (the SQLite store's UPDATE sets the same)
+_QUEUED_AGAIN = ("state = 'queued', attempts = 0, enqueues = runs.enqueues + 1, error = NULL, traceback = NULL, "
+                 "scans_done = 0, heartbeat_at = NULL")
 
 
 def _ranges_of(returning_id_and_enqueues: str) -> str:

@@ -150,3 +150,31 @@ def test_the_dashboard_shows_an_experiment_storing_its_runs(postgres_url, redis_
         for page in (f"/experiments/{answer.json()['id']}", "/"):
             response = client.get(page)
             assert response.status_code == 200 and "storing its runs" in response.text, page
+
+
+@pytest.mark.parametrize("database", ["sqlite", "postgresql"])
+def test_an_accepted_spec_submitted_again_is_its_experiment_with_its_failed_runs_queued_again(database, request,
+                                                                                             redis_url):
+    url = request.getfixturevalue("sqlite_url" if database == "sqlite" else "postgres_url")
+    upgrade(url)
+    sessions = session_factory(url)
+    with sessions() as s:
+        first = crud.accept_experiment(s, prepare_grid(parse_spec(SPEC), 100))
+    with sessions() as s:  # submitted again before the scheduler stored it: the same experiment, still storing
+        early = crud.accept_experiment(s, prepare_grid(parse_spec(SPEC), 100))
+    assert (early.experiment.id, early.repeat, early.stored, early.already_known) == (first.experiment.id, True,
+                                                                                      False, None)
+    with sessions() as s:
+        stored = crud.store_accepted(s, first.experiment.id, 100)
+    assert (stored.runs, stored.already_known, len(stored.to_enqueue)) == (4, 0, 4)
+    failed = stored.to_enqueue[1][0]
+    with sessions() as s:
+        s.execute(text("UPDATE runs SET state = 'failed', error = 'boom' WHERE id = :id"), {"id": failed})
+        s.commit()
+    with sessions() as s:
+        again = crud.accept_experiment(s, prepare_grid(parse_spec(SPEC), 100))
+    assert (again.experiment.id, again.repeat, again.stored, again.runs, again.already_known) == (
+        first.experiment.id, True, True, 4, 4)
+    assert again.to_enqueue == [(failed, 2)]
+    with sessions() as s:
+        assert (s.get(Run, failed).state.value, s.get(Run, failed).error) == ("queued", None)
