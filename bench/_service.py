@@ -82,13 +82,14 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def api_server(env: dict[str, str], log_path: Path, timeout_s: float = 90.0) -> Iterator[str]:
-    """``lobench serve`` (migrates first) in a subprocess; yields its base URL once /health answers ok."""
+def api_server(env: dict[str, str], log_path: Path, timeout_s: float = 90.0, *serve_args: str) -> Iterator[str]:
+    """``lobench serve`` (migrates first; ``serve_args`` added, e.g. ``--workers 2``) in a subprocess; yields
+    its base URL once /health answers ok."""
     import httpx
 
     port = free_port()
     with open(log_path, "wb") as log_file:
-        server = subprocess.Popen(["lobench", "serve", "--port", str(port)], env=env, cwd=REPO,
+        server = subprocess.Popen(["lobench", "serve", "--port", str(port), *serve_args], env=env, cwd=REPO,
                                   stdout=log_file, stderr=subprocess.STDOUT)
         url = f"http://127.0.0.1:{port}"
         try:

@@ -20,6 +20,7 @@ COPY) and side by side on SQLite (the embedded default, runs stored by executema
 
     python bench/service_submit.py                  # 10,000 runs, ~1-2 min on 2 cores
     python bench/service_submit.py --runs 100000 --repeats 1
+    python bench/service_submit.py --api-workers 2   # lobench serve --workers 2 on the one database
 
 Exits 1 if the median answer misses the claim for its size, or a check fails.
 """
@@ -169,6 +170,8 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=int, default=10_000, choices=[10 ** k for k in range(2, len(AXES) + 1)],
                         help="runs of the measured spec (a power of ten: one axis of ten values per zero)")
     parser.add_argument("--repeats", type=int, default=3, help="submissions of that size (each of new runs)")
+    parser.add_argument("--api-workers", type=int, default=1, help="processes lobench serve answers with "
+                        "(uvicorn workers, LOBENCH_API_WORKERS), one database")
     args = parser.parse_args(argv)
     axes = len(str(args.runs)) - 1
     claim_s = CLAIMS_S.get(args.runs)
@@ -183,8 +186,8 @@ def main(argv=None) -> int:
         env = svc.service_env(database_url, broker_url)
         svc.log(f"database {database_url.rsplit('/', 1)[1]}, broker {broker_url}, load {svc.load_average()}")
         rows, answers, drains, stores = [], [], [], []
-        with svc.api_server(env, Path(tmp) / "serve.log") as url, svc.scheduler(env, Path(tmp) / "scheduler.log"), \
-                httpx.Client(timeout=300) as client:
+        serve = svc.api_server(env, Path(tmp) / "serve.log", 90.0, "--workers", str(args.api_workers))
+        with serve as url, svc.scheduler(env, Path(tmp) / "scheduler.log"), httpx.Client(timeout=300) as client:
             token = svc.token_for(database_url)
             queued = 0
 
@@ -218,7 +221,8 @@ def main(argv=None) -> int:
         svc.dispose_engine(database_url)
 
     median = statistics.median(answers)
-    print(f"\nsubmission over HTTP, lobench serve on PostgreSQL + Redis ({os.cpu_count()} cores, load {svc.load_average()})\n")
+    print(f"\nsubmission over HTTP, lobench serve ({args.api_workers} process{'es' if args.api_workers > 1 else ''}) on "
+          f"PostgreSQL + Redis ({os.cpu_count()} cores, load {svc.load_average()})\n")
     print(svc.table(["submission", "runs", "already known", "answer ms", "us per run", "stored after s",
                      "published after s"], rows))
     print(f"\n{args.runs:,} runs: median answer {median * 1000:.0f} ms (each: "
