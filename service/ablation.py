@@ -236,24 +236,32 @@ class Grid:
     def check(self) -> None:
         """Raise the SpecError expanding every run would raise (the first failing grid point's), without
         building every point where the grid allows: each section's distinct settings are validated once
-        (``Configurations.check_grid``). Grids it cannot judge that way, and failing ones (so that the
-        error names the first failing point, as expanding does), are expanded point by point."""
-        if not self._checked_by_sections():
+        (:attr:`section_parts`). Grids it cannot judge that way, and failing ones (so that the error names
+        the first failing point, as expanding does), are expanded point by point."""
+        if self.section_parts is None:
             for _ in self.runs():
                 pass
 
-    def _checked_by_sections(self) -> bool:
+    @cached_property
+    def section_parts(self) -> list[tuple[str, list[int], dict[tuple, str]]] | None:
+        """Every point's configuration as parts (``Configurations.grid_parts``: each section's JSON per choice
+        of the axes setting it), validated; None where the grid cannot be judged by sections (a ``pipeline``
+        axis, labels that may collide or are too long, checks across sections) or a section fails."""
         spec = self.spec
         if self._ambiguous or any("pipeline" in setting for _, variants in self.axes for setting in variants.values()):
-            return False
+            return None
         longest = len(",".join(max((f"{axis}={label}" for label in variants), key=len) for axis, variants in self.axes))
         if longest > MAX_VARIANT_CHARS:
-            return False
+            return None
         own = [[_own_settings(spec, setting, spec.pipeline) for setting in variants.values()] for _, variants in self.axes]
         try:
-            return _configurations(spec, spec.pipeline).check_grid(own)
+            return _configurations(spec, spec.pipeline).grid_parts(own)
         except SpecError:
-            return False  # the base itself: expanding names it as it would
+            return None  # the base itself: expanding names it as it would
+
+    @property
+    def pipeline_version(self) -> str:
+        return _version_of(self.spec.pipeline)
 
     @cached_property
     def runs_digest(self) -> str:
@@ -302,8 +310,12 @@ def _runs_of_points(spec: AblationSpec, definitions, identities: list[SequenceId
                                 "labels with ',' or '=' can read as other axes")
             seen[variant] = point
         for seq in identities:
-            scans = seq.scan_count if spec.scans is None else min(spec.scans, seq.scan_count)
-            yield PlannedRun(variant, point, seq, definition, scans)
+            yield PlannedRun(variant, point, seq, definition, scans_on(spec, seq))
+
+
+def scans_on(spec: AblationSpec, sequence: SequenceIdentity) -> int:
+    """The scans a run of ``spec`` on ``sequence`` computes: its limit, or the whole sequence if shorter."""
+    return sequence.scan_count if spec.scans is None else min(spec.scans, sequence.scan_count)
 
 
 def variant_label(point: dict[str, str]) -> str:

@@ -139,19 +139,33 @@ class Configurations:
         when each section's distinct settings (the choices of the axes that set its fields) pass its
         checks, which is every point's validation where the configuration has no checks across sections;
         False when a section fails, or the grid cannot be judged this way (then build the points)."""
+        return self.grid_parts(axes) is not None
+
+    def grid_parts(self, axes: list[list[dict[str, Any]]]) -> list[tuple[str, list[int], dict[tuple, str]]] | None:
+        """The grid's configurations as parts, without building a point: for each section, in order, the
+        axes setting its fields and its JSON for each choice of theirs (variant indices, in axis order); a
+        point's canonical JSON is ``{"section": part, ...}`` of its choices, as :meth:`build_grid` joins
+        it. None when a section's settings fail, or the grid cannot be split this way (:meth:`check_grid`)."""
         by_section = [[self._split(settings) for settings in axis] for axis in axes]
         if not self.fast or self._checks_across_sections or any(split is None for axis in by_section for split in axis):
-            return False
+            return None
+        parts, first = [], []
         for name, axes_of in self._axes_setting(by_section).items():
+            jsons: dict[tuple, str] = {}
             for choice in itertools.product(*(range(len(axes[a])) for a in axes_of)):
                 merged: dict[str, Any] = {}
                 for a, i in zip(axes_of, choice):
                     merged.update(by_section[a][i].get(name, {}))
                 try:
-                    self._section(name, merged)
+                    part = self._section(name, merged)
                 except ValueError:
-                    return False
-        return True
+                    return None
+                jsons[choice] = part[1]
+                if len(jsons) == 1:
+                    first.append(part)
+            parts.append((name, axes_of, jsons))
+        # the joined JSON must be pydantic's: checked on one point, as build_grid checks its first
+        return parts if self._joined(first) is not None else None
 
     def _axes_setting(self, by_section: list[list[dict[str, dict[str, Any]]]]) -> dict[str, list[int]]:
         """For each section, the axes setting any of its fields: their choices name its part."""

@@ -18,7 +18,8 @@ from sqlalchemy import delete, func, select, text, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from service.ablation import AblationSpec, Grid, PlannedRun, SpecError, parse_spec, prepare_grid
+from service.ablation import (ALGORITHM_VERSION, AblationSpec, Grid, PlannedRun, SpecError, parse_spec, prepare_grid,
+                              scans_on)
 from service.models import (
     Experiment,
     ExperimentRun,
@@ -146,7 +147,7 @@ def store_accepted(session: Session, experiment_id: int, max_runs: int) -> Submi
         return None
     try:
         grid = prepare_grid(parse_spec(experiment.spec), max_runs)
-        incoming = _merge_runs(session, grid.runs())
+        incoming = _merge_runs(session, grid)
         incoming.add_members(experiment.id)
     except SpecError as e:
         session.rollback()
@@ -182,10 +183,17 @@ class _MergedRuns:
     differs_from: Callable[[int], bool]
 
 
-def _merge_runs(session: Session, planned: Iterable[PlannedRun]) -> _MergedRuns:
+def _merge_runs(session: Session, planned: Iterable[PlannedRun] | Grid) -> _MergedRuns:
+    """The planned runs, or a grid's, merged into ``runs``. On PostgreSQL a grid judged by its sections is
+    expanded by the database itself (:func:`_generate_incoming`); any other is streamed into it by COPY."""
+    if isinstance(planned, Grid) and not (_is_postgresql(session) and planned.section_parts is not None):
+        planned = planned.runs()
     if _is_postgresql(session):  # the run ids stay in the database: the members are joined to them there
         cursor = session.connection().connection.driver_connection.cursor()
-        _copy_incoming(cursor, planned)
+        if isinstance(planned, Grid):
+            _generate_incoming(cursor, planned)
+        else:
+            _copy_incoming(cursor, planned)
         runs, known, ranges = _merge_incoming_runs(cursor)
         return _MergedRuns(runs, known, ranges, partial(_join_incoming_members, cursor),
                            partial(_incoming_differs_from, cursor))
@@ -239,6 +247,57 @@ def _run_rows(unique: dict[str, PlannedRun]):
 #: a planned run as COPY sends it: its key, its grid point and its run
 _INCOMING_COLUMNS = ("key", "variant", "point", "sequence", "pipeline", "params", "config_key", "dataset",
                      "sequence_digest", "scans", "sequence_scans")
+_INCOMING_TABLE = ("CREATE TEMP TABLE incoming (key varchar(64), variant varchar(500), point json, "
+                   "sequence varchar(200), pipeline varchar(32), params json, config_key varchar(64), "
+                   "dataset varchar(100), sequence_digest varchar(64), scans int, sequence_scans int) ON COMMIT DROP")
+
+
+def _generate_incoming(cursor, grid: Grid) -> None:
+    """PostgreSQL: ``incoming`` as :func:`_copy_incoming` fills it, made by the database from the grid's parts
+    (``Grid.section_parts``): Python sends the axes' labels, each section's distinct JSON parts and the
+    sequences, and one statement makes every grid point (a join of the axes), its configuration (its
+    sections' parts joined), its label, its keys (``sha256()``, as ``ablation.run_key`` and
+    ``ConfiguredPipeline.config_key`` hash) and its runs. Nothing per run is done in Python."""
+    spec, parts = grid.spec, grid.section_parts
+    cursor.execute(_INCOMING_TABLE)
+    cursor.execute("CREATE TEMP TABLE grid_labels (axis int, choice int, label text) ON COMMIT DROP")
+    cursor.execute("CREATE TEMP TABLE grid_parts (section int, choice text, part text) ON COMMIT DROP")
+    cursor.execute("CREATE TEMP TABLE grid_sequences (name text, dataset text, digest text, scans int, "
+                   "sequence_scans int) ON COMMIT DROP")
+    with cursor.copy("COPY grid_labels FROM STDIN") as copy:
+        for a, (_, variants) in enumerate(grid.axes):
+            for i, label in enumerate(variants):
+                copy.write_row((a, i, label))
+    with cursor.copy("COPY grid_parts FROM STDIN") as copy:
+        for section, (_, _, jsons) in enumerate(parts):
+            for choice, part in jsons.items():
+                copy.write_row((section, ",".join(map(str, choice)), part))
+    with cursor.copy("COPY grid_sequences FROM STDIN") as copy:
+        for seq in grid.identities:
+            copy.write_row((seq.name, seq.dataset, seq.digest, scans_on(spec, seq), seq.scan_count))
+    axes = [axis for axis, _ in grid.axes]
+    joins = [f"JOIN grid_labels a{a} ON a{a}.axis = {a}" for a in range(len(axes))]
+    for section, (_, axes_of, _) in enumerate(parts):
+        choice = "concat_ws(',', " + ", ".join(f"a{a}.choice" for a in axes_of) + ")" if axes_of else "''"
+        joins.append(f"JOIN grid_parts p{section} ON p{section}.section = {section} AND p{section}.choice = {choice}")
+    params = " || ".join(f"%s || p{section}.part" for section in range(len(parts))) + " || '}'"
+    params_args = [("{" if section == 0 else ",") + f'"{name}":' for section, (name, _, _) in enumerate(parts)]
+    if axes:
+        variant = "concat_ws(',', " + ", ".join(f"%s || a{a}.label" for a in range(len(axes))) + ")"
+        point = "json_build_object(" + ", ".join(f"%s::text, a{a}.label" for a in range(len(axes))) + ")::text"
+        label_args, point_args = [f"{axis}=" for axis in axes], axes
+    else:
+        variant, point, label_args, point_args = "'base'", "'{}'", [], []
+    cursor.execute(
+        f"WITH points AS (SELECT {variant} AS variant, {point} AS point, {params} AS params "
+        f"FROM (SELECT 1) one {' '.join(joins)}) "
+        f"INSERT INTO incoming ({', '.join(_INCOMING_COLUMNS)}) "
+        "SELECT encode(sha256(convert_to(concat(%s::text, params, '|', q.name, '|', q.digest, '|', q.scans, '|', "
+        "%s::text), 'UTF8')), 'hex'), variant, point::json, q.name, %s, params::json, "
+        "encode(sha256(convert_to(%s || params, 'UTF8')), 'hex'), q.dataset, q.digest, q.scans, q.sequence_scans "
+        "FROM points CROSS JOIN grid_sequences q",
+        (*label_args, *point_args, *params_args, f"{spec.pipeline}|{grid.pipeline_version}|", ALGORITHM_VERSION,
+         spec.pipeline, f"{spec.pipeline}|"))
 
 
 def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> None:
@@ -249,10 +308,7 @@ def _copy_incoming(cursor, planned: Iterable[PlannedRun]) -> None:
     has) is sent again and merged once by the database. A point's sequences come one after another: its
     configuration's key and its JSON are worked out once.
     """
-    cursor.execute(
-        "CREATE TEMP TABLE incoming (key varchar(64), variant varchar(500), point json, sequence varchar(200), "
-        "pipeline varchar(32), params json, config_key varchar(64), dataset varchar(100), "
-        "sequence_digest varchar(64), scans int, sequence_scans int) ON COMMIT DROP")
+    cursor.execute(_INCOMING_TABLE)
     definition = point = None
     with cursor.copy(f"COPY incoming ({', '.join(_INCOMING_COLUMNS)}) FROM STDIN") as copy:
         for p in planned:

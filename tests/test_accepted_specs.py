@@ -178,3 +178,47 @@ def test_an_accepted_spec_submitted_again_is_its_experiment_with_its_failed_runs
     assert again.to_enqueue == [(failed, 2)]
     with sessions() as s:
         assert (s.get(Run, failed).state.value, s.get(Run, failed).error) == ("queued", None)
+
+
+#: grids the database expands itself: axes of one field, labelled axes setting fields of several sections,
+#: two axes setting one section, labels that are not ASCII, no axes at all, scans shorter than a sequence
+GRIDS = [
+    {},
+    {"registration.epsilon": [0.0, -0.0, 0.3], "features.max_planar": [10, 50]},
+    {"dewarp": {"none": {"dewarp.method": "none"}, "ïmu ✓": {"dewarp.method": "imu", "registration.epsilon": 0.5}},
+     "registration.max_iterations": [5, 9], "registration.robust_scale": [0.1, 0.2]},
+    {"curv": {"a": {"features.curvature": "nn_eigen"}, "b": {"features.curvature": "nn_eigen"}},
+     "initialization.method": ["identity", "constant_velocity"], "preprocess.occlusion_threshold": [0.5, 0.9]},
+]
+
+
+@pytest.mark.parametrize("grid_axes", GRIDS, ids=["no-axes", "fields", "labelled", "shared-configurations"])
+def test_the_database_expands_a_grid_into_the_runs_expanding_it_in_python_gives(grid_axes, postgres_url):
+    """Every column of every planned run, keys and configuration JSON to the byte (the grid point's JSON as
+    JSON), made by one SQL statement from the grid's section parts (``crud._generate_incoming``), equals
+    what streaming the runs expanded in Python gives (``crud._copy_incoming``)."""
+    upgrade(postgres_url)
+    spec = parse_spec({"name": "g", "sequences": SEQUENCES, "scans": 100, "grid": grid_axes})
+    grid = prepare_grid(spec, 1000)
+    assert grid.section_parts is not None
+    columns = ("key, variant, point::jsonb, sequence, pipeline, params::text, config_key, dataset, sequence_digest, "
+               "scans, sequence_scans")
+    with session_factory(postgres_url)() as s:
+        cursor = s.connection().connection.driver_connection.cursor()
+        crud._copy_incoming(cursor, grid.runs())
+        cursor.execute("ALTER TABLE incoming RENAME TO streamed")
+        crud._generate_incoming(cursor, grid)
+        for one, other in (("incoming", "streamed"), ("streamed", "incoming")):
+            cursor.execute(f"SELECT {columns} FROM {one} EXCEPT ALL SELECT {columns} FROM {other}")
+            assert cursor.fetchall() == []
+        cursor.execute("SELECT count(*), count(DISTINCT key), min(scans) FROM incoming")
+        assert cursor.fetchone() == (grid.planned_runs, len({p.key for p in grid.runs()}), 100)
+        s.rollback()
+
+
+def test_a_grid_that_cannot_be_split_by_sections_is_stored_by_streaming_its_runs():
+    """A ``pipeline`` axis: its points are built one by one, and stored by COPY, as before."""
+    grid = prepare_grid(parse_spec({"name": "p", "sequences": SEQUENCES[:1], "scans": 5,
+                                    "grid": {"method": {"lo": {"pipeline": "lo_core"},
+                                                        "kiss": {"pipeline": "kiss_icp"}}}}), 10)
+    assert grid.section_parts is None
