@@ -1,5 +1,6 @@
-"""The first step's correlative search (lo_core/first_step.py): its kernel against numpy, and the
-motions it finds on a real scan and on a scene whose ground rings favour zero motion."""
+"""The first step's correlative search (lo_core/first_step.py): its kernel against numpy, its two-level
+search against the exhaustive one, and the motions it finds on a real scan, on a scene whose ground
+rings favour zero motion and on a curved road whose true turn falls between 1-degree steps."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 from lo_core.first_step import (
-    RESOLUTION, VOXEL, YAW_RESOLUTION, candidate_motions, correlative_first_step, voxel_overlap_counts,
+    RESOLUTION, VOXEL, _max_pooled, best_overlap, candidate_motions, correlative_first_step, voxel_overlap_counts,
+    yaw_resolution_for,
 )
 from lo_core.neighbours import build_voxel_index
 from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
@@ -43,24 +45,69 @@ def test_overlap_counts_match_numpy():
 
 
 def test_candidates_cover_the_reach_nearest_to_no_motion_first():
-    candidates = candidate_motions(1.0, np.radians(2.0))
+    candidates = candidate_motions(1.0, np.radians(2.0), np.radians(1.0))
     assert len(candidates) == 9 * 9 * 5
     np.testing.assert_array_equal(candidates[0], 0.0)
     assert np.abs(candidates[:, :2]).max() == pytest.approx(1.0) and np.abs(candidates[:, 3]).max() == pytest.approx(
         np.radians(2.0))
     sizes = np.hypot(np.hypot(candidates[:, 0] / RESOLUTION, candidates[:, 1] / RESOLUTION),
-                     candidates[:, 3] / YAW_RESOLUTION)
+                     candidates[:, 3] / np.radians(1.0))
     assert (np.diff(sizes) >= -1e-9).all()
 
 
-@pytest.mark.parametrize("x, y, yaw_deg", [(0.0, -1.75, 0.0), (0.75, -1.5, 4.0), (-2.0, 0.5, -6.0)])
-def test_a_real_scan_moved_on_the_grid_is_found_exactly(x, y, yaw_deg):
+def real_scan() -> np.ndarray:
     fields = read_cloud(DATA / "target.ply").fields
-    previous = np.column_stack([fields["x"], fields["y"], fields["z"]]).astype(np.float64)
+    return np.column_stack([fields["x"], fields["y"], fields["z"]]).astype(np.float64)
+
+
+@pytest.mark.parametrize("x, y, yaw_deg", [(0.0, -1.75, 0.0), (0.75, -1.5, 4.0), (-2.0, 0.5, -6.0)])
+def test_a_real_scan_moved_on_the_grid_is_found(x, y, yaw_deg):
+    previous = real_scan()
     current = moved_by(previous, x, y, np.radians(yaw_deg))
     guess = correlative_first_step(current, previous, 2.5, np.radians(8.0), min_height=-100.0)
-    expected = se3_from_rt(rotation_from_euler_zyx(np.radians(yaw_deg), 0.0, 0.0), np.array([x, y, 0.0]))
-    np.testing.assert_allclose(guess, expected, atol=1e-9)
+    np.testing.assert_allclose(guess[:3, 3], [x, y, 0.0], atol=1e-9)  # translations on the grid: exactly
+    # the turn to within the grid's own step (the farthest point moved by a translation step)
+    step = yaw_resolution_for(current)
+    assert abs(np.arctan2(guess[1, 0], guess[0, 0]) - np.radians(yaw_deg)) <= step / 2 + 1e-12
+
+
+def test_the_turn_step_moves_the_farthest_point_by_one_translation_step():
+    points = np.array([[3.0, 4.0, 0.0], [-30.0, 40.0, 7.0], [1.0, 0.0, -2.0]])
+    step = yaw_resolution_for(points)
+    assert 2 * 50.0 * np.sin(step / 2) == pytest.approx(RESOLUTION)  # the chord at 50 m
+    near = yaw_resolution_for(np.array([[0.1, 0.0, 0.0]]))  # no closer than three steps, as Cartographer
+    assert 2 * 3 * RESOLUTION * np.sin(near / 2) == pytest.approx(RESOLUTION)
+
+
+def test_max_pooled_voxels_match_numpy():
+    rng = np.random.default_rng(5)
+    cells = np.unique(rng.integers(-6, 6, (40, 3)), axis=0)
+    pooled = {tuple(c) for c in _max_pooled(cells, 3)}
+    expected = {(a, b, c) for a in range(-10, 10) for b in range(-10, 10) for c in range(-6, 6)
+                if any(a <= p[0] < a + 3 and b <= p[1] < b + 3 and c == p[2] for p in cells)}
+    assert pooled == expected
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_two_level_search_finds_the_exhaustive_best_and_its_tie(seed):
+    """Olson's bounds only skip blocks that cannot win: the same candidate as np.argmax over every
+    count, the smallest motion among equals (coarse random clouds make many ties)."""
+    rng = np.random.default_rng(seed)
+    target = rng.uniform(-8, 8, (300, 3)).round(0 if seed % 2 else 1)
+    source = np.ascontiguousarray(target[rng.permutation(300)[:120]] + rng.normal(0, 0.3, (120, 3)))
+    candidates = candidate_motions(2.0, np.radians(6.0), np.radians(1.5))
+    table_keys, table_voxels, *_ = build_voxel_index(target, VOXEL)
+    counts = voxel_overlap_counts(source, table_keys, table_voxels, VOXEL, candidates)
+    assert best_overlap(source, target, candidates) == int(np.argmax(counts))
+
+
+def test_the_two_level_search_finds_the_exhaustive_best_on_a_real_scan():
+    previous = real_scan()
+    current = np.ascontiguousarray(moved_by(previous, 0.3, -1.2, np.radians(2.3))[::7])
+    candidates = candidate_motions(2.5, np.radians(8.0), yaw_resolution_for(current))
+    table_keys, table_voxels, *_ = build_voxel_index(previous, VOXEL)
+    counts = voxel_overlap_counts(current, table_keys, table_voxels, VOXEL, candidates)
+    assert best_overlap(current, previous, candidates) == int(np.argmax(counts))
 
 
 def road_scan(offset: float) -> np.ndarray:
@@ -84,3 +131,45 @@ def test_ground_rings_that_favour_zero_motion_are_left_out():
     guess = correlative_first_step(current, previous, 2.5, np.radians(8.0), min_height=-1.0)
     np.testing.assert_allclose(guess[:3, 3], [0.0, 1.5, 0.0], atol=1e-9)
     np.testing.assert_allclose(guess[:3, :3], np.eye(3), atol=1e-9)
+
+
+def curved_road_scan(arc: float, radius: float = 150.0) -> np.ndarray:
+    """A LiDAR ``arc`` metres along a road that curves left with ``radius``: walls 6 m either side that
+    look the same after any move along the curve (sampled densely, so what they show is their shape,
+    not a sensor's pattern), and thin posts every 4 m along them, in that LiDAR's frame (x right,
+    y ahead). From one scan to the next, the true motion is the arc: a turn of arc / radius."""
+    centre = np.array([-radius, 0.0])
+    heights = np.arange(-1.0, 1.01, 0.25)
+    walls = []
+    for offset in (-6.0, 6.0):
+        r = radius + offset
+        angles = np.arange(-70.0, 70.0, 0.1) / r
+        xy = centre + r * np.column_stack([np.cos(angles), np.sin(angles)])
+        walls.append(np.column_stack([np.repeat(xy, len(heights), axis=0), np.tile(heights, len(xy))]))
+    posts = []
+    for r in (radius - 5.9, radius + 5.9):
+        for a in np.arange(-66.0, 67.0, 4.0) / r:
+            xy = centre + r * np.array([np.cos(a), np.sin(a)])
+            posts.append(np.column_stack([np.full((len(heights), 2), xy), heights]))
+    world = np.vstack(walls + posts)
+    theta = arc / radius  # the LiDAR turned about the centre of the curve
+    position = centre + radius * np.array([np.cos(theta), np.sin(theta)])
+    local = (world[:, :2] - position) @ rotation_from_euler_zyx(theta, 0.0, 0.0)[:2, :2]
+    return np.column_stack([local, world[:, 2]])
+
+
+def test_a_turn_between_one_degree_steps_does_not_make_zero_motion_win():
+    """Zero motion maps the walls exactly onto themselves; a grid of 1-degree turns misplaces them
+    at the true 0.57-degree step by up to 0.3 m, 40 m away, and zero motion won there (as on the
+    version-5 motorway, docs/benchmarks.md "The first step made robust"). Turns fine enough for the
+    farthest point find the true step."""
+    previous, current = curved_road_scan(0.0), curved_road_scan(1.5)
+    theta = 1.5 / 150.0  # where the second LiDAR is, seen from the first
+    expected = np.array([-150.0 * (1 - np.cos(theta)), 150.0 * np.sin(theta)])
+    one_degree = candidate_motions(2.5, np.radians(8.0), np.radians(1.0))
+    table_keys, table_voxels, *_ = build_voxel_index(previous, VOXEL)
+    counts = voxel_overlap_counts(np.ascontiguousarray(current), table_keys, table_voxels, VOXEL, one_degree)
+    np.testing.assert_array_equal(one_degree[int(np.argmax(counts))], 0.0)  # what main's search found
+    guess = correlative_first_step(current, previous, 2.5, np.radians(8.0), min_height=-100.0)
+    assert np.hypot(*(guess[:2, 3] - expected)) < RESOLUTION
+    assert abs(np.arctan2(guess[1, 0], guess[0, 0]) - theta) < np.radians(0.2)

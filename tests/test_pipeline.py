@@ -115,11 +115,6 @@ def test_constant_velocity_dewarping_from_the_estimate_does_not_feed_back():
     assert refined < 1.2 * none
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "simulator version 5: with the motorway's tree crowns porous, the correlative first step's overlap is "
-    "highest at zero motion (523 voxels, 455-473 near the true 1.57 m step; at version 4 the search won by "
-    "527 to 509): little above the road tells shifts along it apart (docs/benchmarks.md, 'The first step "
-    "on the version-5 motorway'; issue 13)"))
 def test_a_recording_that_starts_at_speed_is_tracked_from_its_first_step():
     """The motorway at 16-20 m/s: from identity the second scan settled near zero motion (the
     ground rings and rails look alike after any shift along the road) and constant velocity
