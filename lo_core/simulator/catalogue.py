@@ -199,8 +199,10 @@ HELDOUT_SPECS: list[SimulationSpec] = [
 # The same worlds and motions with other seeds: ``heldout`` (301-304) was reported once, after the
 # defaults were fixed; ``heldout_dev`` (201-204) is what was looked at while fixing lo_core, for
 # diagnosis; ``heldout_fresh`` (401-404) is for reporting changes made after ``heldout`` was seen,
-# and ``heldout_fresh2`` (501-504) for changes made after ``heldout_fresh`` was.
-HELDOUT_GROUPS = {"heldout": 0, "heldout_dev": -100, "heldout_fresh": 100, "heldout_fresh2": 200}
+# ``heldout_fresh2`` (501-504) for changes made after ``heldout_fresh`` was, and ``heldout_fresh3``
+# (601-604) for changes made after ``heldout_fresh2`` was (the first step of issue 13).
+HELDOUT_GROUPS = {"heldout": 0, "heldout_dev": -100, "heldout_fresh": 100, "heldout_fresh2": 200,
+                  "heldout_fresh3": 300}
 
 
 def synthetic_sequences() -> dict[str, partial]:
