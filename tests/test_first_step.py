@@ -14,7 +14,7 @@ from lo_core.first_step import (
     yaw_resolution_for,
 )
 from lo_core.neighbours import build_voxel_index
-from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
+from lo_core.se3 import rotation_from_euler_zyx
 from lo_core.sources.cloud_files import read_cloud
 
 DATA = Path(__file__).parent / "data" / "small_gicp"
@@ -169,7 +169,9 @@ def test_a_turn_between_one_degree_steps_does_not_make_zero_motion_win():
     one_degree = candidate_motions(2.5, np.radians(8.0), np.radians(1.0))
     table_keys, table_voxels, *_ = build_voxel_index(previous, VOXEL)
     counts = voxel_overlap_counts(np.ascontiguousarray(current), table_keys, table_voxels, VOXEL, one_degree)
-    np.testing.assert_array_equal(one_degree[int(np.argmax(counts))], 0.0)  # what main's search found
+    # the 1-degree grid's best over every point is zero motion (main's search, over every other
+    # voxel, guessed 0.25 m: still 1.25 m short)
+    np.testing.assert_array_equal(one_degree[int(np.argmax(counts))], 0.0)
     guess = correlative_first_step(current, previous, 2.5, np.radians(8.0), min_height=-100.0)
     assert np.hypot(*(guess[:2, 3] - expected)) < RESOLUTION
     assert abs(np.arctan2(guess[1, 0], guess[0, 0]) - theta) < np.radians(0.2)
