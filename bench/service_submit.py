@@ -98,11 +98,19 @@ def check_queued(database_url: str, experiment_id: int, runs: int, broker_ids: s
         raise RuntimeError(f"experiment {experiment_id}: {len(missing)} runs have no broker message")
 
 
-def wait_for_stored(client, url: str, experiment_id: int, timeout_s: float = 600.0) -> float:
-    """Seconds until the experiment's runs are stored (at once for one stored before the answer)."""
+def wait_for_stored(database_url: str, experiment_id: int, timeout_s: float = 600.0) -> float:
+    """Seconds until the experiment's runs are stored (at once for one stored before the answer). It reads
+    the experiment's row: ``GET /experiments/{id}`` lists every run (seconds for 100,000), and its member
+    query, polled while the scheduler inserts them, slowed the store it was timing."""
+    from sqlalchemy import select
+
+    from service.core.db import session_factory
+    from service.models import Experiment
+
     start = time.perf_counter()
     while True:
-        state = client.get(f"{url}/api/v1/experiments/{experiment_id}").json()["state"]
+        with session_factory(database_url)() as session:
+            state = session.scalar(select(Experiment.state).where(Experiment.id == experiment_id)).value
         if state == "stored":
             return time.perf_counter() - start
         if state != "storing" or time.perf_counter() - start > timeout_s:
@@ -197,7 +205,7 @@ def main(argv=None) -> int:
                 known = answer["already_known"] if answer["stored"] else expect_known  # told once stored
                 if (answer["runs"], known) != (expect_runs, expect_known):
                     raise RuntimeError(f"{label}: answered {answer}, expected {expect_runs} runs, {expect_known} known")
-                stored = wait_for_stored(client, url, answer["id"])
+                stored = wait_for_stored(database_url, answer["id"])
                 queued += expect_new
                 drain = wait_for_queue(broker_url, queued, settle_s=1.0 if expect_new == 0 else 0.0)
                 check_queued(database_url, answer["id"], expect_runs, queue.broker_run_ids())
