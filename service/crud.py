@@ -685,13 +685,14 @@ def experiments_page(session: Session, limit: int, offset: int) -> tuple[int, li
     return total, list(rows)
 
 
-def experiment_members(session: Session, experiment_id: int) -> list[tuple[str, str, Run]]:
-    """(variant, sequence, run) of every run of an experiment, by variant and sequence."""
+def experiment_members(session: Session, experiment_id: int, limit: int | None = None,
+                       offset: int = 0) -> list[tuple[str, str, Run]]:
+    """(variant, sequence, run) of an experiment's runs, by variant and sequence: all, or a page of them."""
     return [tuple(r) for r in session.execute(
         select(ExperimentRun.variant, ExperimentRun.sequence, Run)
         .join(Run, Run.id == ExperimentRun.run_id)
         .where(ExperimentRun.experiment_id == experiment_id)
-        .order_by(ExperimentRun.variant, ExperimentRun.sequence)
+        .order_by(ExperimentRun.variant, ExperimentRun.sequence).limit(limit).offset(offset)
     ).all()]
 
 

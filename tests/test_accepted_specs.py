@@ -222,3 +222,20 @@ def test_a_grid_that_cannot_be_split_by_sections_is_stored_by_streaming_its_runs
                                     "grid": {"method": {"lo": {"pipeline": "lo_core"},
                                                         "kiss": {"pipeline": "kiss_icp"}}}}), 10)
     assert grid.section_parts is None
+
+
+def test_an_experiments_runs_are_listed_a_page_at_a_time(postgres_url, redis_url):
+    """GET /experiments/{id} listed every run in one answer (about 12 s for 100,000)."""
+    from starlette.testclient import TestClient
+
+    from tests.inprocess_api import api_app
+
+    with api_app(postgres_url) as (app, token), TestClient(app) as client:
+        created = client.post("/api/v1/experiments", json=SPEC, headers={"Authorization": f"Bearer {token}"}).json()
+        page = f"/api/v1/experiments/{created['id']}"
+        whole = client.get(page).json()
+        assert whole["progress"]["total"] == len(whole["runs"]) == 8
+        pages = [client.get(page, params={"runs_limit": 3, "runs_offset": offset}).json()["runs"]
+                 for offset in (0, 3, 6)]
+        assert [len(p) for p in pages] == [3, 3, 2] and sum(pages, []) == whole["runs"]
+        assert client.get(page, params={"runs_limit": 10_001}).status_code == 422

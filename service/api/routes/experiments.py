@@ -31,6 +31,8 @@ from service.schemas import (
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
 NOT_FOUND = {404: {"model": ErrorBody, "description": "no such experiment"}}
+#: runs listed per answer of GET /experiments/{id} (runs_limit's default and bound)
+MAX_RUNS_PAGE = 10_000
 #: the body's schema is the spec's own, so /docs and clients see its fields; parse_spec still does the
 #: validating, for its errors name the field. YAML is read as `lobench run` reads a spec file.
 _SPEC_SCHEMA = AblationSpec.model_json_schema()
@@ -96,9 +98,14 @@ def list_experiments(session: SessionDep, limit: PageLimit = 50, offset: PageOff
 
 
 @router.get("/{experiment_id}", response_model=ExperimentDetail, dependencies=[ReadAccess], responses=NOT_FOUND)
-def get_experiment(session: SessionDep, experiment_id: RowId):
+def get_experiment(session: SessionDep, experiment_id: RowId,
+                   runs_limit: int = Query(MAX_RUNS_PAGE, ge=1, le=MAX_RUNS_PAGE,
+                                           description="runs listed, by variant and sequence"),
+                   runs_offset: PageOffset = 0):
+    """The experiment, its progress (``progress.total``: all its runs) and a page of its runs: listing
+    100,000 took 12 s an answer."""
     experiment = _experiment_or_404(session, experiment_id)
-    rows = crud.experiment_members(session, experiment_id)
+    rows = crud.experiment_members(session, experiment_id, runs_limit, runs_offset)
     runs = [ExperimentRunOut(run_id=r.id, variant=v, sequence=s, state=r.state.value, scans_done=r.scans_done,
                              scans=r.scans, attempts=r.attempts, error=r.error) for v, s, r in rows]
     return {**_summary(session, experiment), "spec": experiment.spec, "runs": runs}
