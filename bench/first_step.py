@@ -6,7 +6,8 @@ turn in deg), and the search's time (median of 3, after one warm-up). ``--motorw
 the held-out motorway with its LiDAR swapped to an OS1-64 and its seed moved by OFFSET, the scene of
 ``tests/test_pipeline.py::test_a_recording_that_starts_at_speed_is_tracked_from_its_first_step``
 (-100: ``heldout_dev``'s seed, as the test). Run it in two worktrees to compare two versions
-(docs/benchmarks.md, "The first step made robust").
+(docs/benchmarks.md, "The first step made robust"); ``--json`` also writes each guess (x, y in m, yaw in
+rad, exactly) to compare them.
 
     python bench/first_step.py --sequences "heldout_dev_short/*" --motorway-os1-64 -100
 """
@@ -56,7 +57,8 @@ def guess_row(name: str, seq) -> dict:
     yaw = lambda T: np.arctan2(T[1, 0], T[0, 0])  # noqa: E731
     return {"sequence": name, "true_m": float(np.hypot(*truth[:2, 3])), "true_deg": float(np.degrees(yaw(truth))),
             "error_m": float(np.hypot(*(guess[:2, 3] - truth[:2, 3]))),
-            "error_deg": float(np.degrees(yaw(guess) - yaw(truth))), "ms": float(np.median(times) * 1e3)}
+            "error_deg": float(np.degrees(yaw(guess) - yaw(truth))), "ms": float(np.median(times) * 1e3),
+            "guess": [float(guess[0, 3]), float(guess[1, 3]), float(yaw(guess))]}
 
 
 def main(argv=None) -> int:

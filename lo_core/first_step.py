@@ -21,11 +21,17 @@ With 1-degree steps, the version-5 motorway's true 1.57 m, 0.38-degree step lost
 overlap to that (455 voxels at the nearest grid motion, 571 at the exact one) and zero motion won
 with 523 (docs/benchmarks.md, "The first step made robust").
 
-Those finer turns make many more motions to score, so the best is found by Olson's two-level search:
-an upper bound for each block of ``BLOCK`` x ``BLOCK`` translations at one turn (the count against the
-previous scan's voxels max-pooled over every voxel the block's translations reach), then the exact
-counts in blocks in order of their bound, until no bound left can reach the best count. The result
-is the exhaustive search's, to the tie: among equal overlaps the smallest motion wins.
+Those finer turns make many more motions to score (on an OS2-128 seeing to 200 m, 229 turns of
+0.07 deg times 21 x 21 translations: about 101,000), so every one is scored, exhaustively, by a
+kernel that shares the work between them (``overlap_counts_on_grid``): for each turn and point the
+rotation is computed once, then its voxel coordinate along x for each translation in x and along y
+for each in y, and each of the grid's translations is one bit read from the previous scan's voxels
+held as a bit table (``_occupancy_bits``: a box holding every voxel a moved point can reach) instead
+of a hash lookup. The arithmetic is ``voxel_overlap_counts``' own, so every count is its count, and
+the best is ``np.argmax`` over the candidates in their order: the exhaustive search's answer, to the
+tie (among equal overlaps the smallest motion wins). This replaced Olson's two-level search (an upper
+bound per block of 4 x 4 translations from max-pooled voxels), whose bounds rarely pruned there
+(docs/benchmarks.md, "The first step made robust", "The search made faster").
 """
 
 from __future__ import annotations
@@ -39,7 +45,6 @@ from lo_core.se3 import rotation_from_euler_zyx, se3_from_rt
 VOXEL = 0.5  # m: coarse enough that a grid point near the true shift overlaps, fine enough to tell shifts apart
 RESOLUTION = 0.25  # m between candidate translations: half a voxel
 MAX_SOURCE_POINTS = 2000  # the overlap is a count: a couple of thousand voxels tell the motions apart
-BLOCK = 4  # translations per side of a block bounded at once (1 m): large enough to prune, small enough to bound
 
 
 @njit(cache=True)
@@ -60,6 +65,49 @@ def voxel_overlap_counts(source, table_keys, table_voxels, voxel_size, candidate
             if hash_lookup(table_keys, table_voxels, voxel_key(ix, iy, iz)) >= 0:
                 n += 1
         counts[j] = n
+    return counts
+
+
+@njit(cache=True)
+def overlap_counts_on_grid(source, occupied_bits, low_cell, xs, ys, turns, voxel_size):
+    """``counts[t, i, j]``: how many ``source`` points, rotated by ``turns[t]`` about z and then
+    translated by ``(xs[i], ys[j], 0)``, fall in an occupied voxel, the very arithmetic of
+    ``voxel_overlap_counts`` (so the same counts). Voxel ``low_cell + (a, b, c)`` is occupied if bit
+    ``b % 64`` of ``occupied_bits[c, a, b // 64]`` is set; voxels outside the table are empty."""
+    nz, nx, nw = occupied_bits.shape
+    ny = nw * 64
+    counts = np.zeros((turns.shape[0], xs.shape[0], ys.shape[0]), dtype=np.int64)
+    cx = np.empty(xs.shape[0], dtype=np.int64)
+    cy = np.empty(ys.shape[0], dtype=np.int64)
+    hits = np.empty(ys.shape[0], dtype=np.int64)
+    for t in range(turns.shape[0]):
+        c, s = np.cos(turns[t]), np.sin(turns[t])
+        for p in range(source.shape[0]):
+            x, y = source[p, 0], source[p, 1]
+            iz = voxel_coordinate(source[p, 2] + 0.0, voxel_size) - low_cell[2]
+            if iz < 0 or iz >= nz:
+                continue
+            rx = c * x - s * y
+            ry = s * x + c * y
+            for i in range(xs.shape[0]):
+                cx[i] = voxel_coordinate(rx + xs[i], voxel_size) - low_cell[0]
+            for j in range(ys.shape[0]):
+                cy[j] = voxel_coordinate(ry + ys[j], voxel_size) - low_cell[1]
+            row = -1  # the voxel row whose hits are in hits (translations half a voxel apart share rows)
+            for i in range(xs.shape[0]):
+                a = cx[i]
+                if a < 0 or a >= nx:
+                    continue
+                if a != row:
+                    row = a
+                    for j in range(ys.shape[0]):
+                        b = cy[j]
+                        hit = 0
+                        if b >= 0 and b < ny:
+                            hit = np.int64((occupied_bits[iz, a, b >> 6] >> np.uint64(b & 63)) & np.uint64(1))
+                        hits[j] = hit
+                for j in range(ys.shape[0]):
+                    counts[t, i, j] += hits[j]
     return counts
 
 
@@ -86,51 +134,43 @@ def candidate_motions(reach: float, yaw_reach: float, yaw_resolution: float,
                             steps[:, 2] * yaw_resolution])
 
 
-def _voxel_table(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The hash table of integer voxel coordinates ``cells`` (each voxel's centre indexed)."""
-    keys, voxels, *_ = build_voxel_index(np.ascontiguousarray((cells + 0.5) * VOXEL), VOXEL)
-    return keys, voxels
-
-
-def _max_pooled(cells: np.ndarray, width: int) -> np.ndarray:
-    """The voxels ``(a, b, c)`` with one of ``cells`` in ``[a, a + width) x [b, b + width) x {c}``."""
-    cells = np.unique(np.vstack([cells - [i, 0, 0] for i in range(width)]), axis=0)
-    return np.unique(np.vstack([cells - [0, j, 0] for j in range(width)]), axis=0)
+def _occupancy_bits(cells: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The voxels ``cells`` (integer coordinates) within ``low`` to ``high`` (inclusive) as the bit
+    table of ``overlap_counts_on_grid``: voxel ``low + (a, b, c)`` is bit ``b % 64`` of ``[c, a, b // 64]``."""
+    size = high - low + 1
+    inside = cells[((cells >= low) & (cells <= high)).all(axis=1)] - low
+    bits = np.zeros((size[2], size[0], -(-size[1] // 64)), dtype=np.uint64)
+    np.bitwise_or.at(bits, (inside[:, 2], inside[:, 0], inside[:, 1] // 64),
+                     np.left_shift(np.uint64(1), (inside[:, 1] % 64).astype(np.uint64)))
+    return bits
 
 
 def best_overlap(source: np.ndarray, target: np.ndarray, candidates: np.ndarray,
-                 resolution: float = RESOLUTION, block: int = BLOCK) -> int:
+                 resolution: float = RESOLUTION) -> int:
     """The index of the candidate (translations on a grid of ``resolution``, z zero) that puts most
     ``source`` points in ``target``'s voxels, the first of equals: ``np.argmax`` of
-    ``voxel_overlap_counts`` over all candidates, by Olson's two-level search (the module's docstring)."""
-    cells = np.unique(np.floor(target / VOXEL).astype(np.int64), axis=0)
-    keys, voxels = _voxel_table(cells)
+    ``voxel_overlap_counts`` over all candidates, every one scored on the grid (the module's docstring)."""
     steps = np.rint(candidates[:, :2] / resolution).astype(np.int64)
     if not np.array_equal(steps * resolution, candidates[:, :2]) or candidates[:, 2].any():
         raise ValueError("candidates must be translations on the grid of resolution, z zero")
+    cells = np.floor(target / VOXEL).astype(np.int64)
+    if len(source) == 0 or len(cells) == 0:
+        return 0  # every count is zero
     turns, turn = np.unique(candidates[:, 3], return_inverse=True)
-    low = steps.min(axis=0)
-    place = (steps - low) // block
-    blocks, member_of = np.unique(np.column_stack([place, turn]), axis=0, return_inverse=True)
-    members = np.argsort(member_of, kind="stable")  # each block's candidates, in candidate order
-    ends = np.cumsum(np.bincount(member_of, minlength=len(blocks)))
-    begins = ends - np.bincount(member_of, minlength=len(blocks))
-    # From a block's corner, a point reaches at most ceil((block - 1) * resolution / VOXEL) voxels
-    # further along x and y: the corner's count against those voxels max-pooled bounds the block's.
-    width = int(np.ceil((block - 1) * resolution / VOXEL)) + 1
-    corners = np.column_stack([(low + block * blocks[:, :2]) * resolution, np.zeros(len(blocks)),
-                               turns[blocks[:, 2]]])
-    bounds = voxel_overlap_counts(source, *_voxel_table(_max_pooled(cells, width)), VOXEL, corners)
-    best, best_index = -1, len(candidates)
-    for b in np.argsort(-bounds, kind="stable"):
-        if bounds[b] < best:  # (equal bounds are searched: a smaller motion may tie)
-            break
-        inside = members[begins[b]:ends[b]]
-        counts = voxel_overlap_counts(source, keys, voxels, VOXEL, candidates[inside])
-        k = int(np.argmax(counts))  # the first, i.e. smallest motion, of the block's equals
-        if counts[k] > best or (counts[k] == best and inside[k] < best_index):
-            best, best_index = int(counts[k]), int(inside[k])
-    return best_index
+    low, high = steps.min(axis=0), steps.max(axis=0)
+    xs = np.arange(low[0], high[0] + 1) * resolution  # the candidates' own values (checked above)
+    ys = np.arange(low[1], high[1] + 1) * resolution
+    # Every voxel a moved point can fall in: within its horizontal range of the sensor plus the
+    # translations (a voxel spare for rounding) and at its own height; outside, the table is empty.
+    reach = float(np.hypot(source[:, 0], source[:, 1]).max())
+    heights = np.floor((source[:, 2] + 0.0) / VOXEL).astype(np.int64)
+    box_low = np.array([np.floor((xs[0] - reach) / VOXEL) - 1, np.floor((ys[0] - reach) / VOXEL) - 1,
+                        heights.min()]).astype(np.int64)
+    box_high = np.array([np.floor((xs[-1] + reach) / VOXEL) + 1, np.floor((ys[-1] + reach) / VOXEL) + 1,
+                         heights.max()]).astype(np.int64)
+    counts = overlap_counts_on_grid(np.ascontiguousarray(source, dtype=np.float64),
+                                    _occupancy_bits(cells, box_low, box_high), box_low, xs, ys, turns, VOXEL)
+    return int(np.argmax(counts[turn, steps[:, 0] - low[0], steps[:, 1] - low[1]]))
 
 
 def _above(points: np.ndarray, min_height: float) -> np.ndarray:

@@ -1,5 +1,5 @@
-"""The first step's correlative search (lo_core/first_step.py): its kernel against numpy, its two-level
-search against the exhaustive one, and the motions it finds on a real scan, on a scene whose ground
+"""The first step's correlative search (lo_core/first_step.py): its kernels against numpy, its search
+on the grid against the exhaustive argmax (ties included), and the motions it finds on a real scan, on a scene whose ground
 rings favour zero motion and on a curved road whose true turn falls between 1-degree steps."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from lo_core.first_step import (
-    RESOLUTION, VOXEL, _max_pooled, best_overlap, candidate_motions, correlative_first_step, voxel_overlap_counts,
-    yaw_resolution_for,
+    RESOLUTION, VOXEL, _occupancy_bits, best_overlap, candidate_motions, correlative_first_step, overlap_counts_on_grid,
+    voxel_overlap_counts, yaw_resolution_for,
 )
 from lo_core.neighbours import build_voxel_index
 from lo_core.se3 import rotation_from_euler_zyx
@@ -79,19 +79,39 @@ def test_the_turn_step_moves_the_farthest_point_by_one_translation_step():
     assert 2 * 3 * RESOLUTION * np.sin(near / 2) == pytest.approx(RESOLUTION)
 
 
-def test_max_pooled_voxels_match_numpy():
+def test_occupancy_bits_match_numpy():
     rng = np.random.default_rng(5)
-    cells = np.unique(rng.integers(-6, 6, (40, 3)), axis=0)
-    pooled = {tuple(c) for c in _max_pooled(cells, 3)}
-    expected = {(a, b, c) for a in range(-10, 10) for b in range(-10, 10) for c in range(-6, 6)
-                if any(a <= p[0] < a + 3 and b <= p[1] < b + 3 and c == p[2] for p in cells)}
-    assert pooled == expected
+    cells = np.unique(rng.integers(-80, 80, (300, 3)), axis=0)
+    low, high = np.array([-70, -75, -60]), np.array([60, 71, 50])
+    bits = _occupancy_bits(cells, low, high)
+    assert bits.shape == (111, 131, 3)
+    held = {(a + low[0], b + low[1], c + low[2]) for c, a, b in np.argwhere(np.ones(bits.shape[:2] + (192,), bool))
+            if bits[c, a, b // 64] >> np.uint64(b % 64) & np.uint64(1)}
+    assert held == {tuple(c) for c in cells if (c >= low).all() and (c <= high).all()}
+
+
+def test_overlap_counts_on_grid_match_numpy():
+    """Every grid motion's count is the one the slow, obvious count gives, and the one of
+    voxel_overlap_counts, point for point (integer-grid clouds: many points on voxel borders)."""
+    rng = np.random.default_rng(11)
+    target = rng.integers(-6, 6, (200, 3)).astype(np.float64) / 2
+    source = np.ascontiguousarray(target[:80] + rng.integers(-2, 3, (80, 3)) * 0.25)
+    xs, ys = np.arange(-3, 4) * RESOLUTION, np.arange(-2, 5) * RESOLUTION
+    turns = np.array([-0.2, 0.0, 0.05, np.pi / 2])
+    cells = np.floor(target / VOXEL).astype(np.int64)
+    low, high = cells.min(axis=0) - 1, cells.max(axis=0) + 1  # larger than any moved point needs here: 0 outside
+    got = overlap_counts_on_grid(source, _occupancy_bits(cells, low, high), low, xs, ys, turns, VOXEL)
+    t, i, j = np.meshgrid(np.arange(len(turns)), np.arange(len(xs)), np.arange(len(ys)), indexing="ij")
+    motions = np.column_stack([xs[i.ravel()], ys[j.ravel()], np.zeros(t.size), turns[t.ravel()]])
+    np.testing.assert_array_equal(got.ravel(), overlap_counts_numpy(source, target, VOXEL, motions))
+    table_keys, table_voxels, *_ = build_voxel_index(target, VOXEL)
+    np.testing.assert_array_equal(got.ravel(), voxel_overlap_counts(source, table_keys, table_voxels, VOXEL, motions))
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_the_two_level_search_finds_the_exhaustive_best_and_its_tie(seed):
-    """Olson's bounds only skip blocks that cannot win: the same candidate as np.argmax over every
-    count, the smallest motion among equals (coarse random clouds make many ties)."""
+def test_the_search_finds_the_exhaustive_best_and_its_tie(seed):
+    """The same candidate as np.argmax over every count, the smallest motion among equals (coarse
+    random clouds make many ties)."""
     rng = np.random.default_rng(seed)
     target = rng.uniform(-8, 8, (300, 3)).round(0 if seed % 2 else 1)
     source = np.ascontiguousarray(target[rng.permutation(300)[:120]] + rng.normal(0, 0.3, (120, 3)))
@@ -101,13 +121,40 @@ def test_the_two_level_search_finds_the_exhaustive_best_and_its_tie(seed):
     assert best_overlap(source, target, candidates) == int(np.argmax(counts))
 
 
-def test_the_two_level_search_finds_the_exhaustive_best_on_a_real_scan():
+def test_the_search_finds_the_exhaustive_best_on_a_real_scan():
     previous = real_scan()
     current = np.ascontiguousarray(moved_by(previous, 0.3, -1.2, np.radians(2.3))[::7])
     candidates = candidate_motions(2.5, np.radians(8.0), yaw_resolution_for(current))
     table_keys, table_voxels, *_ = build_voxel_index(previous, VOXEL)
     counts = voxel_overlap_counts(current, table_keys, table_voxels, VOXEL, candidates)
     assert best_overlap(current, previous, candidates) == int(np.argmax(counts))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_search_is_the_exhaustive_argmax_on_random_clouds(seed):
+    """Random clouds, on an integer grid half the time (many equal counts, so the first of equals
+    decides), small and large reaches, far points (fine turns) and near ones: the index is np.argmax of
+    voxel_overlap_counts over every candidate, and so is the answer for the candidates shuffled (a
+    search that broke ties by anything but the candidates' order would fail here)."""
+    rng = np.random.default_rng(100 + seed)
+    scale = [4.0, 12.0, 40.0, 120.0][seed % 4]
+    target = rng.uniform(-scale, scale, (400, 3)) * [1.0, 1.0, 0.1]
+    if seed % 2 == 0:
+        target = target.round()
+    n = int(rng.integers(30, 200))
+    source = target[rng.permutation(len(target))[:n]] + rng.normal(0.0, 0.3, (n, 3))
+    if seed % 2 == 0:
+        source = source.round()
+    source = np.ascontiguousarray(source)
+    reach = [0.5, 1.0, 2.5, 4.0][(seed // 2) % 4]
+    candidates = candidate_motions(reach, np.radians(rng.uniform(1.0, 10.0)),
+                                   max(yaw_resolution_for(source), np.radians(0.5)))
+    table_keys, table_voxels, *_ = build_voxel_index(target, VOXEL)
+    counts = voxel_overlap_counts(source, table_keys, table_voxels, VOXEL, candidates)
+    assert (counts == counts.max()).sum() > 1 or seed % 2  # the integer clouds do tie at the best
+    assert best_overlap(source, target, candidates) == int(np.argmax(counts))
+    shuffled = rng.permutation(len(candidates))
+    assert best_overlap(source, target, candidates[shuffled]) == int(np.argmax(counts[shuffled]))
 
 
 def road_scan(offset: float) -> np.ndarray:
