@@ -27,7 +27,7 @@ kernel that shares the work between them (``overlap_counts_on_grid``): for each 
 rotation is computed once, then its voxel coordinate along x for each translation in x and along y
 for each in y, and each of the grid's translations is one bit read from the previous scan's voxels
 held as a bit table (``_occupancy_bits``: a box holding every voxel a moved point can reach) instead
-of a hash lookup. The arithmetic is ``voxel_overlap_counts``' own, so every count is its count, and
+of a hash lookup; translations half a voxel apart mostly fall in one voxel row, read once for them. The arithmetic is ``voxel_overlap_counts``' own, so every count is its count, and
 the best is ``np.argmax`` over the candidates in their order: the exhaustive search's answer, to the
 tie (among equal overlaps the smallest motion wins). This replaced Olson's two-level search (an upper
 bound per block of 4 x 4 translations from max-pooled voxels), whose bounds rarely pruned there
