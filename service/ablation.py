@@ -219,7 +219,7 @@ class Grid:
     axes: list[tuple[str, dict[str, dict[str, Any]]]]
 
     @property
-    def planned_runs(self) -> int:
+    def run_count(self) -> int:
         """Grid points times sequences (points with equal configurations share their runs)."""
         return self.spec.run_count_bound(len(self.identities))
 

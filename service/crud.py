@@ -120,14 +120,14 @@ def accept_experiment(session: Session, grid: Grid) -> Submission:
         missing = runs_missing_windows(session, earlier.id, spec_windows(earlier.spec))
         session.commit()
         stored = earlier.state == ExperimentState.stored
-        return Submission(earlier, runs if stored else grid.planned_runs, runs if stored else None, ranges, missing,
+        return Submission(earlier, runs if stored else grid.run_count, runs if stored else None, ranges, missing,
                           repeat=True, stored=stored)
     spec = grid.spec.model_dump(mode="json")
     experiment = Experiment(name=grid.spec.name, spec=spec, spec_digest=spec_digest(spec), runs_digest=grid.runs_digest,
                             state=ExperimentState.storing)
     session.add(experiment)
     session.commit()
-    return Submission(experiment, grid.planned_runs, None, [], [], stored=False)
+    return Submission(experiment, grid.run_count, None, [], [], stored=False)
 
 
 def store_accepted(session: Session, experiment_id: int, max_runs: int) -> Submission | None:

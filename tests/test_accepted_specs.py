@@ -212,7 +212,7 @@ def test_the_database_expands_a_grid_into_the_runs_expanding_it_in_python_gives(
             cursor.execute(f"SELECT {columns} FROM {one} EXCEPT ALL SELECT {columns} FROM {other}")
             assert cursor.fetchall() == []
         cursor.execute("SELECT count(*), count(DISTINCT key), min(scans) FROM incoming")
-        assert cursor.fetchone() == (grid.planned_runs, len({p.key for p in grid.runs()}), 100)
+        assert cursor.fetchone() == (grid.run_count, len({p.key for p in grid.runs()}), 100)
         s.rollback()
 
 

@@ -75,7 +75,7 @@ def submit(request: Request, response: Response, session: SessionDep, settings: 
         raise SpecError("body", str(e)) from None
     parsed = parse_spec(data)
     grid = prepare_grid(parsed, settings.max_runs)
-    if grid.planned_runs <= settings.store_inline_runs:
+    if grid.run_count <= settings.store_inline_runs:
         # the runs are stored as the grid is expanded (a grid point's error rolls the submission back)
         submission = crud.submit_experiment(session, parsed, grid.runs(), grid.runs_digest)
     else:
