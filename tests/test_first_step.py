@@ -85,8 +85,9 @@ def test_occupancy_bits_match_numpy():
     low, high = np.array([-70, -75, -60]), np.array([60, 71, 50])
     bits = _occupancy_bits(cells, low, high)
     assert bits.shape == (111, 131, 3)
-    held = {(a + low[0], b + low[1], c + low[2]) for c, a, b in np.argwhere(np.ones(bits.shape[:2] + (192,), bool))
-            if bits[c, a, b // 64] >> np.uint64(b % 64) & np.uint64(1)}
+    every_bit = (bits[..., None] >> np.arange(64, dtype=np.uint64)) & np.uint64(1)  # [c, a, word, bit]
+    c, a, b = np.nonzero(every_bit.reshape(bits.shape[0], bits.shape[1], -1))  # b = word * 64 + bit
+    held = set(zip(a + low[0], b + low[1], c + low[2]))
     assert held == {tuple(c) for c in cells if (c >= low).all() and (c <= high).all()}
 
 
