@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -23,7 +24,7 @@ from lo_core.config import RegistrationConfig
 from lo_core.features import ScanFeatures
 from lo_core.features.fits import fit_edge_directions, fit_plane_normals, fit_planes_algebraic
 from lo_core.features.column_grid import column_grid, k_nearest_in_columns
-from lo_core.neighbours import build_voxel_index, nearest_neighbour, nearest_neighbour_from_hints
+from lo_core.neighbours import build_voxel_index, nearest_neighbour_remembered
 from lo_core.registration import (
     LM_INITIAL_DAMPING,
     PLANE_TO_PLANE,
@@ -47,6 +48,21 @@ from lo_core.se3 import rotation_angle, transform_points
 #: round searches the target's wide voxels: a source without a match reads every voxel within the
 #: radius, fewer when they are wide (the matches are exact either way)
 WIDE_VOXELS_MISS_FRACTION = 0.1
+
+
+#: How far beyond a source's match (or the radius) a search reaches, so that what it learns about the
+#: other target points still decides the next rounds, which move sources by millimetres (m); the
+#: matches are exact for any value
+SEARCH_MARGIN = 0.05
+
+
+class SearchMemory(NamedTuple):
+    """What a search learnt about each source (``nearest_neighbour_remembered``'s memory): where it
+    was, its nearest target anchor (-1: none, -2: not searched) and how near any other can be."""
+
+    match: np.ndarray  # (S,) int64
+    at: np.ndarray  # (S, 3)
+    bound: np.ndarray  # (S,)
 
 
 @dataclass
@@ -171,8 +187,8 @@ class MatchResult:
     condition: float
     correspondences: dict[str, int]
     wide: frozenset[str] = frozenset()  # the kinds the last round would search on wide voxels next
-    #: kind -> each source's match in the last round (-1: none), the next search's hints
-    matches: dict[str, np.ndarray] = field(default_factory=dict)
+    #: kind -> what the last round's search learnt about each source, for the next search
+    memory: dict[str, SearchMemory] = field(default_factory=dict)
 
 
 @njit(cache=True)
@@ -246,22 +262,22 @@ class Registration:
         return not self.fit_at_source_point or self.needs_source_normals
 
     def register(self, initial: np.ndarray, source: FeatureCloud, target: FeatureCloud,
-                 wide: frozenset[str] = frozenset(), matches: dict[str, np.ndarray] | None = None) -> MatchResult:
+                 wide: frozenset[str] = frozenset(), memory: dict[str, SearchMemory] | None = None) -> MatchResult:
         """``target_T_source``, starting from ``initial``; the kinds in ``wide`` start on the target's
-        wide voxels, and ``matches`` are hints for the first round's search (a registration again on
-        the same target, of the same features, passes the last one's ``wide`` and ``matches``)."""
+        wide voxels, and ``memory`` is what an earlier search learnt (a registration again on the same
+        target, of the same features, passes the last one's ``wide`` and ``memory``)."""
         pose = initial.copy()
         damping = LM_INITIAL_DAMPING
         status, cost, condition, counts = STATUS_MAX_ITERATIONS, np.nan, np.nan, {}
-        matches = {} if matches is None else matches
+        memory = {} if memory is None else memory
         for iteration in range(1, self.max_iterations + 1):
-            src, tgt, vec, nrm, types, counts, matches = self.associate(pose, source, target, wide, matches)
+            src, tgt, vec, nrm, types, counts, memory = self.associate(pose, source, target, wide, memory)
             wide = frozenset(kind for kind, hits in counts.items()
                              if hits < (1.0 - WIDE_VOXELS_MISS_FRACTION) * len(source.raw[kind]))
             new_pose, round_status, _, cost, condition, damping, accepted = solve_pose_damped(
                 pose, src, tgt, vec, nrm, types, self.solver, damping)
             if round_status in (STATUS_TOO_FEW_ASSOCIATIONS, STATUS_DIVERGED):
-                return MatchResult(pose, round_status, iteration, cost, condition, counts, wide, matches)
+                return MatchResult(pose, round_status, iteration, cost, condition, counts, wide, memory)
             if accepted == 0:
                 if round_status == STATUS_CONVERGED:  # no downhill step at any damping: a minimum
                     status = STATUS_CONVERGED
@@ -273,15 +289,15 @@ class Registration:
                     and np.linalg.norm(step[:3, 3]) < self.translation_tolerance):
                 status = STATUS_CONVERGED
                 break
-        return MatchResult(pose, status, iteration, cost, condition, counts, wide, matches)
+        return MatchResult(pose, status, iteration, cost, condition, counts, wide, memory)
 
     def associate(self, pose, source: FeatureCloud, target: FeatureCloud, wide: frozenset[str] = frozenset(),
-                  hints: dict[str, np.ndarray] | None = None):
-        """Correspondence arrays for the solver at the current pose estimate, and each kind's matches
-        (the next round's hints); the kinds in ``wide`` are searched on the target's wide voxels where
-        ``hints`` has no guess."""
-        counts, matches, found = {}, {}, []
-        hints = {} if hints is None else hints
+                  memory: dict[str, SearchMemory] | None = None):
+        """Correspondence arrays for the solver at the current pose estimate, and each kind's search
+        memory (for the next round's); the kinds in ``wide`` are searched on the target's wide voxels
+        where ``memory`` has no match."""
+        counts, memories, found = {}, {}, []
+        memory = {} if memory is None else memory
         for kind in self.use:
             raw, normals, codes = self.sources(source, kind)
             fit_around = self.fit_at_source_point and kind != "point"
@@ -293,7 +309,7 @@ class Registration:
                 ok, on_target, vectors = self._fit_around(kind, moved, target)
                 match = np.where(ok, np.arange(len(ok)), -1)  # each source's own fit
             else:
-                match = matches[kind] = self._nearest(kind, moved, target, kind in wide, hints.get(kind))
+                match, memories[kind] = self._nearest(kind, moved, target, kind in wide, memory.get(kind))
                 anchors = target.anchors if (kind == "planar" and self.anchor_at_nearest_point) else target.points
                 on_target, vectors = anchors[kind], target.vectors[kind]
             counts[kind] = int(np.count_nonzero(match >= 0))
@@ -305,30 +321,29 @@ class Registration:
         for match, raw, normals, codes, on_target, vectors in found:
             start = gather_correspondences(match, raw, normals, codes, on_target, vectors, src, tgt, vec, nrm, types,
                                            start)
-        return src, tgt, vec, nrm, types, counts, matches
+        return src, tgt, vec, nrm, types, counts, memories
 
     def _nearest(self, kind: str, moved: np.ndarray, target: FeatureCloud, wide: bool,
-                 hint: np.ndarray | None) -> np.ndarray:
-        """Each moved source point's nearest target anchor within the kind's radius (-1: none). Where
-        ``hint`` (the last round's matches) has a guess, the search reaches only as far as it, on the
-        fine voxels: rounds move the pose by millimetres, so most sources keep their match or find a
-        nearer one close by. The rest are searched across the radius, on wide voxels if ``wide``."""
+                 memory: SearchMemory | None) -> tuple[np.ndarray, SearchMemory]:
+        """Each moved source point's nearest target anchor within the kind's radius (-1: none), and
+        what the search learnt, for the next round. Rounds move the pose by millimetres, so most
+        sources are decided by the last round's ``memory`` without a search, and most others are
+        searched only as far as their last match, on the fine voxels; those without one are searched
+        across the radius, on the wide voxels if ``wide``."""
         radius = self.radius[kind]
-        idx = None
-        if hint is not None and len(hint) == len(moved):
-            index, voxel = target.anchor_index(kind)
-            idx, _ = nearest_neighbour_from_hints(*index, voxel, moved, radius, target.anchors[kind], hint)
-            unsearched = np.flatnonzero(idx == -2)
-            if len(unsearched) == 0:
-                return idx
-            moved = moved[unsearched]
-        index, voxel = target.anchor_index(kind, wide=wide)
-        found, _ = nearest_neighbour(*index, voxel, moved, radius)
-        if idx is None:
-            return found
-        idx[unsearched] = found
-        return idx
-
+        if memory is None or len(memory.match) != len(moved):
+            memory = SearchMemory(np.full(len(moved), -2, dtype=np.int64), np.zeros((len(moved), 3)),
+                                  np.zeros(len(moved)))
+        points = target.anchors[kind]
+        index, voxel = target.anchor_index(kind)
+        idx, match, at, bound = nearest_neighbour_remembered(*index, voxel, moved, radius, points, *memory,
+                                                             SEARCH_MARGIN, not wide)
+        rest = np.flatnonzero(idx == -2)
+        if len(rest):
+            index, voxel = target.anchor_index(kind, wide=True)
+            idx[rest], match[rest], at[rest], bound[rest] = nearest_neighbour_remembered(
+                *index, voxel, moved[rest], radius, points, match[rest], at[rest], bound[rest], SEARCH_MARGIN, True)
+        return idx, SearchMemory(match, at, bound)
 
     def sources(self, source: FeatureCloud, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A kind's source points, their normals (zero where none) and residual codes; the same in

@@ -29,9 +29,10 @@ surrounding voxels are read.
 ``max_distance`` must be finite: a query with nothing nearby reads up to
 ``(2 max_distance / voxel_size + 1)^3`` voxels. Distance ties go to the lower input index.
 
-:func:`nearest_neighbour_from_hints` answers the same for queries that come with a guess of their
-nearest (registration's last round): the search reaches only as far as the guess, so a fine index
-answers in a few voxels what a query without a guess needs a wide one for.
+:func:`nearest_neighbour_remembered` answers the same for queries that move a little between
+calls (registration's rounds): each search also bounds how near any point other than the nearest
+can be, so that a query that moved less than the gap is answered without a search, and the others
+are searched only as far as their last nearest, in a few voxels of a fine index.
 """
 
 from __future__ import annotations
@@ -168,17 +169,22 @@ def _own_cell_margin(cx, cy, cz, qx, qy, qz, voxel_size):
 
 
 @njit(cache=True)
-def _voxel_nearest(voxel_starts, sorted_points, point_ids, v, qx, qy, qz, best_sq, best_id):
-    """Fold voxel ``v`` into the running nearest (squared distance, input id)."""
+def _voxel_nearest(voxel_starts, sorted_points, point_ids, v, qx, qy, qz, best_sq, best_id, second_sq, with_second):
+    """Fold voxel ``v`` into the running nearest (squared distance, input id) and, ``with_second``,
+    the running squared distance of the nearest other point (``second_sq``; ignored without)."""
     for s in range(voxel_starts[v], voxel_starts[v + 1]):
         dx = sorted_points[s, 0] - qx
         dy = sorted_points[s, 1] - qy
         dz = sorted_points[s, 2] - qz
         d_sq = dx * dx + dy * dy + dz * dz
         if d_sq < best_sq or (d_sq == best_sq and (best_id == -1 or point_ids[s] < best_id)):
+            if with_second and best_id >= 0:
+                second_sq = min(second_sq, best_sq)  # the one it replaces is now the nearest other
             best_sq = d_sq
             best_id = point_ids[s]
-    return best_sq, best_id
+        elif with_second and d_sq < second_sq and point_ids[s] != best_id:
+            second_sq = d_sq
+    return best_sq, best_id, second_sq
 
 
 @njit(cache=True)
@@ -192,9 +198,12 @@ def _box_in_range(qx, qy, qz, reach, voxel_size):
 
 @njit(cache=True)
 def _nearest_in_rings(table_keys, table_voxels, voxel_starts, sorted_points, point_ids, voxel_size,
-                      qx, qy, qz, reach_limit, best_sq, best_id):
+                      qx, qy, qz, reach_limit, best_sq, best_id, second_sq, with_second):
     """Fold every indexed point within ``reach_limit`` of the query that is nearer than ``best_sq``
-    (or as near, with a lower id) into the running ``(best_sq, best_id)``, and return it."""
+    (or as near, with a lower id) into the running ``(best_sq, best_id)``, and return it with
+    ``second_sq``. ``with_second``, also every point nearer than ``second_sq`` into that: the
+    squared distance of the nearest point other than the best (the search then reads the voxels
+    nearer than ``second_sq``, not only those nearer than ``best_sq``)."""
     cx = voxel_coordinate(qx, voxel_size)
     cy = voxel_coordinate(qy, voxel_size)
     cz = voxel_coordinate(qz, voxel_size)
@@ -205,7 +214,7 @@ def _nearest_in_rings(table_keys, table_voxels, voxel_starts, sorted_points, poi
     z0 = voxel_coordinate(qz - reach_limit, voxel_size)
     z1 = voxel_coordinate(qz + reach_limit, voxel_size)
     if max(abs(x0), abs(x1), abs(y0), abs(y1), abs(z0), abs(z1)) >= _OUT_OF_RANGE:
-        return best_sq, best_id  # (also where a coordinate is not finite)
+        return best_sq, best_id, second_sq  # (also where a coordinate is not finite)
     margin = _own_cell_margin(cx, cy, cz, qx, qy, qz, voxel_size)
     last_ring = max(cx - x0, x1 - cx, cy - y0, y1 - cy, cz - z0, z1 - cz)
     # Rings of voxels at Chebyshev distance r around the query's own voxel,
@@ -214,7 +223,8 @@ def _nearest_in_rings(table_keys, table_voxels, voxel_starts, sorted_points, poi
         # Nothing unseen is closer than reach; strict and slightly shrunk so
         # that exact ties and rounding still get looked at.
         reach = (margin + (r - 1) * voxel_size) * (1.0 - 1e-12)
-        if r > 0 and best_id >= 0 and best_sq < reach * reach:
+        limit_sq = second_sq if with_second else best_sq
+        if r > 0 and (best_id >= 0 or with_second) and limit_sq < reach * reach:
             break
         for dx in range(-r, r + 1):
             ix = cx + dx
@@ -230,15 +240,15 @@ def _nearest_in_rings(table_keys, table_voxels, voxel_starts, sorted_points, poi
                 while dz <= r:
                     iz = cz + dz
                     gap_sq = _cell_distance_sq(ix, iy, iz, qx, qy, qz, voxel_size)
-                    if z0 <= iz <= z1 and gap_sq <= best_sq:
+                    if z0 <= iz <= z1 and gap_sq <= (second_sq if with_second else best_sq):
                         v = hash_lookup(table_keys, table_voxels, voxel_key(ix, iy, iz))
                         if v >= 0:
-                            best_sq, best_id = _voxel_nearest(
+                            best_sq, best_id, second_sq = _voxel_nearest(
                                 voxel_starts, sorted_points, point_ids, v, qx, qy, qz,
-                                best_sq, best_id,
+                                best_sq, best_id, second_sq, with_second,
                             )
                     dz += 1 if on_side else 2 * r
-    return best_sq, best_id
+    return best_sq, best_id, second_sq
 
 
 @njit(cache=True, parallel=True)
@@ -261,9 +271,9 @@ def nearest_neighbour(
     dist = np.full(n_queries, np.inf)
     max_sq = max_distance * max_distance
     for q in prange(n_queries):  # queries are independent: each writes only its own row
-        best_sq, best_id = _nearest_in_rings(
+        best_sq, best_id, _ = _nearest_in_rings(
             table_keys, table_voxels, voxel_starts, sorted_points, point_ids, voxel_size,
-            queries[q, 0], queries[q, 1], queries[q, 2], max_distance, max_sq, -1,
+            queries[q, 0], queries[q, 1], queries[q, 2], max_distance, max_sq, -1, np.inf, False,
         )
         if best_id >= 0:
             idx[q] = best_id
@@ -271,8 +281,16 @@ def nearest_neighbour(
     return idx, dist
 
 
+@njit(cache=True, inline="always")
+def _distance(ax, ay, az, bx, by, bz):
+    dx = bx - ax
+    dy = by - ay
+    dz = bz - az
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 @njit(cache=True, parallel=True)
-def nearest_neighbour_from_hints(
+def nearest_neighbour_remembered(
     table_keys,
     table_voxels,
     voxel_starts,
@@ -282,41 +300,83 @@ def nearest_neighbour_from_hints(
     queries,
     max_distance,
     points,
-    hints,
+    memory_match,
+    memory_at,
+    memory_bound,
+    margin,
+    search_unremembered,
 ):
-    """:func:`nearest_neighbour`'s answer for each query whose hint is an indexed point within
-    ``max_distance``, searched only as far as that point: ``points`` is the indexed (input) cloud
-    and ``hints`` (Q,) a guess of each query's nearest in it, e.g. the last registration round's
-    match (-1: none). The answer is exact whatever the hint; a near one makes it cheap.
+    """:func:`nearest_neighbour`'s answer for queries that move a little between calls (a
+    registration's rounds), deciding most of them from what the last search learnt, without a search.
 
-    Returns ``(idx, dist)`` as :func:`nearest_neighbour`, with idx -2 (dist inf) where the hint
-    was none, out of range or farther than ``max_distance``: those queries were not searched.
+    ``points`` is the indexed (input) cloud. A query's memory is where it was last searched
+    (``memory_at``), the nearest indexed point within ``memory_bound`` of there (``memory_match``,
+    -1: none) and a lower bound on the distance from there to every other indexed point
+    (``memory_bound``); -2 is no memory. A query that moved by ``d`` since then has no other point
+    nearer than ``memory_bound - d``: where its remembered match is nearer than that, that match is
+    its nearest, and where it has none and ``memory_bound - d`` exceeds ``max_distance``, nothing is
+    within reach. Other queries with a match are searched as far as that match (and ``margin``
+    beyond, so the new bound clears it); those without (also a remembered none that moved too far)
+    across ``max_distance + margin`` if ``search_unremembered``, else left with idx -2.
+
+    Returns ``(idx, match, at, bound)``: each query's answer (idx as :func:`nearest_neighbour`'s) and
+    its memory for the next call. Exact for any true memory (one this kernel returned, on this cloud).
     """
     n_queries = queries.shape[0]
     idx = np.full(n_queries, -2, dtype=np.int64)
-    dist = np.full(n_queries, np.inf)
+    match = memory_match.copy()
+    at = memory_at.copy()
+    bound = memory_bound.copy()
     max_sq = max_distance * max_distance
     for q in prange(n_queries):
-        h = hints[q]
-        if h < 0 or h >= points.shape[0]:
-            continue
         qx = queries[q, 0]
         qy = queries[q, 1]
         qz = queries[q, 2]
         if not _box_in_range(qx, qy, qz, max_distance, voxel_size):
-            continue  # nearest_neighbour finds nothing there
-        dx = points[h, 0] - qx
-        dy = points[h, 1] - qy
-        dz = points[h, 2] - qz
-        hint_sq = dx * dx + dy * dy + dz * dz  # as _voxel_nearest measures it
-        if not hint_sq <= max_sq:
+            idx[q] = -1  # nearest_neighbour finds nothing there
+            match[q] = -2
             continue
-        # slightly widened, so that rounding in the square root never leaves out a point as near
-        reach_limit = np.sqrt(hint_sq) * (1.0 + 1e-9) + 1e-12
-        best_sq, best_id = _nearest_in_rings(
+        m = memory_match[q]
+        moved = np.inf
+        if m >= -1:
+            moved = _distance(memory_at[q, 0], memory_at[q, 1], memory_at[q, 2], qx, qy, qz)
+        # a few ulps of the distances' rounding, so that a decision holds for the rounded distances too
+        slack = 1e-9 * (1.0 + memory_bound[q] + moved)
+        match_sq = np.inf
+        if m >= 0:
+            dx = points[m, 0] - qx
+            dy = points[m, 1] - qy
+            dz = points[m, 2] - qz
+            match_sq = dx * dx + dy * dy + dz * dz  # as _voxel_nearest measures it
+            if np.sqrt(match_sq) + moved + slack < memory_bound[q]:
+                idx[q] = m if match_sq <= max_sq else -1  # m is the nearest: within reach or nothing is
+                continue
+        elif m == -1 and memory_bound[q] - moved - slack > max_distance:
+            idx[q] = -1
+            continue
+        if m < 0 and not search_unremembered:
+            continue
+        reach = (min(np.sqrt(match_sq), max_distance) if m >= 0 else max_distance) + margin
+        if not _box_in_range(qx, qy, qz, reach, voxel_size):  # the plain search, and no memory
+            best_sq, best_id, _ = _nearest_in_rings(
+                table_keys, table_voxels, voxel_starts, sorted_points, point_ids, voxel_size,
+                qx, qy, qz, max_distance, max_sq, -1, np.inf, False,
+            )
+            idx[q] = best_id
+            match[q] = -2
+            continue
+        reach_sq = reach * reach
+        best_sq, best_id = (match_sq, m) if match_sq <= reach_sq else (reach_sq, np.int64(-1))
+        # the box slightly widened, so that rounding never leaves out a point as near as the reach
+        best_sq, best_id, second_sq = _nearest_in_rings(
             table_keys, table_voxels, voxel_starts, sorted_points, point_ids, voxel_size,
-            qx, qy, qz, reach_limit, hint_sq, h,
+            qx, qy, qz, reach * (1.0 + 1e-9) + 1e-12, best_sq, best_id, reach_sq, True,
         )
-        idx[q] = best_id
-        dist[q] = np.sqrt(best_sq)
-    return idx, dist
+        idx[q] = best_id if best_id >= 0 and best_sq <= max_sq else -1
+        match[q] = best_id
+        at[q, 0] = qx
+        at[q, 1] = qy
+        at[q, 2] = qz
+        # no point but the best is nearer than the second (or, none found, than the reach)
+        bound[q] = np.sqrt(second_sq)
+    return idx, match, at, bound

@@ -259,7 +259,7 @@ class LidarOdometry:
                 refined_cloud = self.feature_cloud(scan, points, feats)
             with stage("registration"):
                 refined = self.registration.register(result.pose, refined_cloud, self._target, result.wide,
-                                                     result.matches)
+                                                     result.memory)
             if refined.status not in (0, 1):
                 break
             result, cloud = refined, refined_cloud

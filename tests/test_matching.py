@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lo_core.config import PipelineConfig
-from lo_core.matching import gather_correspondences
+from lo_core.matching import SearchMemory, gather_correspondences
 from lo_core.pipeline import LidarOdometry
 from lo_core.se3 import se3_from_rt
 from lo_core.sources.scan_folder import ScanFolderSequence
@@ -30,8 +30,9 @@ def test_wide_voxels_find_the_same_matches_as_the_fine_ones(clouds, shift_m):
     for a, b in zip(fine[:5], wide[:5]):
         assert np.array_equal(a, b)
     assert fine[5] == wide[5]
-    for kind in fine[6]:
-        np.testing.assert_array_equal(fine[6][kind], wide[6][kind])
+    for kind in fine[6]:  # and learn the same: each source's nearest, and how near any other is
+        for a, b in zip(fine[6][kind], wide[6][kind]):
+            np.testing.assert_array_equal(a, b)
     if shift_m == 6.0:  # lifted 6 m, most sources now find nothing within the radius: what switches to wide voxels
         assert fine[5]["planar"] < 0.9 * len(source.raw["planar"])
 
@@ -44,25 +45,26 @@ def test_a_registration_started_on_wide_voxels_ends_where_one_started_on_fine_on
     assert plain.iterations == started_wide.iterations and plain.correspondences == started_wide.correspondences
 
 
-@pytest.mark.parametrize("shift_m", [0.0, 0.05, 0.5, 6.0])
-def test_the_last_rounds_matches_as_hints_find_the_same_matches(clouds, shift_m):
-    """A round's search starts from the last round's matches (another pose's): the same matches as
-    searching from nothing, whether the pose moved by nothing, centimetres, or so far that most
-    sources find nothing; a hint of the wrong length is ignored."""
+@pytest.mark.parametrize("shift_m", [0.0, 0.002, 0.05, 0.5, 6.0])
+def test_the_last_rounds_memory_finds_the_same_matches(clouds, shift_m):
+    """A round's search starts from what the last round's learnt (at another pose): the same matches
+    as searching from nothing, whether the pose moved by nothing, millimetres, centimetres, or so far
+    that most sources find nothing; a memory of the wrong length is ignored."""
     registration, source, target = clouds
     last = registration.associate(np.eye(4), source, target)
     pose = se3_from_rt(np.eye(3), np.array([shift_m, 0.0, shift_m]))
     plain = registration.associate(pose, source, target)
-    hinted = registration.associate(pose, source, target, frozenset(), last[6])
+    remembered = registration.associate(pose, source, target, frozenset(), last[6])
     wrong_length = registration.associate(pose, source, target, frozenset(),
-                                          {kind: m[:-1] for kind, m in last[6].items()})
-    assert set(last[6]) == {"planar", "edge"} and all((m >= 0).any() for m in last[6].values())
-    for other in (hinted, wrong_length):
+                                          {kind: SearchMemory(*(a[:-1] for a in m)) for kind, m in last[6].items()})
+    assert set(last[6]) == {"planar", "edge"} and all((m.match >= 0).any() for m in last[6].values())
+    for other in (remembered, wrong_length):
         for a, b in zip(plain[:5], other[:5]):
             assert np.array_equal(a, b)
         assert plain[5] == other[5]
-        for kind in plain[6]:
-            np.testing.assert_array_equal(plain[6][kind], other[6][kind])
+    if shift_m <= 0.002:  # most sources decided without a search: they keep where they were last searched
+        kept = np.all(remembered[6]["planar"].at == last[6]["planar"].at, axis=1)
+        assert kept.mean() > 0.5
 
 
 def test_gather_correspondences_is_boolean_masking_in_source_order():

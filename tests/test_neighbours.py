@@ -15,7 +15,7 @@ from lo_core.neighbours import (
     build_voxel_index,
     hash_lookup,
     nearest_neighbour,
-    nearest_neighbour_from_hints,
+    nearest_neighbour_remembered,
     voxel_key,
 )
 
@@ -64,25 +64,38 @@ def test_nearest_matches_kdtree(voxel_size, max_distance, cloud):
     np.testing.assert_array_equal(idx, ref_idx)
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-12)
     assert (idx == -1).any() and (idx >= 0).any()
-    assert_hints_change_nothing(rng, points, index, voxel_size, queries, max_distance, idx, dist)
+    assert_memory_changes_nothing(rng, points, index, voxel_size, queries, max_distance, idx)
 
 
-def assert_hints_change_nothing(rng, points, index, voxel_size, queries, max_distance, idx, dist):
-    """The hinted search gives the plain search's answer for every query it searches, whatever the
-    hint (the answer itself, another point, a far one, none, out of range), and searches exactly
-    the queries whose hint is an indexed point within ``max_distance``."""
-    n = len(queries)
-    hints = rng.integers(-1, len(points) + 2, n)  # none, any point, out of range
-    hints[: n // 3] = np.where(idx[: n // 3] >= 0, idx[: n // 3], hints[: n // 3])  # the answer itself
-    hinted_idx, hinted_dist = nearest_neighbour_from_hints(*index, voxel_size, queries, max_distance, points, hints)
-    valid = (hints >= 0) & (hints < len(points))
-    hint_sq = np.full(n, np.inf)
-    hint_sq[valid] = ((points[hints[valid]] - queries[valid]) ** 2).sum(axis=1)
-    searched = hint_sq <= max_distance**2
-    assert searched.any() and (~searched).any()
-    np.testing.assert_array_equal(hinted_idx[~searched], -2)
-    np.testing.assert_array_equal(hinted_idx[searched], idx[searched])
-    np.testing.assert_array_equal(hinted_dist[searched], dist[searched])
+def no_memory(n):
+    return np.full(n, -2, dtype=np.int64), np.zeros((n, 3)), np.zeros(n)
+
+
+def assert_memory_changes_nothing(rng, points, index, voxel_size, queries, max_distance, idx):
+    """Searched from nothing, then again and again as the queries move (by nothing, by millimetres,
+    by centimetres, some by metres), each time from the last call's memory: always the plain search's
+    answer, and most moves of a millimetre decided without a search (their memory kept)."""
+    first, *memory = nearest_neighbour_remembered(*index, voxel_size, queries, max_distance, points,
+                                                  *no_memory(len(queries)), 0.05, True)
+    np.testing.assert_array_equal(first, idx)
+    moved = queries
+    for step in (0.0, 0.001, 0.001, 0.02, 0.3):
+        moved = moved + rng.normal(0.0, step, moved.shape)
+        moved[rng.random(len(moved)) < 0.02] += rng.normal(0.0, 3.0, 3)  # a few jump far
+        plain, _ = nearest_neighbour(*index, voxel_size, moved, max_distance)
+        got, *next_memory = nearest_neighbour_remembered(*index, voxel_size, moved, max_distance, points,
+                                                         *memory, 0.05, True)
+        np.testing.assert_array_equal(got, plain)
+        decided = np.all(next_memory[1] == memory[1], axis=1)
+        if step == 0.001:
+            assert decided.mean() > 0.5 and not decided.all()
+        # without searching the unremembered: those left -2, every other answer the same
+        partial, *_ = nearest_neighbour_remembered(*index, voxel_size, moved, max_distance, points,
+                                                   *memory, 0.05, False)
+        left = partial == -2
+        np.testing.assert_array_equal(partial[~left], plain[~left])
+        assert (memory[0][left] < 0).all()
+        memory = next_memory
 
 
 @settings(deadline=None, max_examples=60)
@@ -103,11 +116,14 @@ def test_integer_grid_ties_resolve_to_lowest_index(seed, n_points, voxel_size, m
     index = build_voxel_index(points, voxel_size)
     idx, dist = nearest_neighbour(*index, voxel_size, queries, max_distance)
     k_idx = k_nearest_in_columns(column_grid(points, max_distance), queries, k, max_distance)
-    # every point as a hint to every query: each answer as the plain search's, ties included
-    for hint in range(n_points):
-        hinted, _ = nearest_neighbour_from_hints(*index, voxel_size, queries, max_distance, points,
-                                                 np.full(len(queries), hint))
-        np.testing.assert_array_equal(hinted[hinted != -2], idx[hinted != -2])
+    # remembered from every other query's position (ties abound): each answer as the plain search's
+    memory = nearest_neighbour_remembered(*index, voxel_size, queries, max_distance, points,
+                                          *no_memory(len(queries)), 0.5, True)[1:]
+    for shift in range(len(queries)):
+        shifted = np.roll(queries, shift, axis=0)
+        plain, _ = nearest_neighbour(*index, voxel_size, shifted, max_distance)
+        got, *_ = nearest_neighbour_remembered(*index, voxel_size, shifted, max_distance, points, *memory, 0.5, True)
+        np.testing.assert_array_equal(got, plain)
 
     # Brute force on squared distances, as the kernels compare them (the square
     # roots of two different squares can round to the same value).
