@@ -276,10 +276,9 @@ def test_closed_form_3x3_eigen_matches_lapack():
                 assert abs(got_vectors[:, k] @ vectors[:, k]) > 1 - 1e-9
 
 
-def test_batched_jacobi_is_the_single_one_bit_for_bit_and_both_are_eigh():
-    """The plane fits diagonalise in batches; one matrix at a time must give the same bits, and both
-    agree with LAPACK's eigh (the slow, obvious version)."""
-    rng = np.random.default_rng(15)
+def tough_symmetric_matrices(rng):
+    """Scatters of every shape: random, rank-deficient, rounded (exact zeros and repeated values),
+    diagonal, flat patches round and long, lines, and the degenerate ones."""
     mats = []
     for trial in range(400):
         x = rng.normal(size=(int(rng.integers(2, 9)), 3)) * rng.lognormal(0.0, 3.0, 3)
@@ -290,18 +289,47 @@ def test_batched_jacobi_is_the_single_one_bit_for_bit_and_both_are_eigh():
         a = x.T @ x
         a = (a + a.T) / 2
         mats.append(np.diag(np.diag(a)) if trial % 7 == 0 else a)
-    mats += [np.zeros((3, 3)), np.eye(3), np.diag([1e-300, 1.0, 1e300])]
-    upper = np.array([[a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2]] for a in mats])
-    vectors = np.empty((len(mats), 9))
-    eigen.jacobi_symmetric_batch(upper, vectors, len(mats))
-    for a, u, v in zip(mats, upper, vectors):
-        m, single = a.copy(), np.empty((3, 3))
-        eigen.jacobi_symmetric_3x3(m, single)
-        np.testing.assert_array_equal(u, m[np.triu_indices(3)])
-        np.testing.assert_array_equal(v.reshape(3, 3), single)
+    for shape in ([1, 1, 1e-4], [1, 0.3, 1e-3], [1, 1e-2, 1e-6], [1, 1e-9, 1e-9], [1, 1e-5, 0.0]):
+        rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        x = rng.normal(size=(7, 3)) * np.sqrt(shape) @ rotation.T + rng.normal(0.0, 30.0, 3)
+        x = x - x.mean(axis=0)
+        mats.append(x.T @ x / 7)
+    return mats + [np.zeros((3, 3)), np.eye(3), np.diag([1e-300, 1.0, 1e300])]
+
+
+def test_jacobi_is_eigh():
+    """The Jacobi rotations against LAPACK's eigh (the slow, obvious version)."""
+    for a in tough_symmetric_matrices(np.random.default_rng(15)):
+        m, vectors = a.copy(), np.empty((3, 3))
+        eigen.jacobi_symmetric_3x3(m, vectors)
         scale = max(np.abs(a).max(), 1e-300)
         np.testing.assert_allclose(np.sort(np.diag(m)), np.linalg.eigvalsh(a), rtol=0, atol=1e-12 * scale)
-        np.testing.assert_allclose(single @ np.diag(np.diag(m)) @ single.T, a, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(vectors @ np.diag(np.diag(m)) @ vectors.T, a, rtol=0, atol=1e-12 * scale)
+
+
+def test_the_closed_form_normal_is_eighs_smallest_eigenvector_where_it_stands_apart():
+    """Where the smallest eigenvalue stands apart from the middle one (a plane's scatter), the closed
+    form gives eigh's smallest eigenvector, unit; where it does not (a line, the identity, zero) it says
+    so, and the plane fit asks the Jacobi rotations."""
+    rng = np.random.default_rng(16)
+    mats = tough_symmetric_matrices(rng)
+    answered = declined = 0
+    for a in mats:
+        n0, n1, n2, ok = eigen.smallest_eigenvector_3x3(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2])
+        values, vectors = np.linalg.eigh(a)
+        spread = values[2] - values[0]
+        if not ok:
+            declined += 1
+            assert not values[1] - values[0] > 1e-3 * spread, (values, a)
+            continue
+        answered += 1
+        normal = np.array([n0, n1, n2])
+        assert abs(np.linalg.norm(normal) - 1.0) < 1e-12
+        assert abs(normal @ vectors[:, 0]) > 1 - 1e-9, (values, a)
+    assert answered > 300 and declined >= 3
+    for degenerate in (np.zeros((3, 3)), np.eye(3), np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])):
+        a = degenerate
+        assert not eigen.smallest_eigenvector_3x3(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2])[3]
 
 
 @pytest.mark.parametrize("gap", [1, 2, scan_lines.NO_GAP_LIMIT])

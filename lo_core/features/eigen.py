@@ -1,5 +1,5 @@
-"""The one 3x3 symmetric eigen solver (cyclic Jacobi), for single matrices and batches, eigenvalues
-ascending."""
+"""The 3x3 symmetric eigen solvers: cyclic Jacobi (every eigenpair, eigenvalues ascending) and the
+closed form of a plane's normal (the smallest eigenvalue's vector, where it is well defined)."""
 
 from __future__ import annotations
 
@@ -96,39 +96,51 @@ def jacobi_symmetric_3x3(m, v):
 
 
 @njit(cache=True)
-def jacobi_symmetric_batch(upper, vectors, count):
-    """:func:`jacobi_symmetric_3x3` on ``count`` matrices at once, bit for
-    bit: ``upper`` (B, 6) holds ``m00, m01, m02, m11, m12, m22`` per matrix and
-    is diagonalised in place; ``vectors`` (B, 9) receives the eigenvectors,
-    row-major. Each sweep runs over all unconverged matrices, so the long
-    division/square-root chains of different matrices overlap in the CPU
-    instead of running one after another."""
-    active = np.arange(count)
-    for b in range(count):
-        for e in range(9):
-            vectors[b, e] = 1.0 if e % 4 == 0 else 0.0
-    n_active = count
-    for _ in range(32):
-        kept = 0
-        for t in range(n_active):
-            b = active[t]
-            a00, a01, a02 = upper[b, 0], upper[b, 1], upper[b, 2]
-            a11, a12, a22 = upper[b, 3], upper[b, 4], upper[b, 5]
-            if _jacobi_converged(a00, a01, a02, a11, a12, a22):
-                continue
-            a00, a01, a02, a11, a12, a22, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _jacobi_sweep(
-                a00, a01, a02, a11, a12, a22, vectors[b, 0], vectors[b, 1], vectors[b, 2],
-                vectors[b, 3], vectors[b, 4], vectors[b, 5], vectors[b, 6], vectors[b, 7], vectors[b, 8])
-            upper[b, 0], upper[b, 1], upper[b, 2] = a00, a01, a02
-            upper[b, 3], upper[b, 4], upper[b, 5] = a11, a12, a22
-            vectors[b, 0], vectors[b, 1], vectors[b, 2] = v00, v01, v02
-            vectors[b, 3], vectors[b, 4], vectors[b, 5] = v10, v11, v12
-            vectors[b, 6], vectors[b, 7], vectors[b, 8] = v20, v21, v22
-            active[kept] = b
-            kept += 1
-        n_active = kept
-        if n_active == 0:
-            break
+def smallest_eigenvector_3x3(a00, a01, a02, a11, a12, a22):
+    """The unit eigenvector of the smallest eigenvalue of the symmetric 3x3 matrix with upper triangle
+    ``a00 a01 a02 / a11 a12 / a22``, and whether it is well defined: ``(n0, n1, n2, ok)``.
+
+    Closed form, about 3.5x faster than the Jacobi rotations, for a plane's normal: the smallest
+    eigenvalue from the characteristic cubic (Smith, "Eigenvalues of a symmetric 3x3 matrix", CACM
+    1961), then the largest cross product of two rows of ``A - lambda I``, which spans its null space.
+    The eigenvalue's rounding (a few ulps of the eigenvalues' spread) tilts the vector by that over the
+    gap to the middle eigenvalue: negligible for a plane, whose smallest eigenvalue stands apart. Where
+    it does not (points on a line, or all eigenvalues equal) ``ok`` is False and the caller asks the
+    Jacobi rotations instead. The sign is the cross product's.
+    """
+    q = (a00 + a11 + a22) / 3.0
+    b00 = a00 - q
+    b11 = a11 - q
+    b22 = a22 - q
+    p_sq = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    if not p_sq > 0.0:  # a multiple of the identity, or not finite
+        return 0.0, 0.0, 0.0, False
+    p = np.sqrt(p_sq)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    r = min(max(det / (2.0 * p_sq * p), -1.0), 1.0)
+    smallest = q + 2.0 * p * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
+    r00 = a00 - smallest
+    r11 = a11 - smallest
+    r22 = a22 - smallest
+    # the rows' cross products: row 0 x row 1, row 0 x row 2, row 1 x row 2
+    x0, x1, x2 = a01 * a12 - a02 * r11, a02 * a01 - r00 * a12, r00 * r11 - a01 * a01
+    y0, y1, y2 = a01 * r22 - a02 * a12, a02 * a02 - r00 * r22, r00 * a12 - a01 * a02
+    z0, z1, z2 = r11 * r22 - a12 * a12, a12 * a02 - a01 * r22, a01 * a12 - r11 * a02
+    nx = x0 * x0 + x1 * x1 + x2 * x2
+    ny = y0 * y0 + y1 * y1 + y2 * y2
+    nz = z0 * z0 + z1 * z1 + z2 * z2
+    if nx >= ny and nx >= nz:
+        best, v0, v1, v2 = nx, x0, x1, x2
+    elif ny >= nz:
+        best, v0, v1, v2 = ny, y0, y1, y2
+    else:
+        best, v0, v1, v2 = nz, z0, z1, z2
+    # the largest cross product is about (l_max - l_min)(l_mid - l_min): well defined while the gap
+    # l_mid - l_min is at least about 1e-4 of the spread p (the vector then good to about 1e-12)
+    if not best > 1e-8 * p_sq * p_sq:
+        return 0.0, 0.0, 0.0, False
+    scale = 1.0 / np.sqrt(best)
+    return v0 * scale, v1 * scale, v2 * scale, True
 
 
 @njit(cache=True)

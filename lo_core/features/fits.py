@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit
 
 from lo_core.features.scan_lines import count_distinct_rows
-from lo_core.features.eigen import diagonal_order, jacobi_symmetric_3x3, jacobi_symmetric_batch
+from lo_core.features.eigen import diagonal_order, jacobi_symmetric_3x3, smallest_eigenvector_3x3
 
 
 @njit(cache=True)
@@ -18,7 +18,8 @@ def fit_plane_normals(cloud, cloud_row, neighbour_idx, min_points, min_lines, ma
     search radius is the tree query's). A plane needs ``min_points``
     neighbours on at least ``min_lines`` scan lines and a mean point-to-plane
     distance of at most ``max_mean_distance``. Normals face the cloud's origin
-    (the sensor, for a scan).
+    (the sensor, for a scan). The normal is the scatter's smallest eigenvector in closed form, or
+    the Jacobi rotations' where that is not well defined (neighbours on a line).
     """
     q_count, k = neighbour_idx.shape
     m_count = cloud.shape[0]
@@ -29,57 +30,35 @@ def fit_plane_normals(cloud, cloud_row, neighbour_idx, min_points, min_lines, ma
     seen = np.empty(k, dtype=cloud_row.dtype)
     centroid = np.empty(3)
     scatter = np.empty((3, 3))
+    vectors = np.empty((3, 3))
     order = np.empty(3, dtype=np.int64)
-    # Blocks of queries: scatters first, then their eigen problems in one batch.
-    block = 256
-    block_query = np.empty(block, dtype=np.int64)
-    block_centroid = np.empty((block, 3))
-    block_upper = np.empty((block, 6))
-    block_vectors = np.empty((block, 9))
-    for q0 in range(0, q_count, block):
-        queued = 0
-        for q in range(q0, min(q0 + block, q_count)):
-            found = _found_neighbours(neighbour_idx[q], m_count, members)
-            if found < min_points or count_distinct_rows(cloud_row, members, found, seen) < min_lines:
-                continue
-            _mean_and_scatter_into(cloud, members, found, centroid, scatter)
-            block_query[queued] = q
-            for d in range(3):
-                block_centroid[queued, d] = centroid[d]
-            block_upper[queued, 0] = scatter[0, 0]
-            block_upper[queued, 1] = scatter[0, 1]
-            block_upper[queued, 2] = scatter[0, 2]
-            block_upper[queued, 3] = scatter[1, 1]
-            block_upper[queued, 4] = scatter[1, 2]
-            block_upper[queued, 5] = scatter[2, 2]
-            queued += 1
-        jacobi_symmetric_batch(block_upper, block_vectors, queued)
-        for t in range(queued):
-            q = block_query[t]
-            found = _found_neighbours(neighbour_idx[q], m_count, members)
-            scatter[0, 0] = block_upper[t, 0]
-            scatter[1, 1] = block_upper[t, 3]
-            scatter[2, 2] = block_upper[t, 5]
+    for q in range(q_count):
+        found = _found_neighbours(neighbour_idx[q], m_count, members)
+        if found < min_points or count_distinct_rows(cloud_row, members, found, seen) < min_lines:
+            continue
+        _mean_and_scatter_into(cloud, members, found, centroid, scatter)
+        n0, n1, n2, ok = smallest_eigenvector_3x3(scatter[0, 0], scatter[0, 1], scatter[0, 2],
+                                                  scatter[1, 1], scatter[1, 2], scatter[2, 2])
+        if not ok:
+            jacobi_symmetric_3x3(scatter, vectors)
             diagonal_order(scatter, order)
-            n0 = block_vectors[t, order[0]]
-            n1 = block_vectors[t, 3 + order[0]]
-            n2 = block_vectors[t, 6 + order[0]]
-            c0, c1, c2 = block_centroid[t, 0], block_centroid[t, 1], block_centroid[t, 2]
-            spread = 0.0
-            for m in range(found):
-                p = members[m]
-                spread += abs(n0 * (cloud[p, 0] - c0) + n1 * (cloud[p, 1] - c1) + n2 * (cloud[p, 2] - c2))
-            if spread / found > max_mean_distance:
-                continue
-            if n0 * c0 + n1 * c1 + n2 * c2 > 0.0:
-                n0, n1, n2 = -n0, -n1, -n2
-            normals[q, 0] = n0
-            normals[q, 1] = n1
-            normals[q, 2] = n2
-            centroids[q, 0] = c0
-            centroids[q, 1] = c1
-            centroids[q, 2] = c2
-            valid[q] = True
+            n0, n1, n2 = vectors[0, order[0]], vectors[1, order[0]], vectors[2, order[0]]
+        c0, c1, c2 = centroid[0], centroid[1], centroid[2]
+        spread = 0.0
+        for m in range(found):
+            p = members[m]
+            spread += abs(n0 * (cloud[p, 0] - c0) + n1 * (cloud[p, 1] - c1) + n2 * (cloud[p, 2] - c2))
+        if spread / found > max_mean_distance:
+            continue
+        if n0 * c0 + n1 * c1 + n2 * c2 > 0.0:
+            n0, n1, n2 = -n0, -n1, -n2
+        normals[q, 0] = n0
+        normals[q, 1] = n1
+        normals[q, 2] = n2
+        centroids[q, 0] = c0
+        centroids[q, 1] = c1
+        centroids[q, 2] = c2
+        valid[q] = True
     return normals, centroids, valid
 
 
