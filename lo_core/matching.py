@@ -160,24 +160,6 @@ def moved_cloud(cloud: FeatureCloud, T: np.ndarray, target_only: bool = False) -
     )
 
 
-def merged_clouds(clouds: list[FeatureCloud]) -> FeatureCloud:
-    """Several scans' features in one frame as one target; each scan's lines are new lines (a plane
-    across two scans' lines spans two lines)."""
-    def joined(get) -> dict:
-        return {kind: np.ascontiguousarray(np.concatenate([get(c)[kind] for c in clouds]), dtype=np.float64)
-                for kind in clouds[0].points}
-
-    line_offset = np.cumsum([0] + [1 + max((int(r.max()) for r in c.raw_rows.values() if len(r)), default=0)
-                                   for c in clouds[:-1]])
-    rows = {kind: np.concatenate([c.raw_rows[kind] + offset for c, offset in zip(clouds, line_offset)])
-            for kind in clouds[0].raw_rows}
-    return FeatureCloud(
-        points=joined(lambda c: c.points), vectors=joined(lambda c: c.vectors), anchors=joined(lambda c: c.anchors),
-        raw=joined(lambda c: c.raw), raw_normals=np.ascontiguousarray(np.concatenate([c.raw_normals for c in clouds])),
-        raw_rows=rows, voxel=dict(clouds[0].voxel), wide_voxel=dict(clouds[0].wide_voxel),
-    )
-
-
 @dataclass
 class MatchResult:
     pose: np.ndarray

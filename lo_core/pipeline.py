@@ -28,7 +28,8 @@ from lo_core.first_step import correlative_first_step
 from lo_core.imu_graph import ImuStates, imu_states_for
 from lo_core.imu_window import ImuWindow
 from lo_core.initialization import constant_velocity_guess, ground_truth_guess, identity_guess, imu_guess
-from lo_core.matching import FeatureCloud, feature_cloud, get_registration, merged_clouds, moved_cloud
+from lo_core.local_map import LocalMap
+from lo_core.matching import FeatureCloud, feature_cloud, get_registration, moved_cloud
 from lo_core.odometry import ScanReport
 from lo_core.registration import STATUS_NAMES
 from lo_core.sequence import Sequence
@@ -88,7 +89,7 @@ class LidarOdometry:
         # with a local map: its frame's pose, the registered scans' features moved there, and how many
         # scans ago the frame was set
         self._map_frame: np.ndarray | None = None
-        self._in_map_frame: deque[FeatureCloud] = deque(maxlen=self._map_scans)
+        self._map = LocalMap(self._map_scans)
         self._since_map_frame = 0
         # world_T_lidar of the first scan: from ground truth where the ground-truth graph's gravity
         # needs its world frame, else the first scan's own frame (the window estimates gravity there)
@@ -296,9 +297,10 @@ class LidarOdometry:
         if self._map_frame is None or self._since_map_frame >= self._map_scans:
             self._map_frame, self._since_map_frame = pose, 0
             inverse = np.linalg.inv(pose)
-            self._in_map_frame = deque((moved_cloud(c, inverse @ p, target_only) for p, c in self._registered),
-                                       maxlen=self._map_scans)
+            self._map.clear()
+            for p, c in self._registered:
+                self._map.add(moved_cloud(c, inverse @ p, target_only))
         else:
-            self._in_map_frame.append(moved_cloud(cloud, np.linalg.inv(self._map_frame) @ pose, target_only))
+            self._map.add(moved_cloud(cloud, np.linalg.inv(self._map_frame) @ pose, target_only))
         self._since_map_frame += 1
-        return merged_clouds(list(self._in_map_frame)), self._map_frame
+        return self._map.target(), self._map_frame

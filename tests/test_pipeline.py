@@ -152,7 +152,8 @@ def test_a_local_map_of_one_scan_is_scan_to_scan_and_a_larger_one_tracks():
 
 
 def test_local_map_moves_each_scans_features_into_the_map_frame():
-    from lo_core.matching import merged_clouds, moved_cloud
+    from lo_core.local_map import merged_clouds
+    from lo_core.matching import moved_cloud
     from lo_core.se3 import se3_exp
 
     seq = rendered(INDOOR, 110)
@@ -174,7 +175,8 @@ def test_local_map_moves_each_scans_features_into_the_map_frame():
 def test_a_map_of_target_only_clouds_registers_as_the_full_clouds_do():
     """A local map's scans drop their raw points where registration matches to the target's fits
     (not fitted around each source point): the same registration, to the bit."""
-    from lo_core.matching import merged_clouds, moved_cloud
+    from lo_core.local_map import merged_clouds
+    from lo_core.matching import moved_cloud
     from lo_core.se3 import se3_exp
 
     seq = rendered(INDOOR, 110)
