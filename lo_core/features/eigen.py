@@ -100,7 +100,7 @@ def smallest_eigenvector_3x3(a00, a01, a02, a11, a12, a22):
     """The unit eigenvector of the smallest eigenvalue of the symmetric 3x3 matrix with upper triangle
     ``a00 a01 a02 / a11 a12 / a22``, and whether it is well defined: ``(n0, n1, n2, ok)``.
 
-    Closed form, about 3.5x faster than the Jacobi rotations, for a plane's normal: the smallest
+    Closed form, 4.6-5.8x faster than the Jacobi rotations (``bench/plane_normals.py``), for a plane's normal: the smallest
     eigenvalue from the characteristic cubic (Smith, "Eigenvalues of a symmetric 3x3 matrix", CACM
     1961), then the largest cross product of two rows of ``A - lambda I``, which spans its null space.
     The eigenvalue's rounding (a few ulps of the eigenvalues' spread) tilts the vector by that over the
@@ -136,7 +136,8 @@ def smallest_eigenvector_3x3(a00, a01, a02, a11, a12, a22):
     else:
         best, v0, v1, v2 = nz, z0, z1, z2
     # the largest cross product is about (l_max - l_min)(l_mid - l_min): well defined while the gap
-    # l_mid - l_min is at least about 1e-4 of the spread p (the vector then good to about 1e-12)
+    # l_mid - l_min is at least about 1e-4 of the spread p (on planes the vector is then within 2e-10
+    # rad of the rotations', bench/plane_normals.py)
     if not best > 1e-8 * p_sq * p_sq:
         return 0.0, 0.0, 0.0, False
     scale = 1.0 / np.sqrt(best)
