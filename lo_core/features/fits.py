@@ -52,13 +52,7 @@ def fit_plane_normals(cloud, cloud_row, neighbour_idx, min_points, min_lines, ma
             continue
         if n0 * c0 + n1 * c1 + n2 * c2 > 0.0:
             n0, n1, n2 = -n0, -n1, -n2
-        normals[q, 0] = n0
-        normals[q, 1] = n1
-        normals[q, 2] = n2
-        centroids[q, 0] = c0
-        centroids[q, 1] = c1
-        centroids[q, 2] = c2
-        valid[q] = True
+        _store_plane(normals, centroids, valid, q, n0, n1, n2, c0, c1, c2)
     return normals, centroids, valid
 
 
@@ -154,13 +148,7 @@ def fit_planes_algebraic(cloud, cloud_row, neighbour_idx, min_points, min_lines,
             offset += n0 * (cloud[p, 0] - o0) + n1 * (cloud[p, 1] - o1) + n2 * (cloud[p, 2] - o2)
         if offset / found > max_offset:
             continue
-        normals[q, 0] = n0
-        normals[q, 1] = n1
-        normals[q, 2] = n2
-        origins[q, 0] = o0
-        origins[q, 1] = o1
-        origins[q, 2] = o2
-        valid[q] = True
+        _store_plane(normals, origins, valid, q, n0, n1, n2, o0, o1, o2)
     return normals, origins, valid
 
 
@@ -215,6 +203,18 @@ def _argmax_abs3(a, b, c):
         if values[i] > values[best]:
             best = i
     return best
+
+
+@njit(cache=True, inline="always")
+def _store_plane(normals, points, valid, q, n0, n1, n2, p0, p1, p2):
+    """Row ``q`` of a fit's outputs: the plane's normal, a point on it, and that it was fitted."""
+    normals[q, 0] = n0
+    normals[q, 1] = n1
+    normals[q, 2] = n2
+    points[q, 0] = p0
+    points[q, 1] = p1
+    points[q, 2] = p2
+    valid[q] = True
 
 
 @njit(cache=True)
