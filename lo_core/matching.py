@@ -58,11 +58,13 @@ SEARCH_MARGIN = 0.05
 
 class SearchMemory(NamedTuple):
     """What a search learnt about each source (``nearest_neighbour_remembered``'s memory): where it
-    was, its nearest target anchor (-1: none, -2: not searched) and how near any other can be."""
+    was, its nearest target anchor (-1: none, -2: not searched) and how near any other can be; true
+    only of the anchors it searched, which it keeps to be told apart from another target's."""
 
     match: np.ndarray  # (S,) int64
     at: np.ndarray  # (S, 3)
     bound: np.ndarray  # (S,)
+    anchors: np.ndarray  # (A, 3) the target anchors searched
 
 
 @dataclass
@@ -313,19 +315,19 @@ class Registration:
         searched only as far as their last match, on the fine voxels; those without one are searched
         across the radius, on the wide voxels if ``wide``."""
         radius = self.radius[kind]
-        if memory is None or len(memory.match) != len(moved):
-            memory = SearchMemory(np.full(len(moved), -2, dtype=np.int64), np.zeros((len(moved), 3)),
-                                  np.zeros(len(moved)))
         points = target.anchors[kind]
+        if memory is None or memory.anchors is not points or len(memory.match) != len(moved):
+            memory = SearchMemory(np.full(len(moved), -2, dtype=np.int64), np.zeros((len(moved), 3)),
+                                  np.zeros(len(moved)), points)
         index, voxel = target.anchor_index(kind)
-        idx, match, at, bound = nearest_neighbour_remembered(*index, voxel, moved, radius, points, *memory,
+        idx, match, at, bound = nearest_neighbour_remembered(*index, voxel, moved, radius, points, *memory[:3],
                                                              SEARCH_MARGIN, not wide)
         rest = np.flatnonzero(idx == -2)
         if len(rest):
             index, voxel = target.anchor_index(kind, wide=True)
             idx[rest], match[rest], at[rest], bound[rest] = nearest_neighbour_remembered(
                 *index, voxel, moved[rest], radius, points, match[rest], at[rest], bound[rest], SEARCH_MARGIN, True)
-        return idx, SearchMemory(match, at, bound)
+        return idx, SearchMemory(match, at, bound, points)
 
     def sources(self, source: FeatureCloud, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A kind's source points, their normals (zero where none) and residual codes; the same in

@@ -49,16 +49,20 @@ def test_a_registration_started_on_wide_voxels_ends_where_one_started_on_fine_on
 def test_the_last_rounds_memory_finds_the_same_matches(clouds, shift_m):
     """A round's search starts from what the last round's learnt (at another pose): the same matches
     as searching from nothing, whether the pose moved by nothing, millimetres, centimetres, or so far
-    that most sources find nothing; a memory of the wrong length is ignored."""
+    that most sources find nothing; a memory of the wrong length, or of another target, is ignored."""
     registration, source, target = clouds
     last = registration.associate(np.eye(4), source, target)
     pose = se3_from_rt(np.eye(3), np.array([shift_m, 0.0, shift_m]))
     plain = registration.associate(pose, source, target)
     remembered = registration.associate(pose, source, target, frozenset(), last[6])
     wrong_length = registration.associate(pose, source, target, frozenset(),
-                                          {kind: SearchMemory(*(a[:-1] for a in m)) for kind, m in last[6].items()})
+                                          {kind: SearchMemory(*(a[:-1] for a in m[:3]), m.anchors)
+                                           for kind, m in last[6].items()})
+    # a memory of another target (here: the source's own features as a target) is not read
+    other_target = registration.associate(np.eye(4), source, source)[6]
+    of_another = registration.associate(pose, source, target, frozenset(), other_target)
     assert set(last[6]) == {"planar", "edge"} and all((m.match >= 0).any() for m in last[6].values())
-    for other in (remembered, wrong_length):
+    for other in (remembered, wrong_length, of_another):
         for a, b in zip(plain[:5], other[:5]):
             assert np.array_equal(a, b)
         assert plain[5] == other[5]
