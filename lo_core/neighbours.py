@@ -337,6 +337,8 @@ def nearest_neighbour_remembered(
             match[q] = -2
             continue
         m = memory_match[q]
+        if m >= points.shape[0]:  # not a point of this cloud: no memory (never read out of bounds)
+            m = -2
         moved = np.inf
         if m >= -1:
             moved = _distance(memory_at[q, 0], memory_at[q, 1], memory_at[q, 2], qx, qy, qz)

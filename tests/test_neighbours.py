@@ -96,6 +96,12 @@ def assert_memory_changes_nothing(rng, points, index, voxel_size, queries, max_d
         np.testing.assert_array_equal(partial[~left], plain[~left])
         assert (memory[0][left] < 0).all()
         memory = next_memory
+    # a match that is no point of the cloud is no memory: the plain answer, never a read out of bounds
+    foreign = memory[0].copy()
+    foreign[::2] = len(points) + 7
+    got, *_ = nearest_neighbour_remembered(*index, voxel_size, moved, max_distance, points, foreign, *memory[1:],
+                                           0.05, True)
+    np.testing.assert_array_equal(got, nearest_neighbour(*index, voxel_size, moved, max_distance)[0])
 
 
 @settings(deadline=None, max_examples=60)
